@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Set up everything lterror needs: system packages (when run as root), a virtual environment,
+# the package with its test extras, and pyluxcore without its CUDA-only dependency.
+set -euo pipefail
+venv="${1:-.venv}"
+here="$(cd "$(dirname "$0")/.." && pwd)"
+cd "$here"
+
+# System packages: libLLVM >= 17 for Mitsuba's fast llvm variant, Chromium for the report's browser test.
+need=()
+ls /usr/lib/*/libLLVM-19.so* >/dev/null 2>&1 || ls /usr/lib/*/libLLVM.so.19* >/dev/null 2>&1 || need+=(libllvm19)
+command -v chromium >/dev/null 2>&1 || need+=(chromium)
+if [ "${#need[@]}" -gt 0 ]; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "setup: installing system packages: ${need[*]}"
+        export DEBIAN_FRONTEND=noninteractive
+        apt-get update -qq >/dev/null
+        apt-get install -y -qq "${need[@]}" >/dev/null
+    else
+        echo "setup: optional system packages missing: ${need[*]} (install them with apt-get as root;" \
+             "without libllvm19 Mitsuba falls back to its slower scalar variant, without chromium the" \
+             "browser test of the report is skipped)" >&2
+    fi
+fi
+
+stamp="$venv/.lterror-installed"
+if [ -f "$stamp" ] && [ "$stamp" -nt pyproject.toml ] && [ "$stamp" -nt scripts/setup.sh ]; then
+    exit 0
+fi
+python3 -m venv "$venv"
+"$venv/bin/python" -m pip install -q --upgrade pip
+"$venv/bin/python" -m pip install -q -e ".[test]"
+# pyluxcore declares nvidia-cuda-nvrtc-cu12 (212 MB, proprietary) as a hard dependency, although CPU
+# rendering never loads it: install the wheel alone.
+"$venv/bin/python" -m pip install -q --no-deps "pyluxcore==2.11.2"
+touch "$stamp"
