@@ -1,0 +1,371 @@
+"""The streaming analysis: many short runs in, one descriptor out (METHOD.md sections 3 and 4).
+
+Each run is decoded exactly once. With a reference the analysis is a single pass. Without one, the
+reference is the mean of the runs, which is only known after all runs have been seen: pass 1
+decodes every run, adds it to the mean and stores its float64 analysis-region planes (lossless) in
+a memory-mapped temporary cache; pass 2 computes the errors from the cache. Both passes run in a
+thread pool (decoding, FFTs and numpy release the GIL), each thread with its own mergeable partial
+state (:mod:`lterror.ensemble`), merged at the end. Memory is independent of the number of runs
+except for the per-run MSEs and radial spectra.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import tempfile
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from lterror.descriptor import Descriptor
+from lterror.ensemble import ErrorAccumulator, ErrorContext, MeanAccumulator, plane
+from lterror.errors import InputError
+from lterror.io.images import read_image
+from lterror.io.runsets import Run, collect_run_paths, resolve_runs
+from lterror.spectrum import annular_operator, radial_operator
+
+REGIONS = ("center", "full")
+CHANNELS = ("y", "rgb")
+
+
+def analysis_region(height: int, width: int, mode: str = "center") -> dict:
+    """The analysis region of an ``height`` x ``width`` image (METHOD.md 3.3).
+
+    ``"center"``: the centred square of side ``s = 2**floor(log2(min(H, W)))``, rows
+    ``H//2 - s/2 .. H//2 + s/2 - 1`` and likewise columns. ``"full"``: the whole frame.
+    """
+    if min(height, width) < 2:
+        raise InputError(f"image of {height}x{width} pixels is smaller than 2x2: nothing to analyse")
+    if mode == "full":
+        return {"mode": "full", "top": 0, "left": 0, "height": int(height), "width": int(width)}
+    if mode != "center":
+        raise InputError(f"region = {mode!r} is not known; allowed values: {', '.join(REGIONS)}")
+    s = 2 ** int(math.floor(math.log2(min(height, width))))
+    return {"mode": "center", "top": height // 2 - s // 2, "left": width // 2 - s // 2, "height": s, "width": s}
+
+
+def bootstrap_mse_interval(m: np.ndarray, *, confidence: float = 0.95, resamples: int = 9999,
+                           seed: int = 0) -> tuple[float, float]:
+    """BCa bootstrap interval for the mean of the per-run MSEs ``m_n``.
+
+    The bias-corrected and accelerated bootstrap (Efron 1987) corrects the percentile interval for
+    the skew of heavy-tailed ``m_n`` (MLT-type algorithms: most runs good, a few very bad), where
+    a normal-theory interval would be too short on the upper side. Resampling is over runs, with a
+    fixed seed, so the interval is reproducible.
+    """
+    from scipy.stats import bootstrap
+
+    m = np.asarray(m, dtype=np.float64)
+    if np.ptp(m) == 0:
+        return float(m[0]), float(m[0])
+    res = bootstrap((m,), np.mean, confidence_level=confidence, n_resamples=resamples,
+                    method="BCa", rng=np.random.default_rng(seed), vectorized=True)
+    lo, hi = res.confidence_interval
+    if not (math.isfinite(lo) and math.isfinite(hi)):  # degenerate samples: fall back to percentiles
+        res = bootstrap((m,), np.mean, confidence_level=confidence, n_resamples=resamples,
+                        method="percentile", rng=np.random.default_rng(seed), vectorized=True)
+        lo, hi = res.confidence_interval
+    return float(lo), float(hi)
+
+
+@dataclass
+class _Partial:
+    """One thread's share of a pass."""
+
+    mean: MeanAccumulator
+    errors: dict[str, ErrorAccumulator] = field(default_factory=dict)
+    nonfinite: dict[int, int] = field(default_factory=dict)
+
+
+class _Cache:
+    """Memory-mapped temporary file with one slot of float64 region planes per run.
+
+    Slots are mapped one at a time, so the process's resident memory does not grow with N.
+    """
+
+    def __init__(self, n: int, shape: tuple[int, ...], directory: str | None):
+        self.shape = shape
+        self.slot_bytes = int(np.prod(shape)) * 8
+        fd, self.path = tempfile.mkstemp(prefix="lterror-cache-", suffix=".f64", dir=directory)
+        try:
+            os.ftruncate(fd, self.slot_bytes * n)
+        except OSError as exc:
+            os.close(fd)
+            os.unlink(self.path)
+            raise InputError(f"cannot create the analysis cache in {directory or tempfile.gettempdir()} "
+                             f"({exc}); free disk space or pass cache_dir= / --cache-dir") from None
+        os.close(fd)
+
+    def slot(self, index: int, mode: str) -> np.memmap:
+        return np.memmap(self.path, dtype=np.float64, mode=mode, offset=index * self.slot_bytes,
+                         shape=self.shape)
+
+    def close(self):
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self.path)
+
+
+def _progress(enabled: bool, total: int):
+    if not enabled:
+        return contextlib.nullcontext(None)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeRemainingColumn(), transient=True)
+
+
+def _run_striped(n_items: int, workers: int, work: Callable[[int, int], None]) -> None:
+    """Call ``work(worker, item)`` for every item, items striped over ``workers`` threads."""
+    def stripe(k: int):
+        for item in range(k, n_items, workers):
+            work(k, item)
+
+    if workers == 1:
+        stripe(0)
+        return
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="lterror") as pool:
+        for fut in [pool.submit(stripe, k) for k in range(workers)]:
+            fut.result()
+
+
+def analyze(
+    runs: str | os.PathLike | Sequence[str | os.PathLike] | Sequence[Run],
+    *,
+    reference: str | os.PathLike | None = None,
+    relative: bool = False,
+    region: str = "center",
+    channels: str = "y",
+    spp: float | None = None,
+    seconds: float | None = None,
+    name: str | None = None,
+    out: str | os.PathLike | None = None,
+    drop_nonfinite_runs: bool = False,
+    workers: int | None = None,
+    progress: bool = False,
+    cache_dir: str | os.PathLike | None = None,
+    scene: str | None = None,
+    algorithm: str | None = None,
+    source: str | None = None,
+) -> Descriptor:
+    """Compute the error descriptor of an ensemble of short, independent runs.
+
+    Implements METHOD.md section 3 (Celarek et al. 2019). With luminance ``Y`` and reference
+    ``Y_ref`` (``luminance(reference)``, or ``luminance(mean_n I_n)`` without one), the error image
+    of run ``n`` normalised to one second of rendering is
+
+    ``E_n = (Y_n - Y_ref) * sqrt(tau * spp_n)``,  ``tau = mean_n (t_n / spp_n)``
+
+    (divided by ``Y_ref + 0.001`` with ``relative=True``). Then ``m_n = mean_pixels E_n**2``,
+    ``mse = mean_n m_n``, ``SDpp = sqrt(mean_n E_n**2)``, the covariance image
+    ``C = 1/(N-1) sum_n (E_n**2 - V) mean_pixels(E_n**2 - V)``, and the error spectrum ensemble: the
+    radial averages of ``|FFT2(E_n)|**2``, grouped by the rank of ``m_n`` into the percentile bands
+    0-10, 10-20, 20-50, 50-80, 80-90, 90-100 %.
+
+    Parameters
+    ----------
+    runs : path, sequence of paths, or sequence of :class:`lterror.io.runsets.Run`
+        A folder of runs or the run files (taken in path order), or runs with their metadata.
+    reference : path, optional
+        Reference image of the same size; without one the mean of the runs is the reference.
+    relative : bool
+        Relative error ``E / (Y_ref + 0.001)`` instead of absolute error.
+    region : {"center", "full"}
+        ``"center"`` (the authors' centred power-of-two square, radial average by bilinear sampling)
+        or ``"full"`` (the whole frame, any size, annular bins; see :func:`lterror.spectrum.annular_operator`).
+    channels : {"y", "rgb"}
+        ``"rgb"`` adds one descriptor per colour channel (``descriptor.channels``).
+    spp, seconds : float, optional
+        Sample budget and render seconds of every run, where no manifest or file name gives them.
+    name : str, optional
+        The algorithm's name in the label; default: the runs' folder name.
+    out : path, optional
+        Folder to save ``NAME.npz`` and ``NAME.json`` in.
+    drop_nonfinite_runs : bool
+        Exclude runs with NaN or Inf pixels (listed in ``dropped_runs``) instead of failing.
+    workers : int, optional
+        Threads for decoding and FFTs (default: the number of cores).
+    progress : bool
+        Show a progress bar.
+    cache_dir : path, optional
+        Folder for the temporary memory-mapped cache of reference-less mode.
+
+    Returns
+    -------
+    Descriptor
+
+    Raises
+    ------
+    InputError
+        Fewer than two runs, unreadable or mismatched images, non-finite pixels, missing metadata,
+        a reference of the wrong size, or unknown options; the message names the file and the remedy.
+    """
+    if region not in REGIONS:
+        raise InputError(f"region = {region!r} is not known; allowed values: {', '.join(REGIONS)}")
+    channels = str(channels).lower()
+    if channels not in CHANNELS:
+        raise InputError(f"channels = {channels!r} is not known; allowed values: {', '.join(CHANNELS)}")
+    workers = max(1, int(workers or os.cpu_count() or 1))
+
+    run_list = _as_runs(runs, reference=reference, spp=spp, seconds=seconds)
+    if len(run_list) < 2:
+        where = run_list[0].path if run_list else runs
+        raise InputError(f"{where}: only {len(run_list)} run; the method needs N >= 2 independent runs "
+                         "with different seeds (typically 50 or more)")
+    if name is None:
+        name = run_list[0].path.parent.name or "runs"
+
+    first = read_image(run_list[0].path)
+    height, width, n_channels = first.shape
+    if min(height, width) < 2:
+        raise InputError(f"{run_list[0].path}: image of {height}x{width} pixels is smaller than 2x2")
+    reg = analysis_region(height, width, region)
+    planes = ["Y"] + (["R", "G", "B"] if channels == "rgb" else [])
+    if channels == "rgb" and n_channels != 3:
+        raise InputError(f"{run_list[0].path}: channels='rgb' needs RGB runs, this one has 1 channel")
+    rows = slice(reg["top"], reg["top"] + reg["height"])
+    cols = slice(reg["left"], reg["left"] + reg["width"])
+    operator = (radial_operator(reg["height"]) if reg["mode"] == "center"
+                else annular_operator(reg["height"], reg["width"]))
+
+    ref_planes = None
+    if reference is not None:
+        ref_img = read_image(reference)
+        if ref_img.shape[:2] != (height, width):
+            raise InputError(f"{reference}: reference is {ref_img.shape[1]}x{ref_img.shape[0]} pixels but the "
+                             f"runs are {width}x{height}; use the reference rendered at the runs' resolution")
+        if channels == "rgb" and ref_img.shape[2] != 3:
+            raise InputError(f"{reference}: channels='rgb' needs an RGB reference")
+        ref_planes = {ch: plane(ref_img[rows, cols], ch) for ch in planes}
+
+    n = len(run_list)
+    cache = None if ref_planes is not None else _Cache(n, (len(planes), reg["height"], reg["width"]),
+                                                         None if cache_dir is None else str(cache_dir))
+    lock = threading.Lock()
+    try:
+        with _progress(progress, n) as bar:
+            task = bar.add_task("decoding", total=n) if bar else None
+
+            def advance():
+                if bar is not None:
+                    with lock:
+                        bar.advance(task)
+
+            contexts = None
+            if ref_planes is not None:
+                contexts = {ch: ErrorContext(ref_planes[ch], relative, operator) for ch in planes}
+            partials = [_Partial(MeanAccumulator((height, width, n_channels))) for _ in range(workers)]
+            if contexts is not None:
+                for part in partials:
+                    part.errors = {ch: ErrorAccumulator(contexts[ch]) for ch in planes}
+
+            def pass1(k: int, i: int):
+                run = run_list[i]
+                img = first if i == 0 else read_image(run.path)
+                if img.shape != first.shape:
+                    raise InputError(f"{run.path}: image is {img.shape[1]}x{img.shape[0]}x{img.shape[2]} but "
+                                     f"{run_list[0].path} is {width}x{height}x{n_channels}; all runs of an "
+                                     "ensemble must have the same size and channels")
+                part = partials[k]
+                if not math.isfinite(float(img.sum(dtype=np.float64))):
+                    part.nonfinite[i] = int(np.count_nonzero(~np.isfinite(img).all(axis=2)))
+                    advance()
+                    return
+                part.mean.add(img)
+                crop = img[rows, cols]
+                if contexts is not None:
+                    for ch in planes:
+                        part.errors[ch].add(i, plane(crop, ch), run.spp)
+                else:
+                    slot = cache.slot(i, "r+")
+                    for j, ch in enumerate(planes):
+                        slot[j] = plane(crop, ch)
+                    del slot
+                advance()
+
+            _run_striped(n, workers, pass1)
+            total = partials[0]
+            for part in partials[1:]:
+                total.mean.merge(part.mean)
+                total.nonfinite.update(part.nonfinite)
+                for ch in total.errors:
+                    total.errors[ch].merge(part.errors[ch])
+
+            dropped = sorted(total.nonfinite)
+            if dropped and not drop_nonfinite_runs:
+                lines = [f"{run_list[i].path}: {total.nonfinite[i]} pixels are NaN or Inf" for i in dropped]
+                raise InputError("; ".join(lines[:10]) + (f"; and {len(lines) - 10} more runs" if len(lines) > 10 else "")
+                                 + ". Fix the renderer's output, or pass --drop-nonfinite-runs "
+                                 "(drop_nonfinite_runs=True) to exclude these runs (they are listed in the JSON)")
+            kept = [i for i in range(n) if i not in total.nonfinite]
+            if len(kept) < 2:
+                raise InputError(f"{run_list[0].path.parent}: only {len(kept)} run(s) left after dropping "
+                                 f"{len(dropped)} with non-finite pixels; N >= 2 runs are needed")
+            mean_image = total.mean.mean()
+
+            if contexts is None:
+                crop = mean_image[rows, cols]
+                contexts = {ch: ErrorContext(plane(crop, ch), relative, operator) for ch in planes}
+                for part in partials:
+                    part.errors = {ch: ErrorAccumulator(contexts[ch]) for ch in planes}
+                if bar is not None:
+                    bar.update(task, description="errors", completed=0, total=len(kept))
+
+                def pass2(k: int, j: int):
+                    i = kept[j]
+                    slot = cache.slot(i, "r")
+                    for c, ch in enumerate(planes):
+                        partials[k].errors[ch].add(i, np.array(slot[c]), run_list[i].spp)
+                    del slot
+                    advance()
+
+                _run_striped(len(kept), workers, pass2)
+                total = partials[0]
+                for part in partials[1:]:
+                    for ch in planes:
+                        total.errors[ch].merge(part.errors[ch])
+    finally:
+        if cache is not None:
+            cache.close()
+
+    kept_runs = [run_list[i] for i in kept]
+    tau = float(np.mean([r.seconds / r.spp for r in kept_runs]))
+    mean_spp = float(np.mean([r.spp for r in kept_runs]))
+    common = dict(
+        time_per_sample=tau, mean_spp=mean_spp, frequency=operator.frequency.copy(), mean_image=mean_image,
+        reference="mean" if reference is None else str(reference), error="relative" if relative else "absolute",
+        region=reg, runs=[r.as_dict() for r in kept_runs],
+        dropped_runs=[{"path": str(run_list[i].path), "nonfinite_pixels": total.nonfinite[i]} for i in dropped],
+        scene=scene, algorithm=algorithm, source=source,
+    )
+    descs = {}
+    for ch in planes:
+        res = total.errors[ch].finalize(tau)
+        with_ref = reference is not None
+        descs[ch] = Descriptor(
+            name=name, n=res["n"], mse=res["mse"], mse_variance=res["mse_variance"], rmse=res["rmse"],
+            rmse_std=res["rmse_std"],
+            expected_mse_combined=res["variance_combined"] + (res["bias2_raw"] if with_ref else 0.0),
+            bias2=res["bias2_raw"] if with_ref else None,
+            variance_combined=res["variance_combined"],
+            mse_ci95=bootstrap_mse_interval(res["mse_per_run"]),
+            ese_mean=res["ese_mean"], ese_bands=res["ese_bands"], sdpp=res["sdpp"],
+            covariance=res["covariance"], mse_per_run=res["mse_per_run"], channel=ch, **common,
+        )
+    desc = descs["Y"]
+    desc.channels = {ch: descs[ch] for ch in planes[1:]}
+    if out is not None:
+        desc.save(out)
+    return desc
+
+
+def _as_runs(runs, *, reference, spp, seconds) -> list[Run]:
+    if isinstance(runs, (list, tuple)) and runs and all(isinstance(r, Run) for r in runs):
+        return list(runs)
+    paths = collect_run_paths(runs, exclude=[reference] if reference is not None else [])
+    return resolve_runs(paths, spp=spp, seconds=seconds)

@@ -1,0 +1,222 @@
+"""The error descriptor and its interchange format (METHOD.md section 6).
+
+A descriptor is saved as ``NAME.npz`` (arrays and scalars, readable with numpy alone) and
+``NAME.json`` (scalars and metadata). Extensions add names; they never change the ones of the
+specification.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lterror.errors import InputError
+from lterror.io.atomic import atomic_write_bytes, atomic_write_text
+
+#: arrays of the NPZ, in the order of METHOD.md section 6
+ARRAY_KEYS = ("frequency", "ese_mean", "ese_bands", "sdpp", "covariance", "mse_per_run", "mean_image")
+#: scalars stored in both the NPZ and the JSON
+SCALAR_KEYS = ("n", "mse", "mse_variance", "rmse", "rmse_std", "time_per_sample", "mean_spp",
+               "expected_mse_combined", "bias2")
+FORMAT_VERSION = 1
+
+
+def format_number(value: float) -> str:
+    """``%.3g`` with ``+0`` removed from exponents, as the authors print labels (1.2e+05 -> 1.2e5)."""
+    return ("%.3g" % value).replace("+0", "")
+
+
+def make_label(name: str, *, rmse: float, rmse_std: float, mean_spp: float, time_per_sample: float) -> str:
+    """The authors' legend label ``NAME (RMSE:%s, s:%s, t:%sx%ss)`` (METHOD.md 3.12)."""
+    f = format_number
+    return f"{name} (RMSE:{f(rmse)}, s:{f(rmse_std)}, t:{f(mean_spp)}x{f(time_per_sample)}s)"
+
+
+@dataclass
+class Descriptor:
+    """The error descriptor of one algorithm's ensemble of short runs.
+
+    All error quantities are normalised to one second of rendering (METHOD.md 3.4): an unbiased
+    algorithm run for ``T`` seconds has an expected MSE of about ``mse / T``. Arrays are float64.
+
+    Attributes
+    ----------
+    name : str
+        The algorithm's name as given (also inside :attr:`label`).
+    n : int
+        Number of runs N.
+    mse, mse_variance : float
+        ``mean_n m_n`` and the sample variance (N - 1) of the per-run MSEs ``m_n``.
+    rmse, rmse_std : float
+        ``sqrt(mse)`` and the sample standard deviation (N - 1) of ``sqrt(m_n)``.
+    mse_ci95 : tuple of float
+        95 % interval for ``mse`` (BCa bootstrap over runs, fixed seed).
+    time_per_sample, mean_spp : float
+        ``tau = mean_n t_n / spp_n`` and the mean budget.
+    expected_mse_combined : float
+        Proxy estimate of the expected MSE of the mean of the N runs, in image units (METHOD.md 4).
+    bias2 : float or None
+        Squared bias of the mean against the reference; None in reference-less mode.
+    frequency, ese_mean, ese_bands : numpy.ndarray
+        The error spectrum ensemble: bin positions in cycles per pixel, the mean radial power
+        spectrum over all runs, and the six group means G1..G6 (NaN where a group is empty).
+    sdpp, covariance : numpy.ndarray
+        Per-pixel standard deviation and covariance images of the analysis region.
+    mse_per_run : numpy.ndarray
+        ``m_n`` in input order.
+    mean_image : numpy.ndarray
+        Mean of the runs, ``(H, W, C)``.
+    reference, error, region, channel : metadata
+        ``"mean"`` or the reference's path; ``"absolute"`` or ``"relative"``; the analysis region
+        (``mode``, ``top``, ``left``, ``height``, ``width``); ``"Y"``, ``"R"``, ``"G"`` or ``"B"``.
+    runs : list of dict
+        The input runs in order, each with ``path``, ``spp``, ``seconds`` and ``seed`` (or None).
+    dropped_runs : list of dict
+        Runs excluded by ``drop_nonfinite_runs`` (``path`` and ``nonfinite_pixels``).
+    scene, algorithm : str or None
+        For descriptors of a study: the scene and algorithm they belong to.
+    channels : dict
+        With ``channels="rgb"``: the per-channel descriptors ``{"R": ..., "G": ..., "B": ...}``.
+    """
+
+    name: str
+    n: int
+    mse: float
+    mse_variance: float
+    rmse: float
+    rmse_std: float
+    time_per_sample: float
+    mean_spp: float
+    expected_mse_combined: float
+    bias2: float | None
+    mse_ci95: tuple[float, float]
+    frequency: np.ndarray
+    ese_mean: np.ndarray
+    ese_bands: np.ndarray
+    sdpp: np.ndarray
+    covariance: np.ndarray
+    mse_per_run: np.ndarray
+    mean_image: np.ndarray
+    reference: str = "mean"
+    error: str = "absolute"
+    region: dict = field(default_factory=dict)
+    channel: str = "Y"
+    runs: list = field(default_factory=list)
+    dropped_runs: list = field(default_factory=list)
+    scene: str | None = None
+    algorithm: str | None = None
+    source: str | None = None
+    variance_combined: float | None = None
+    channels: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def label(self) -> str:
+        """The authors' legend label (METHOD.md 3.12)."""
+        return make_label(self.name, rmse=self.rmse, rmse_std=self.rmse_std,
+                          mean_spp=self.mean_spp, time_per_sample=self.time_per_sample)
+
+    @property
+    def file_stem(self) -> str:
+        """Safe file name of this descriptor (the name slugified; ``-R`` etc. for channels)."""
+        from lterror.naming import slugify
+
+        base = slugify(f"{self.scene}--{self.name}") if self.scene else slugify(self.name)
+        return base if self.channel == "Y" else f"{base}-{self.channel}"
+
+    def to_json_dict(self) -> dict[str, Any]:
+        d = {k: _json_scalar(getattr(self, k)) for k in SCALAR_KEYS}
+        d.update(
+            format_version=FORMAT_VERSION,
+            name=self.name,
+            label=self.label,
+            mse_ci95=[float(x) for x in self.mse_ci95],
+            reference=self.reference,
+            error=self.error,
+            region=self.region,
+            channel=self.channel,
+            scene=self.scene,
+            algorithm=self.algorithm,
+            source=self.source,
+            variance_combined=_json_scalar(self.variance_combined),
+            frequency=[float(x) for x in self.frequency],
+            ese_mean=[_json_scalar(x) for x in self.ese_mean],
+            ese_bands=[[_json_scalar(x) for x in row] for row in self.ese_bands],
+            runs=self.runs,
+            dropped_runs=self.dropped_runs,
+        )
+        return d
+
+    def save(self, out: str | os.PathLike, *, stem: str | None = None) -> Path:
+        """Write ``OUT/STEM.npz`` and ``OUT/STEM.json`` atomically (and the per-channel descriptors).
+
+        Returns the path of the JSON file.
+        """
+        out = Path(out)
+        stem = stem or self.file_stem
+        buf = io.BytesIO()
+        arrays = {k: np.asarray(getattr(self, k)) for k in ARRAY_KEYS}
+        scalars = {k: np.float64(np.nan if getattr(self, k) is None else getattr(self, k))
+                   for k in SCALAR_KEYS if k != "n"}
+        np.savez(buf, n=np.int64(self.n), **scalars, **arrays)
+        atomic_write_bytes(out / f"{stem}.npz", buf.getvalue())
+        path = out / f"{stem}.json"
+        atomic_write_text(path, json.dumps(self.to_json_dict(), indent=1, allow_nan=False) + "\n")
+        for ch, sub in self.channels.items():
+            sub.save(out, stem=f"{stem}-{ch}")
+        return path
+
+
+def _json_scalar(x):
+    if x is None:
+        return None
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    x = float(x)
+    return None if not math.isfinite(x) else x
+
+
+def load(path: str | os.PathLike) -> Descriptor:
+    """Read a descriptor saved by :meth:`Descriptor.save`.
+
+    Parameters
+    ----------
+    path : path-like
+        ``NAME.json``, ``NAME.npz`` or ``NAME`` (both files must exist side by side).
+    """
+    p = Path(path)
+    base = p.with_suffix("") if p.suffix in (".json", ".npz") else p
+    jpath, npath = base.with_name(base.name + ".json"), base.with_name(base.name + ".npz")
+    for q in (jpath, npath):
+        if not q.is_file():
+            raise InputError(f"{q}: descriptor file missing; a descriptor is NAME.json plus NAME.npz "
+                             "as written by `lterror analyze --out`")
+    try:
+        meta = json.loads(jpath.read_text())
+        with np.load(npath, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (ValueError, OSError) as exc:
+        raise InputError(f"{base}: cannot read descriptor ({exc})") from None
+    missing = [k for k in ARRAY_KEYS if k not in arrays]
+    if missing:
+        raise InputError(f"{npath}: not an lterror descriptor (missing arrays {', '.join(missing)})")
+    bias2 = meta.get("bias2")
+    return Descriptor(
+        name=meta["name"], n=int(arrays["n"]), mse=float(arrays["mse"]),
+        mse_variance=float(arrays["mse_variance"]), rmse=float(arrays["rmse"]),
+        rmse_std=float(arrays["rmse_std"]), time_per_sample=float(arrays["time_per_sample"]),
+        mean_spp=float(arrays["mean_spp"]), expected_mse_combined=float(arrays["expected_mse_combined"]),
+        bias2=None if bias2 is None else float(bias2), mse_ci95=tuple(meta["mse_ci95"]),
+        **{k: arrays[k] for k in ARRAY_KEYS},
+        reference=meta.get("reference", "mean"), error=meta.get("error", "absolute"),
+        region=meta.get("region", {}), channel=meta.get("channel", "Y"), runs=meta.get("runs", []),
+        dropped_runs=meta.get("dropped_runs", []), scene=meta.get("scene"),
+        algorithm=meta.get("algorithm"), source=meta.get("source"),
+        variance_combined=meta.get("variance_combined"),
+    )

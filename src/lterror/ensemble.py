@@ -1,0 +1,226 @@
+"""The descriptor's mathematics as mergeable accumulators (METHOD.md sections 3 and 4).
+
+The analysis streams over runs in two passes. Pass 1 (:class:`MeanAccumulator`) sums the decoded
+images for the mean image (the reference in reference-less mode). Pass 2 (:class:`ErrorAccumulator`)
+turns each run's analysis-region plane into its error image and accumulates everything the
+descriptor needs. Both are partial states: a chunk of runs can be accumulated anywhere (a thread,
+a process, a Dask worker) and the states merged in any order give the same descriptor up to float
+rounding. Memory grows with the number of runs only by the per-run MSE and the ``bins``-long radial
+average of each run.
+
+Time normalisation. The error image of run ``n`` is
+``E_n = (Y_n - Y_ref) * sqrt(tau * spp_n)`` (divided by ``Y_ref + 0.001`` for relative error),
+where ``tau`` is the mean time per sample over *all* kept runs. ``tau`` is only known once the set
+of runs is final, so the accumulators work with ``tau = 1`` and :meth:`ErrorAccumulator.finalize`
+scales by ``tau`` (``m_n``, spectra, ``V``) and ``tau**2`` (covariance), which is exact.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lterror.spectrum import SpectrumOperator
+
+#: luminance weights of METHOD.md 3.1 (Rec. 709 primaries, as in the authors' code)
+LUMINANCE_WEIGHTS = np.array([0.212671, 0.715160, 0.072169], dtype=np.float64)
+#: epsilon of the relative error, E / (Y_ref + RELATIVE_EPSILON)
+RELATIVE_EPSILON = 0.001
+#: percentile edges of the six ensemble groups G1..G6 (METHOD.md 3.11)
+BAND_EDGES = (0.1, 0.2, 0.5, 0.8, 0.9)
+BAND_NAMES = ("0-10%", "10-20%", "20-50%", "50-80%", "80-90%", "90-100%")
+
+
+def luminance(image: np.ndarray) -> np.ndarray:
+    """Luminance ``Y = 0.212671 R + 0.715160 G + 0.072169 B`` in float64.
+
+    A one-channel image (``(H, W)`` or ``(H, W, 1)``) is its own luminance.
+    """
+    img = np.asarray(image)
+    if img.ndim == 2:
+        return img.astype(np.float64)
+    if img.shape[-1] == 1:
+        return img[..., 0].astype(np.float64)
+    return img[..., :3] @ LUMINANCE_WEIGHTS
+
+
+def plane(image: np.ndarray, channel: str) -> np.ndarray:
+    """The float64 analysis plane of ``image`` for ``channel`` ("Y", "R", "G" or "B")."""
+    if channel == "Y":
+        return luminance(image)
+    return np.asarray(image)[..., "RGB".index(channel)].astype(np.float64)
+
+
+def band_groups(n: int) -> list[tuple[int, int]]:
+    """0-based half-open rank ranges ``[lo, hi)`` of the groups G1..G6 for ``n`` runs.
+
+    ``c(p) = ceil(n * p)`` evaluated in double precision, exactly as the authors do (so that,
+    e.g., ``30 * 0.1 = 3.0000000000000004`` gives ``c = 4``). Empty groups give ``lo == hi``.
+    """
+    cuts = [0] + [math.ceil(n * p) for p in BAND_EDGES] + [n]
+    return [(cuts[i], cuts[i + 1]) for i in range(6)]
+
+
+@dataclass
+class MeanAccumulator:
+    """Pass-1 state: the float64 sum of the decoded runs, for the mean image."""
+
+    shape: tuple[int, ...]
+    count: int = 0
+    total: np.ndarray | None = None
+
+    def add(self, image: np.ndarray) -> None:
+        if self.total is None:
+            self.total = np.zeros(self.shape, dtype=np.float64)
+        np.add(self.total, image, out=self.total)
+        self.count += 1
+
+    def merge(self, other: "MeanAccumulator") -> "MeanAccumulator":
+        if other.total is not None:
+            if self.total is None:
+                self.total = np.zeros(self.shape, dtype=np.float64)
+            self.total += other.total
+        self.count += other.count
+        return self
+
+    def mean(self) -> np.ndarray:
+        if not self.count:
+            raise ValueError("MeanAccumulator.mean: no runs were added")
+        return self.total / self.count
+
+
+@dataclass
+class ErrorContext:
+    """What every pass-2 update needs and which is the same for all runs: fixed per analysis.
+
+    reference : float64 region plane of ``Y_ref``.
+    relative : whether errors are divided by ``Y_ref + 0.001``.
+    operator : the region's radial-average operator.
+    """
+
+    reference: np.ndarray
+    relative: bool
+    operator: SpectrumOperator
+    inverse: np.ndarray | None = field(init=False, default=None)
+
+    def __post_init__(self):
+        if self.relative:
+            self.inverse = 1.0 / (self.reference + RELATIVE_EPSILON)
+
+
+@dataclass
+class ErrorAccumulator:
+    """Pass-2 state for one channel over a chunk of runs (``tau = 1``; see module docstring).
+
+    Per pixel it holds ``sum_n e_n**2`` (for SDpp), ``sum_n e_n**2 (mu_n - K)`` with a shift ``K``
+    (for the covariance image, shifted so the final subtraction does not cancel digits), and
+    ``sum_n d_n``, ``sum_n d_n**2`` with ``d_n = Y_n - Y_ref`` (for the proxy expected MSE of the
+    combined render). Per run it holds ``mu_n = mean(e_n**2)`` and the radial average of
+    ``|FFT(e_n)|**2``, keyed by the run's index in the input order.
+    """
+
+    context: ErrorContext
+    shift: float | None = None
+    sum_e2: np.ndarray | None = None
+    sum_e2_mu: np.ndarray | None = None
+    sum_d: np.ndarray | None = None
+    sum_d2: np.ndarray | None = None
+    run_mse: dict[int, float] = field(default_factory=dict)
+    run_spectrum: dict[int, np.ndarray] = field(default_factory=dict)
+
+    def _allocate(self):
+        shape = self.context.reference.shape
+        self.sum_e2 = np.zeros(shape)
+        self.sum_e2_mu = np.zeros(shape)
+        self.sum_d = np.zeros(shape)
+        self.sum_d2 = np.zeros(shape)
+
+    def add(self, index: int, region: np.ndarray, spp: float) -> None:
+        """Accumulate run ``index`` given its float64 region plane and its sample budget."""
+        ctx = self.context
+        if self.sum_e2 is None:
+            self._allocate()
+        d = region - ctx.reference
+        self.sum_d += d
+        e = d * math.sqrt(spp)
+        if ctx.inverse is not None:
+            e *= ctx.inverse
+        self.run_spectrum[index] = ctx.operator.radial_average(e)
+        np.multiply(d, d, out=d)
+        self.sum_d2 += d
+        np.multiply(e, e, out=e)
+        mu = float(e.mean())
+        self.run_mse[index] = mu
+        if self.shift is None:
+            self.shift = mu
+        self.sum_e2 += e
+        e *= mu - self.shift
+        self.sum_e2_mu += e
+
+    def merge(self, other: "ErrorAccumulator") -> "ErrorAccumulator":
+        if other.sum_e2 is None:
+            return self
+        if self.sum_e2 is None:
+            self._allocate()
+            self.shift = other.shift
+        overlap = self.run_mse.keys() & other.run_mse.keys()
+        if overlap:
+            raise ValueError(f"ErrorAccumulator.merge: runs {sorted(overlap)[:5]} counted twice")
+        # re-express the other's shifted sum with this shift: x (mu - K1) = x (mu - K2) + (K2 - K1) x
+        self.sum_e2_mu += other.sum_e2_mu + (other.shift - self.shift) * other.sum_e2
+        self.sum_e2 += other.sum_e2
+        self.sum_d += other.sum_d
+        self.sum_d2 += other.sum_d2
+        self.run_mse.update(other.run_mse)
+        self.run_spectrum.update(other.run_spectrum)
+        return self
+
+    def finalize(self, tau: float) -> dict:
+        """The descriptor's arrays and scalars for the accumulated runs.
+
+        Returns a dict with ``n``, ``mse``, ``mse_variance``, ``rmse``, ``rmse_std``,
+        ``mse_per_run`` (input order), ``sdpp``, ``covariance``, ``ese_mean``, ``ese_bands``,
+        ``expected_mse_combined`` and ``bias2_raw`` (the squared-bias estimate, meaningful only
+        when the reference is not the mean of these runs).
+        """
+        order = sorted(self.run_mse)
+        n = len(order)
+        if n < 2:
+            raise ValueError("ErrorAccumulator.finalize: at least 2 runs are needed")
+        m = tau * np.array([self.run_mse[i] for i in order])
+        spectra = tau * np.stack([self.run_spectrum[i] for i in order])
+        mse = float(m.mean())
+        v = self.sum_e2 * (tau / n)
+        # C = 1/(N-1) sum_n x_n (y_n - mean y), x = E_n^2, y = m_n; from the shifted sum
+        cov = (self.sum_e2_mu - (mse / tau - self.shift) * self.sum_e2) * (tau * tau / (n - 1))
+        ranks = np.argsort(m, kind="stable")
+        bands = np.full((6, spectra.shape[1]), np.nan)
+        for g, (lo, hi) in enumerate(band_groups(n)):
+            if hi > lo:
+                bands[g] = spectra[ranks[lo:hi]].mean(axis=0)
+        # proxy E(MSE) of the combined render (METHOD.md 4), in image units
+        spread = self.sum_d2 - self.sum_d * self.sum_d / n  # sum_n (Y_n - Ybar)^2 per pixel
+        bias = self.sum_d / n  # Ybar - Y_ref
+        if self.context.inverse is not None:
+            inv2 = self.context.inverse * self.context.inverse
+            spread = spread * inv2
+            bias2_pixels = bias * bias * inv2
+        else:
+            bias2_pixels = bias * bias
+        var_combined = float(spread.mean()) / (n * (n - 1))
+        return {
+            "n": n,
+            "mse": mse,
+            "mse_variance": float(m.var(ddof=1)),
+            "rmse": math.sqrt(mse),
+            "rmse_std": float(np.sqrt(m).std(ddof=1)),
+            "mse_per_run": m,
+            "sdpp": np.sqrt(v),
+            "covariance": cov,
+            "ese_mean": spectra.mean(axis=0),
+            "ese_bands": bands,
+            "variance_combined": var_combined,
+            "bias2_raw": float(bias2_pixels.mean()) - var_combined,
+        }

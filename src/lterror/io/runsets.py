@@ -1,0 +1,207 @@
+"""Finding the runs of an ensemble and their metadata (sample budget, render seconds, seed).
+
+Runs are taken in path order. Each run's ``spp`` and ``seconds`` come from any of these sources;
+where two give a value for the same run they must agree:
+
+1. a study manifest (``manifest.sqlite``, written by ``lterror generate``) in the run's folder or a
+   parent folder;
+2. a run-set manifest beside the runs: ``manifest.csv`` (header ``path,spp,seconds[,seed]``) or
+   ``manifest.jsonl`` (one object per line with the same keys); ``path`` is relative to the
+   manifest's folder (or absolute);
+3. the authors' file-name convention anywhere in the path: ``_sampleBudget_<int>`` and
+   ``_timeBudget_<seconds>`` (``..._timeBudget_2.07.exr`` is fine);
+4. ``spp=`` / ``seconds=`` given for all runs (``--spp`` / ``--seconds``).
+
+Missing metadata is an error that says how to supply it; there is never a silent default.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Sequence
+
+from lterror.errors import InputError
+from lterror.io.images import EIGHT_BIT_SUFFIXES, SUPPORTED_SUFFIXES
+
+SAMPLE_BUDGET_RE = re.compile(r"_sampleBudget_(\d+)")
+TIME_BUDGET_RE = re.compile(r"_timeBudget_(\d+\.?\d*)")
+RUNSET_MANIFESTS = ("manifest.csv", "manifest.jsonl")
+
+HOW_TO_SUPPLY = (
+    "supply it with a manifest.csv beside the runs (header: path,spp,seconds,seed), the file-name "
+    "convention _sampleBudget_<int>_timeBudget_<seconds>, or --spp/--seconds for all runs"
+)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One short rendering of the ensemble."""
+
+    path: Path
+    spp: float
+    seconds: float
+    seed: int | None = None
+
+    def as_dict(self) -> dict:
+        spp = int(self.spp) if float(self.spp).is_integer() else float(self.spp)
+        return {"path": str(self.path), "spp": spp, "seconds": float(self.seconds), "seed": self.seed}
+
+
+def collect_run_paths(inputs: str | os.PathLike | Sequence[str | os.PathLike], *,
+                      exclude: Iterable[str | os.PathLike] = ()) -> list[Path]:
+    """The run images named by ``inputs`` (files, or folders whose images are taken), in path order."""
+    if isinstance(inputs, (str, os.PathLike)):
+        inputs = [inputs]
+    excluded = {Path(p).resolve() for p in exclude}
+    paths: list[Path] = []
+    for item in inputs:
+        p = Path(item)
+        if p.is_dir():
+            found = [q for q in p.iterdir() if q.is_file() and q.suffix.lower() in SUPPORTED_SUFFIXES
+                     and not q.name.startswith(".")]
+            if not found:
+                eight = [q.name for q in p.iterdir() if q.suffix.lower() in EIGHT_BIT_SUFFIXES]
+                subdirs = sorted(q.name for q in p.iterdir() if q.is_dir())
+                hint = ""
+                if eight:
+                    hint = (f"; it holds 8-bit images ({eight[0]}, ...), which cannot be analysed: "
+                            "use the renderer's linear EXR/PFM/HDR output")
+                elif subdirs:
+                    hint = f"; did you mean one of its subfolders ({', '.join(subdirs[:5])})?"
+                raise InputError(f"{p}: no run images in this folder (looked for "
+                                 f"{', '.join(SUPPORTED_SUFFIXES)}){hint}")
+            paths.extend(found)
+        elif p.exists():
+            paths.append(p)
+        else:
+            raise InputError(f"{p}: no such file or folder")
+    paths = [q for q in paths if q.resolve() not in excluded]
+    return sorted(paths, key=lambda q: str(q))
+
+
+def _read_runset_manifest(folder: Path) -> dict[Path, dict]:
+    """Rows of a manifest.csv / manifest.jsonl in ``folder``, keyed by resolved path."""
+    rows: dict[Path, dict] = {}
+    for fname in RUNSET_MANIFESTS:
+        mpath = folder / fname
+        if not mpath.is_file():
+            continue
+        try:
+            if fname.endswith(".csv"):
+                with open(mpath, newline="") as fh:
+                    records = list(csv.DictReader(fh))
+            else:
+                records = [json.loads(line) for line in mpath.read_text().splitlines() if line.strip()]
+        except (OSError, ValueError, csv.Error) as exc:
+            raise InputError(f"{mpath}: cannot read run manifest ({exc})") from None
+        for i, rec in enumerate(records, start=1):
+            if "path" not in rec:
+                raise InputError(f"{mpath}: row {i} has no 'path'; columns are path,spp,seconds,seed")
+            target = Path(rec["path"])
+            target = (target if target.is_absolute() else folder / target).resolve()
+            entry = {"source": str(mpath)}
+            for key, conv in (("spp", float), ("seconds", float), ("seed", int)):
+                val = rec.get(key)
+                if val not in (None, ""):
+                    try:
+                        entry[key] = conv(val)
+                    except (TypeError, ValueError):
+                        raise InputError(f"{mpath}: row {i}: {key} = {val!r} is not a number") from None
+            rows[target] = entry
+    return rows
+
+
+def _study_rows(folder: Path) -> dict[Path, dict]:
+    """Done runs of the study manifest above ``folder``, keyed by resolved path."""
+    try:
+        from lterror.manifest import Manifest, find_study_manifest
+    except ImportError:  # generation not installed in this build
+        return {}
+    mpath = find_study_manifest(folder)
+    if mpath is None:
+        return {}
+    root = Path(mpath).parent
+    rows = {}
+    for rec in Manifest(mpath).runs(status="done"):
+        target = (root / rec["path"]).resolve()
+        rows[target] = {"source": str(mpath), "spp": float(rec["spp"]), "seconds": float(rec["seconds"]),
+                        "seed": None if rec.get("seed") is None else int(rec["seed"])}
+    return rows
+
+
+def resolve_runs(paths: Sequence[Path], *, spp: float | None = None, seconds: float | None = None) -> list[Run]:
+    """Attach ``spp``, ``seconds`` and ``seed`` to each run path from the available sources."""
+    folders: dict[Path, tuple[dict, dict]] = {}
+    runs = []
+    missing: dict[str, list[Path]] = {"spp": [], "seconds": []}
+    for p in paths:
+        folder = p.parent.resolve()
+        if folder not in folders:
+            folders[folder] = (_study_rows(folder), _read_runset_manifest(folder))
+        study, local = folders[folder]
+        key = p.resolve()
+        sources: list[tuple[str, dict]] = []
+        for rows in (study, local):
+            if key in rows:
+                sources.append((rows[key]["source"], rows[key]))
+        from_name = {}
+        text = str(p)
+        if m := SAMPLE_BUDGET_RE.findall(text):
+            from_name["spp"] = float(m[-1])
+        if m := TIME_BUDGET_RE.findall(text):
+            from_name["seconds"] = float(m[-1])
+        if from_name:
+            sources.append(("its file name", from_name))
+        given = {k: v for k, v in (("spp", spp), ("seconds", seconds)) if v is not None}
+        if given:
+            sources.append(("--spp/--seconds", given))
+        values = {}
+        for field in ("spp", "seconds", "seed"):
+            found = [(src, rec[field]) for src, rec in sources if rec.get(field) is not None]
+            if not found:
+                continue
+            src0, v0 = found[0]
+            for src, v in found[1:]:
+                same = v == v0 if field == "seed" else math.isclose(v, v0, rel_tol=1e-6)
+                if not same:
+                    raise InputError(f"{p}: {field} is {v0:g} according to {src0} but {v:g} according to "
+                                     f"{src}; remove or correct one of them")
+            values[field] = v0
+        for field in ("spp", "seconds"):
+            if field not in values:
+                missing[field].append(p)
+            elif not (values[field] > 0 and math.isfinite(values[field])):
+                raise InputError(f"{p}: {field} must be a positive number, got {values[field]:g}")
+        if "spp" in values and "seconds" in values:
+            runs.append(Run(p, values["spp"], values["seconds"], values.get("seed")))
+    for field, what in (("spp", "sample budget (spp)"), ("seconds", "render time (seconds)")):
+        if missing[field]:
+            bad = missing[field]
+            raise InputError(f"{bad[0]}: no {what} for this run"
+                             f"{f' and {len(bad) - 1} others' if len(bad) > 1 else ''}; {HOW_TO_SUPPLY}")
+    return runs
+
+
+def write_runset_manifest(folder: str | os.PathLike, runs: Sequence[Run]) -> Path:
+    """Write ``manifest.csv`` for ``runs`` (paths relative to ``folder``), atomically."""
+    import io
+
+    from lterror.io.atomic import atomic_write_text
+
+    folder = Path(folder)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["path", "spp", "seconds", "seed"])
+    for r in runs:
+        d = r.as_dict()
+        rel = os.path.relpath(Path(r.path).resolve(), folder.resolve())
+        w.writerow([Path(rel).as_posix(), d["spp"], repr(d["seconds"]), "" if r.seed is None else r.seed])
+    target = folder / "manifest.csv"
+    atomic_write_text(target, buf.getvalue())
+    return target

@@ -1,0 +1,149 @@
+"""Error power spectra and their radial averages (METHOD.md section 3, items 9 and 10).
+
+The radial average of a power spectrum is a fixed linear map of it, so it is precomputed once per
+image size as a sparse matrix and applied to every run's spectrum with one sparse product. The map
+acts directly on the half spectrum that :func:`scipy.fft.rfft2` returns: the spectrum of a real
+image is symmetric, ``P[-ky, -kx] = P[ky, kx]``, so every sample of the full (shifted) spectrum is
+folded onto the half-spectrum entry that holds the same value. No ``fftshift`` and no per-image
+interpolation is needed.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft
+import scipy.sparse
+
+
+@dataclass(frozen=True)
+class SpectrumOperator:
+    """The radial-average operator for one analysis-region size.
+
+    Attributes
+    ----------
+    height, width : int
+        Size of the error images the operator applies to.
+    matrix : scipy.sparse.csr_matrix
+        ``(bins, height * (width // 2 + 1))``: maps the flattened half power spectrum
+        ``|rfft2(E)|**2`` to the radial average.
+    interleaved : scipy.sparse.csr_matrix
+        ``(bins, 2 * height * (width // 2 + 1))``: the same map acting on the squared real and
+        imaginary parts as they lie in memory, so that ``re**2 + im**2`` is never formed.
+    frequency : numpy.ndarray
+        Centre of each bin in cycles per pixel.
+    mode : str
+        ``"radial"`` (the authors' bilinear sampling on circles, square images) or ``"annular"``
+        (mean over annuli, any size).
+    """
+
+    height: int
+    width: int
+    matrix: scipy.sparse.csr_matrix
+    frequency: np.ndarray
+    mode: str
+    interleaved: scipy.sparse.csr_matrix = None
+
+    def __post_init__(self):
+        m = self.matrix.tocoo()
+        rows = np.repeat(m.row, 2)
+        cols = np.stack([2 * m.col, 2 * m.col + 1], axis=1).ravel()
+        inter = scipy.sparse.csr_matrix((np.repeat(m.data, 2), (rows, cols)),
+                                        shape=(m.shape[0], 2 * m.shape[1]))
+        object.__setattr__(self, "interleaved", inter)
+
+    @property
+    def bins(self) -> int:
+        return self.matrix.shape[0]
+
+    def power_spectrum(self, error: np.ndarray, *, workers: int = 1) -> np.ndarray:
+        """Half power spectrum ``|rfft2(error)|**2`` (unnormalised), float64, flattened."""
+        f = scipy.fft.rfft2(error, workers=workers)
+        return f.real * f.real + f.imag * f.imag
+
+    def radial_average(self, error: np.ndarray, *, workers: int = 1) -> np.ndarray:
+        """The radially averaged power spectrum ``a[r]`` of one error image."""
+        v = scipy.fft.rfft2(error, workers=workers).view(np.float64).ravel()
+        np.square(v, out=v)
+        return self.interleaved @ v
+
+
+def _fold_to_half(rows: np.ndarray, cols: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Flat index in the rfft2 half spectrum of the unshifted full-spectrum entries (rows, cols)."""
+    half = width // 2 + 1
+    mirror = cols >= half
+    r = np.where(mirror, (-rows) % height, rows)
+    c = np.where(mirror, (-cols) % width, cols)
+    return r * half + c
+
+
+@functools.lru_cache(maxsize=8)
+def radial_operator(size: int) -> SpectrumOperator:
+    """The authors' radial average for a square ``size`` x ``size`` region (METHOD.md 3.10).
+
+    For radius ``r = 0 .. size/2 - 1`` and ``4 size`` angles ``phi_k = 2 pi k / (4 size)``, the
+    shifted spectrum (DC at ``(size/2, size/2)``) is sampled at column ``size/2 + r cos phi_k``, row
+    ``size/2 + r sin phi_k`` with bilinear interpolation and periodic wrap-around, and averaged over
+    ``k``. Bin ``r`` lies at ``r / size`` cycles per pixel.
+    """
+    s = int(size)
+    if s < 2 or s % 2:
+        raise ValueError(f"radial_operator: size must be even and >= 2, got {size}")
+    n_angles = 4 * s
+    r = np.arange(s // 2, dtype=np.float64)[:, None]
+    phi = 2.0 * np.pi * np.arange(n_angles, dtype=np.float64)[None, :] / n_angles
+    x = s / 2 + r * np.cos(phi)
+    y = s / 2 + r * np.sin(phi)
+    x0 = np.floor(x)
+    y0 = np.floor(y)
+    fx = x - x0
+    fy = y - y0
+    x0 = x0.astype(np.int64)
+    y0 = y0.astype(np.int64)
+    bins = np.broadcast_to(np.arange(s // 2)[:, None], x.shape)
+    entries = []
+    for dy, dx, w in ((0, 0, (1 - fx) * (1 - fy)), (0, 1, fx * (1 - fy)),
+                      (1, 0, (1 - fx) * fy), (1, 1, fx * fy)):
+        # shifted index -> unshifted frequency: subtract the DC position, wrap periodically
+        rows = (y0 + dy - s // 2) % s
+        cols = (x0 + dx - s // 2) % s
+        entries.append((bins.ravel(), _fold_to_half(rows, cols, s, s).ravel(), w.ravel()))
+    b, c, w = (np.concatenate(parts) for parts in zip(*entries))
+    m = scipy.sparse.coo_matrix((w / n_angles, (b, c)), shape=(s // 2, s * (s // 2 + 1))).tocsr()
+    m.sum_duplicates()
+    return SpectrumOperator(s, s, m, np.arange(s // 2) / s, "radial")
+
+
+@functools.lru_cache(maxsize=8)
+def annular_operator(height: int, width: int) -> SpectrumOperator:
+    """Annular bins for an arbitrary ``height`` x ``width`` region (``region="full"``).
+
+    Each entry ``(ky, kx)`` of the full spectrum lies at the radial frequency
+    ``rho = sqrt((ky/height)**2 + (kx/width)**2)`` cycles per pixel, with ``ky``, ``kx`` the signed
+    frequency indices. With ``L = min(height, width)``, bin ``b = 0 .. L//2 - 1`` holds the entries
+    with ``round(rho * L) == b``, i.e. ``rho`` within half a bin width ``1/L`` of ``b / L``; its value
+    is the mean power over those entries. For a square region the bins are at the same frequencies
+    ``r / s`` as the authors' radial average, whose bilinear samples they replace by exact grid
+    averages. Entries beyond ``(L//2 - 1/2) / L`` (the corners) are not used.
+    """
+    h, w = int(height), int(width)
+    if h < 2 or w < 2:
+        raise ValueError(f"annular_operator: region must be at least 2x2, got {h}x{w}")
+    big = min(h, w)
+    n_bins = big // 2
+    ky = np.fft.fftfreq(h) * h
+    kx = np.fft.fftfreq(w) * w
+    rows, cols = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    rho = np.hypot(ky[rows] / h, kx[cols] / w)
+    b = np.rint(rho * big).astype(np.int64)
+    keep = b < n_bins
+    b, rows, cols = b[keep], rows[keep], cols[keep]
+    counts = np.bincount(b, minlength=n_bins).astype(np.float64)
+    if np.any(counts == 0):  # cannot happen with bin width 1/min(h, w); guard the invariant
+        raise AssertionError("annular_operator: empty frequency bin")
+    idx = _fold_to_half(rows, cols, h, w)
+    m = scipy.sparse.coo_matrix((1.0 / counts[b], (b, idx)), shape=(n_bins, h * (w // 2 + 1))).tocsr()
+    m.sum_duplicates()
+    return SpectrumOperator(h, w, m, np.arange(n_bins) / big, "annular")
