@@ -18,6 +18,8 @@ from lterror.errors import LterrorError
 _COMMANDS = [
     ("lterror.cli.analyze", "analyze"),
     ("lterror.cli.analyze", "example"),
+    ("lterror.cli.report", "plot"),
+    ("lterror.cli.report", "report"),
 ]
 
 

@@ -1,0 +1,183 @@
+"""Equal-time comparison of algorithms on one scene, honest about uncertainty.
+
+Every descriptor's ``mse`` is normalised to one second of rendering (METHOD.md section 3.4), so
+algorithms with different budgets are compared at equal time by their ``mse``. The uncertainty
+comes from the N per-run values ``mse_per_run`` (m_n): each algorithm's interval is the
+descriptor's own ``mse_ci95``; the ratio of two algorithms' mse gets a percentile bootstrap
+interval, resampling the runs of each algorithm independently (their ensembles are independent).
+A difference is reported only when that interval excludes 1.
+
+The per-second figures hold only where the error variance falls as 1/time (METHOD.md section 4);
+:data:`PER_SECOND_CAVEAT` says so, and every report states it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from lterror.errors import InputError
+
+PER_SECOND_CAVEAT = (
+    "All mse values are normalised to one second of rendering (mse per second: an algorithm run "
+    "for T seconds has expected MSE of about mse / T). This holds when the error variance falls as "
+    "1/time, as for independent Monte Carlo samples. It does not hold for bias (which does not "
+    "shrink with time), for quasi-Monte Carlo samplers, or for the start-up phase of Markov chains; "
+    "for those the per-second figures and the equal-time ranking describe the runs' own budget only."
+)
+
+
+@dataclass(frozen=True)
+class Row:
+    """One algorithm's line of a comparison table.
+
+    Attributes
+    ----------
+    name, label : str
+        The descriptor's ``name`` and ``label`` (METHOD.md section 3.12).
+    n : int
+        Number of runs.
+    mse : float
+        Time-normalised mse (per second).
+    mse_ci95 : tuple of float
+        95 % interval of ``mse``.
+    expected_mse_combined : float
+        Proxy estimate of the expected MSE of the mean of the N runs (image units).
+    ratio : float
+        ``mse / best mse`` (1 for the best).
+    ratio_ci95 : tuple of float
+        Bootstrap interval of ``ratio`` (``(1, 1)`` for the best).
+    significant : bool
+        The best algorithm's error is lower than this one's at the stated confidence.
+    verdict : str
+        Human-readable conclusion, e.g. ``"pt has lower error than mlt: ratio 0.61, 95 % interval
+        0.52-0.72"`` or ``"no significant difference ..."``.
+    """
+
+    name: str
+    label: str
+    n: int
+    mse: float
+    mse_ci95: tuple[float, float]
+    expected_mse_combined: float
+    ratio: float
+    ratio_ci95: tuple[float, float]
+    significant: bool
+    verdict: str
+    is_best: bool
+
+
+def _fmt(x: float) -> str:
+    if not np.isfinite(x):
+        return str(x)
+    return f"{x:.2f}" if 0.1 <= abs(x) < 100 else f"{x:.3g}"
+
+
+def ratio_interval(m_a: np.ndarray, m_b: np.ndarray, *, confidence: float = 0.95,
+                   resamples: int = 4000, seed: int = 0) -> tuple[float, float, float]:
+    """Ratio ``mean(m_a) / mean(m_b)`` with a percentile bootstrap interval over runs.
+
+    Parameters
+    ----------
+    m_a, m_b : array_like
+        Per-run MSE of two independent ensembles (at least 2 each).
+    confidence : float, optional
+        Coverage of the interval.
+    resamples : int, optional
+        Bootstrap resamples (4000 keeps the Monte Carlo error of the 2.5 % quantile at about
+        0.25 percentage points).
+    seed : int, optional
+        Seed of the resampling, so that a report is reproducible.
+
+    Returns
+    -------
+    (ratio, low, high) : tuple of float
+    """
+    a = np.asarray(m_a, dtype=np.float64)
+    b = np.asarray(m_b, dtype=np.float64)
+    if a.size < 2 or b.size < 2:
+        raise InputError(f"a ratio interval needs at least 2 runs per algorithm (got {a.size} and {b.size})")
+    rng = np.random.default_rng(seed)
+    ratios = np.empty(resamples)
+    chunk = max(1, 2_000_000 // max(a.size, b.size))  # bounded memory for N in the thousands
+    for start in range(0, resamples, chunk):
+        k = min(chunk, resamples - start)
+        ma = a[rng.integers(0, a.size, (k, a.size))].mean(axis=1)
+        mb = b[rng.integers(0, b.size, (k, b.size))].mean(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratios[start:start + k] = ma / mb
+    alpha = (1.0 - confidence) / 2.0
+    lo, hi = np.nanquantile(ratios, [alpha, 1.0 - alpha])
+    return float(a.mean() / b.mean()), float(lo), float(hi)
+
+
+def verdict(name_a: str, name_b: str, ratio: float, low: float, high: float, *,
+            confidence: float = 0.95) -> tuple[bool, str]:
+    """Say whether ``a`` has lower error than ``b`` given their mse ratio ``a / b`` and interval.
+
+    Returns
+    -------
+    (significant, text) : tuple
+        ``significant`` is True when the whole interval lies below 1.
+    """
+    pct = f"{confidence * 100:.0f} %"
+    span = f"ratio {_fmt(ratio)}, {pct} interval {_fmt(low)}-{_fmt(high)}"
+    if high < 1.0:
+        return True, f"{name_a} has lower error than {name_b}: {span}"
+    return False, f"no significant difference between {name_a} and {name_b} ({span})"
+
+
+def _mse_ci(desc) -> tuple[float, float]:
+    ci = getattr(desc, "mse_ci95", None)
+    if ci is not None and len(ci) == 2 and all(v is not None for v in ci):
+        return float(ci[0]), float(ci[1])
+    m = np.asarray(desc.mse_per_run, dtype=np.float64)
+    rng = np.random.default_rng(0)
+    boot = m[rng.integers(0, m.size, (4000, m.size))].mean(axis=1)
+    lo, hi = np.quantile(boot, [0.025, 0.975])
+    return float(lo), float(hi)
+
+
+def compare(descriptors: Sequence, *, confidence: float = 0.95, resamples: int = 4000,
+            seed: int = 0) -> list[Row]:
+    """Rank algorithms of one scene at equal time and compare each with the best.
+
+    Parameters
+    ----------
+    descriptors : sequence of Descriptor
+        One per algorithm, same scene (and region).
+    confidence : float, optional
+        Coverage of the ratio intervals.
+    resamples, seed : int, optional
+        Bootstrap settings (see :func:`ratio_interval`).
+
+    Returns
+    -------
+    list of Row
+        In the order given; the best (lowest mse) has ``is_best`` set and ratio 1.
+    """
+    descriptors = list(descriptors)
+    if not descriptors:
+        raise InputError("nothing to compare: no descriptors")
+    mses = [float(d.mse) for d in descriptors]
+    best_i = int(np.nanargmin(mses))
+    best = descriptors[best_i]
+    rows = []
+    for i, d in enumerate(descriptors):
+        common = dict(name=d.name, label=d.label, n=int(d.n), mse=float(d.mse), mse_ci95=_mse_ci(d),
+                      expected_mse_combined=float(d.expected_mse_combined))
+        if i == best_i:
+            text = "lowest error" if len(descriptors) > 1 else "only algorithm"
+            rows.append(Row(**common, ratio=1.0, ratio_ci95=(1.0, 1.0), significant=False,
+                            verdict=text, is_best=True))
+            continue
+        # the verdict's ratio is best / this (< 1), the table's is this / best (>= 1)
+        r, lo, hi = ratio_interval(best.mse_per_run, d.mse_per_run, confidence=confidence,
+                                   resamples=resamples, seed=seed)
+        sig, text = verdict(best.name, d.name, r, lo, hi, confidence=confidence)
+        inv = np.divide(1.0, np.array([r, hi, lo]), out=np.full(3, np.inf), where=np.array([r, hi, lo]) > 0)
+        rows.append(Row(**common, ratio=float(inv[0]), ratio_ci95=(float(inv[1]), float(inv[2])), significant=sig,
+                        verdict=text, is_best=False))
+    return rows

@@ -1,0 +1,392 @@
+"""The HTML report: one self-contained page per study (or folder of descriptors).
+
+``index.html`` holds every figure inline (PNG and SVG as data URIs), no scripts, no fonts or
+styles from elsewhere, so it opens from ``file://`` without network access and can be mailed as one
+file. The same figures are also written beside it (``figures/<scene>/``, SVG and PDF for papers,
+PNG) and linked from the page.
+
+Per scene (and analysis region size): the equal-time comparison table (label values, intervals,
+E(MSE) of the combined render, ratio to the best and the verdict, :mod:`lterror.report.compare`),
+the ESE plot, SDpp side by side, the covariance images, the mean image and the best, median and
+worst runs. Then the study's settings from its manifest. Every name shown is HTML-escaped.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import os
+import platform
+import socket
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from lterror.errors import InputError, LterrorError, StudyError
+from lterror.io.atomic import atomic_write_text
+from lterror.naming import slugify
+from lterror.report import images as _images
+from lterror.report._style import palette, save_formats
+from lterror.report.compare import PER_SECOND_CAVEAT, Row, compare
+from lterror.report.plots import ese_figure, region_size
+
+MANIFEST_NAME = "manifest.sqlite"
+
+
+def esc(value) -> str:
+    """HTML-escape anything shown on the page (names are free-form labels)."""
+    return html.escape(str(value), quote=True)
+
+
+@dataclass
+class _Section:
+    scene: str
+    channel: str
+    size: tuple[int, int]
+    descriptors: list = field(default_factory=list)
+
+    @property
+    def title(self) -> str:
+        extra = [] if self.channel == "Y" else [f"channel {self.channel}"]
+        return self.scene + (f" ({', '.join(extra)})" if extra else "")
+
+
+# -- finding the descriptors ----------------------------------------------------------------------
+
+def _descriptor_files(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.glob("*.json") if p.with_suffix(".npz").is_file()
+                  and not p.name.startswith("."))
+
+
+def _load_all(source: Path) -> tuple[list, Path | None]:
+    """(descriptors, manifest path or None) for a study dir or a folder of descriptors."""
+    from lterror.descriptor import load
+
+    if not source.is_dir():
+        raise InputError(f"{source}: not a folder; give a study directory (with manifest.sqlite) or a "
+                         "folder of descriptors (NAME.json + NAME.npz)")
+    manifest = source / MANIFEST_NAME if (source / MANIFEST_NAME).is_file() else None
+    folder = source / "descriptors" if (source / "descriptors").is_dir() else source
+    files = _descriptor_files(folder)
+    if not files:
+        if manifest is not None:
+            raise StudyError(f"{folder}: no descriptors in this study yet; run `lterror analyze {source}` "
+                             "first, then the report")
+        raise InputError(f"{folder}: no descriptors (NAME.json beside NAME.npz) found; write them with "
+                         "`lterror analyze RUNS --out DIR`")
+    if manifest is None and (folder.parent / MANIFEST_NAME).is_file():
+        manifest = folder.parent / MANIFEST_NAME
+    return [load(p) for p in files], manifest
+
+
+def _study_order(manifest_path: Path | None) -> list[tuple[str, str]]:
+    if manifest_path is None:
+        return []
+    try:
+        from lterror.manifest import Manifest
+
+        with Manifest(manifest_path) as m:
+            return m.pairs()
+    except (LterrorError, ImportError):
+        return []
+
+
+def _sections(descriptors: Sequence, order: list[tuple[str, str]]) -> list[_Section]:
+    rank = {pair: i for i, pair in enumerate(order)}
+    scenes_rank = {}
+    for s, _ in order:
+        scenes_rank.setdefault(s, len(scenes_rank))
+
+    def alg(d):
+        return getattr(d, "algorithm", None) or d.name
+
+    def key(d):
+        scene = getattr(d, "scene", None) or ""
+        return (scenes_rank.get(scene, len(scenes_rank)), scene, rank.get((scene, alg(d)), len(rank)), d.name)
+
+    sections: dict[tuple, _Section] = {}
+    for d in sorted(descriptors, key=key):
+        scene = getattr(d, "scene", None) or "all descriptors"
+        channel = getattr(d, "channel", "Y") or "Y"
+        size = region_size(d)
+        k = (scene, channel, size)
+        sections.setdefault(k, _Section(scene, channel, size)).descriptors.append(d)
+    # one scene analysed at two region sizes gives two sections: say which is which
+    counts: dict[tuple, int] = {}
+    for s in sections.values():
+        counts[(s.scene, s.channel)] = counts.get((s.scene, s.channel), 0) + 1
+    out = list(sections.values())
+    for s in out:
+        if counts[(s.scene, s.channel)] > 1:
+            s.scene = f"{s.scene}, {s.size[0]}x{s.size[1]} region"
+    return out
+
+
+# -- study settings -------------------------------------------------------------------------------
+
+def _range(values) -> str:
+    vals = [v for v in values if v is not None]
+    if not vals:
+        return "not recorded"
+    lo, hi = min(vals), max(vals)
+    fmt = (lambda v: f"{v:.3g}") if isinstance(lo, float) else str
+    return fmt(lo) if lo == hi else f"{fmt(lo)}-{fmt(hi)}"
+
+
+def _settings_rows(manifest_path: Path | None, descriptors: Sequence) -> tuple[list[list[str]], dict]:
+    """Per (scene, algorithm): renderer and version, runs, spp, seconds, seeds, host, threads."""
+    info: dict = {}
+    rows: list[list[str]] = []
+    if manifest_path is not None:
+        from lterror.manifest import Manifest
+
+        with Manifest(manifest_path) as m:
+            all_runs = m.runs(status=None)
+            info["study text"] = m.study_text()
+            info["created"] = m.study_value("created")
+            info["updated"] = m.study_value("updated")
+            pairs = m.pairs()
+        by_pair: dict = {}
+        for r in all_runs:
+            by_pair.setdefault((r["scene"], r["algorithm"]), []).append(r)
+        for pair in pairs + [p for p in by_pair if p not in pairs]:
+            rs = by_pair.get(pair, [])
+            done = [r for r in rs if r["status"] == "done"]
+            renderers = sorted({f"{r['renderer'] or '?'} {r['renderer_version'] or ''}".strip() for r in rs})
+            hosts = sorted({r["host"] for r in rs if r.get("host")})
+            rows.append([pair[0], pair[1], ", ".join(renderers) or "not recorded",
+                         f"{len(done)} done" + (f", {len(rs) - len(done)} failed" if len(rs) > len(done) else ""),
+                         _range([r["spp"] for r in done]), _range([r["seconds"] for r in done]),
+                         _range([r["seed"] for r in done]), ", ".join(hosts) or "not recorded",
+                         _range([r.get("threads") for r in done])])
+        info["source"] = "manifest"
+    else:
+        for d in descriptors:
+            runs = d.runs or []
+            rows.append([getattr(d, "scene", None) or "", d.name, "not recorded", f"{d.n} analysed",
+                         _range([float(r["spp"]) for r in runs]), _range([float(r["seconds"]) for r in runs]),
+                         _range([r.get("seed") for r in runs]), "not recorded", "not recorded"])
+        info["source"] = "descriptors"
+    return rows, info
+
+
+# -- page building --------------------------------------------------------------------------------
+
+def _data_uri(path: Path) -> str:
+    mime = {".png": "image/png", ".svg": "image/svg+xml"}[path.suffix]
+    return f"data:{mime};base64,{base64.b64encode(path.read_bytes()).decode('ascii')}"
+
+
+def _figure(path: Path, out: Path, alt: str, caption: str, extra: Sequence[Path] = ()) -> str:
+    links = " ".join(f'<a href="{esc(p.relative_to(out).as_posix())}">{esc(p.suffix[1:].upper())}</a>'
+                     for p in (path, *extra))
+    return (f'<figure><img src="{_data_uri(path)}" alt="{esc(alt)}">'
+            f"<figcaption>{caption} <span class=\"links\">{links}</span></figcaption></figure>")
+
+
+def _num(x) -> str:
+    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+        return "&ndash;"
+    return esc(f"{x:.3g}")
+
+
+def _interval(ci) -> str:
+    return f"{_num(ci[0])}&ndash;{_num(ci[1])}"
+
+
+def _table(rows: list[Row], descriptors: Sequence, colors: dict) -> str:
+    by_name = {d.name: d for d in descriptors}
+    head = ("<tr><th>algorithm</th><th>label</th><th>N</th><th>mse per second<br>[95 % interval]</th>"
+            "<th>RMSE &plusmn; s</th><th>spp &times; &tau;</th>"
+            "<th>E(MSE) of the mean of N runs</th><th>bias&sup2;</th>"
+            "<th>mse / best<br>[95 % interval]</th><th>verdict</th></tr>")
+    body = []
+    for r in rows:
+        d = by_name[r.name]
+        swatch = f'<span class="swatch" style="background:{esc(colors.get(r.name, "#888"))}"></span>'
+        budget = f"{_num(float(d.mean_spp))} &times; {_num(float(d.time_per_sample))} s"
+        combined = f"{_num(r.expected_mse_combined)}<br><small>budget {_num(float(d.mean_spp) * r.n)} spp</small>"
+        ratio = "1 (best)" if r.is_best else f"{_num(r.ratio)} [{_interval(r.ratio_ci95)}]"
+        cls = ' class="best"' if r.is_best else (' class="worse"' if r.significant else "")
+        body.append(
+            f"<tr{cls}><td>{swatch}{esc(r.name)}</td><td><code>{esc(r.label)}</code></td><td>{r.n}</td>"
+            f"<td>{_num(r.mse)} [{_interval(r.mse_ci95)}]</td>"
+            f"<td>{_num(float(d.rmse))} &plusmn; {_num(float(d.rmse_std))}</td><td>{budget}</td>"
+            f"<td>{combined}</td><td>{_num(d.bias2)}</td><td>{ratio}</td><td>{esc(r.verdict)}</td></tr>")
+    return f'<table class="comparison"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table>'
+
+
+def _section_html(sec: _Section, out: Path, colors: dict, idx: int) -> str:
+    ds = sec.descriptors
+    fig_dir = out / "figures" / f"{idx:02d}-{slugify(sec.scene)}" / ("" if sec.channel == "Y" else sec.channel)
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    parts = [f'<section id="scene-{idx}"><h2>{esc(sec.title)}</h2>']
+    refs = sorted({"mean of the runs (reference-less)" if str(d.reference) == "mean" else Path(d.reference).name
+                   for d in ds})
+    errs = sorted({d.error for d in ds})
+    parts.append(f'<p class="meta">analysis region {sec.size[1]}&times;{sec.size[0]} pixels; '
+                 f'reference: {esc(", ".join(refs))}; {esc(" and ".join(errs))} error; '
+                 f'N = {esc(", ".join(sorted({str(d.n) for d in ds})))} runs.</p>')
+    rows = compare(ds)
+    parts.append(_table(rows, ds, colors))
+    if any(str(d.reference) == "mean" for d in ds):
+        parts.append('<p class="note">Without a reference, the mean of the runs stands in for the truth: '
+                     "mse is then low by the factor (N&minus;1)/N and the per-run MSEs are weakly dependent "
+                     "through the mean.</p>")
+    dropped = [(d.name, r) for d in ds for r in (d.dropped_runs or [])]
+    if dropped:
+        items = "".join(f"<li>{esc(n)}: {esc(r.get('path', r) if isinstance(r, dict) else r)}</li>"
+                        for n, r in dropped)
+        parts.append(f'<p class="note">Runs excluded for non-finite pixels:</p><ul>{items}</ul>')
+
+    base = fig_dir / "ese"
+    svg, pdf, png = save_formats(ese_figure(ds, colors=colors), base, (".svg", ".pdf", ".png"))
+    parts.append('<h3>Error spectrum ensemble</h3>')
+    parts.append(_figure(svg, out, f"ESE plot of {sec.title}",
+                         "Radially averaged power of the time-normalised error over frequency: ensemble mean "
+                         "(line) and the percentile groups of the runs ranked by their MSE as nested bands "
+                         "(tail 0&ndash;100 %, body 10&ndash;90 %, head 20&ndash;80 %). A flat curve is white "
+                         "noise; power at low frequencies is correlated (blotchy) error; a wide upper tail "
+                         "means outlier runs.", (pdf, png)))
+
+    parts.append("<h3>Per-pixel standard deviation</h3><div class=\"row\">")
+    sd = save_formats(_images.sdpp_figure(ds), fig_dir / "sdpp", (".png", ".pdf"))
+    parts.append(_figure(sd[0], out, f"SDpp of {sec.title}",
+                         "SDpp of each algorithm on one shared scale (per scene; values above the "
+                         "99.5th percentile of all algorithms are clipped): where an algorithm struggles.",
+                         sd[1:]))
+    cov = save_formats(_images.covariance_figure(ds), fig_dir / "covariance", (".png", ".pdf"))
+    parts.append(_figure(cov[0], out, f"covariance images of {sec.title}",
+                         "Covariance image: each pixel's share of the variance of the per-run MSE (its pixel "
+                         "mean is mse_variance); red pixels make single runs unreliable.", cov[1:]))
+    parts.append("</div>")
+
+    mean = save_formats(_images.mean_image_figure(ds), fig_dir / "mean", (".png",))
+    parts.append("<h3>Mean image</h3>")
+    parts.append(_figure(mean[0], out, f"mean images of {sec.title}",
+                         "Mean of the runs for orientation, tone-mapped: exposure as stated (2<sup>EV</sup>), "
+                         "sRGB transfer function, clipped at white; the dashed frame is the analysis region."))
+
+    parts.append("<h3>Best, median and worst run</h3>")
+    for i, d in enumerate(ds):
+        try:
+            paths = save_formats(_images.outlier_figure(d), fig_dir / f"runs-{i:02d}-{slugify(d.name)}", (".png",))
+        except (LterrorError, OSError) as exc:
+            parts.append(f'<p class="note">{esc(d.name)}: single runs not shown ({esc(exc)}).</p>')
+            continue
+        parts.append(_figure(paths[0], out, f"error images of single runs of {d.name}",
+                             f"{esc(d.name)}: time-normalised error of the runs with the lowest, median and "
+                             "highest MSE, on one symmetric scale."))
+    parts.append("</section>")
+    return "\n".join(parts)
+
+
+def _settings_html(manifest_path: Path | None, descriptors: Sequence) -> str:
+    rows, info = _settings_rows(manifest_path, descriptors)
+    head = ("<tr><th>scene</th><th>algorithm</th><th>renderer and version</th><th>runs</th><th>spp</th>"
+            "<th>seconds per run</th><th>seeds</th><th>machine</th><th>threads</th></tr>")
+    body = "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in r) + "</tr>" for r in rows)
+    parts = ['<section id="settings"><h2>Study settings</h2>']
+    if info["source"] == "manifest":
+        parts.append(f"<p class=\"meta\">From the study manifest <code>{esc(manifest_path)}</code>"
+                     + (f"; created {esc(info['created'])}" if info.get("created") else "")
+                     + (f", updated {esc(info['updated'])}" if info.get("updated") else "") + ".</p>")
+    else:
+        parts.append("<p class=\"meta\">No study manifest: settings as recorded in the descriptors.</p>")
+    parts.append(f'<table class="settings"><thead>{head}</thead><tbody>{body}</tbody></table>')
+    if info.get("study text"):
+        parts.append(f"<details><summary>Study file</summary><pre>{esc(info['study text'])}</pre></details>")
+    parts.append("</section>")
+    return "\n".join(parts)
+
+
+_CSS = """
+:root { color-scheme: light; }
+body { font: 14px/1.45 system-ui, -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; color: #1b1b1b;
+       margin: 0 auto; padding: 1.5em 2em 4em; max-width: 1280px; background: #fff; }
+h1 { font-size: 1.6em; margin-bottom: 0.2em; } h2 { font-size: 1.3em; margin-top: 2em;
+     border-bottom: 1px solid #ddd; padding-bottom: 0.2em; } h3 { font-size: 1.05em; margin: 1.4em 0 0.4em; }
+p.meta { color: #555; margin-top: 0.2em; } p.note, .caveat { color: #333; background: #f6f6f2;
+     border-left: 3px solid #E69F00; padding: 0.5em 0.8em; }
+table { border-collapse: collapse; margin: 0.6em 0; font-size: 13px; }
+th, td { border-bottom: 1px solid #e3e3e3; padding: 0.35em 0.6em; text-align: left; vertical-align: top; }
+th { background: #f4f4f4; font-weight: 600; } tr.best td { background: #eef6fb; }
+td code { font-size: 12px; white-space: nowrap; }
+.swatch { display: inline-block; width: 0.9em; height: 0.9em; margin-right: 0.4em; vertical-align: -0.1em;
+          border-radius: 2px; }
+figure { margin: 0.6em 0 1.2em; } figure img { max-width: 100%; height: auto; display: block; }
+figure img[src^="data:image/svg"] { width: 720px; }
+figcaption { color: #444; font-size: 12.5px; max-width: 820px; margin-top: 0.3em; }
+.links a { margin-left: 0.3em; font-size: 11.5px; }
+.row { display: flex; flex-wrap: wrap; gap: 1.5em; align-items: flex-start; } .row figure { flex: 1 1 480px; }
+nav ul { padding-left: 1.2em; } pre { background: #f6f6f6; padding: 0.8em; overflow-x: auto; }
+"""
+
+
+def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
+           title: str | None = None) -> Path:
+    """Write the HTML report of a study directory or a folder of descriptors.
+
+    Parameters
+    ----------
+    source : path-like
+        A study directory (``manifest.sqlite`` and ``descriptors/``, as written by ``lterror
+        generate`` and ``lterror analyze DIR``) or a folder of ``NAME.json`` + ``NAME.npz``.
+    out : path-like, optional
+        Report folder; default ``SOURCE/report``. Gets ``index.html`` and ``figures/``.
+    title : str, optional
+        Page title; default: the source folder's name.
+
+    Returns
+    -------
+    pathlib.Path
+        ``OUT/index.html``.
+
+    Raises
+    ------
+    InputError, StudyError
+        No descriptors found, or unreadable ones.
+    """
+    src = Path(source)
+    out_dir = Path(out) if out is not None else src / "report"
+    descriptors, manifest_path = _load_all(src)
+    order = _study_order(manifest_path)
+    sections = _sections(descriptors, order)
+    colors = palette([d.name for s in sections for d in s.descriptors])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    page_title = title or f"lterror report: {src.resolve().name}"
+
+    nav = "".join(f'<li><a href="#scene-{i}">{esc(s.title)}</a> ({len(s.descriptors)} algorithms)</li>'
+                  for i, s in enumerate(sections))
+    body = [f"<h1>{esc(page_title)}</h1>",
+            f'<p class="meta">Written {esc(datetime.now(timezone.utc).isoformat(timespec="seconds"))} by lterror '
+            f"{esc(_version())} on {esc(socket.gethostname())} ({esc(platform.platform())}) from "
+            f"<code>{esc(src.resolve())}</code>. Method: Celarek, Jakob, Wimmer, Lehtinen, "
+            "&ldquo;Quantifying the Error of Light Transport Algorithms&rdquo;, EGSR 2019.</p>",
+            f'<p class="caveat"><strong>Per second.</strong> {esc(PER_SECOND_CAVEAT)} Ratios and verdicts '
+            "compare the algorithms at equal time; an interval is a 95 % bootstrap interval over runs, and "
+            "&ldquo;no significant difference&rdquo; means the interval of the ratio contains 1.</p>",
+            f"<nav><ul>{nav}<li><a href=\"#settings\">Study settings</a></li></ul></nav>"]
+    for i, sec in enumerate(sections):
+        body.append(_section_html(sec, out_dir, colors, i))
+    body.append(_settings_html(manifest_path, descriptors))
+    page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
+            "<link rel=\"icon\" href=\"data:,\">"
+            f"<title>{esc(page_title)}</title><style>{_CSS}</style></head><body>\n"
+            + "\n".join(body) + "\n</body></html>\n")
+    index = out_dir / "index.html"
+    atomic_write_text(index, page)
+    return index
+
+
+def _version() -> str:
+    try:
+        from lterror import __version__
+
+        return __version__
+    except ImportError:  # pragma: no cover
+        return "?"

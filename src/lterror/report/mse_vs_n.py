@@ -1,0 +1,191 @@
+"""MSE versus N: why the proxy estimate is better than the MSE of one averaged image.
+
+For k = 2..N, from the first k runs:
+
+- the *naive* MSE of their mean against the reference, ``mean_pixels (Ybar_k - Y_ref)^2``, which
+  depends on the particular runs and wanders;
+- the *proxy* estimate of E(MSE) of that mean, the variance part of METHOD.md section 4,
+  ``Vhat_k = 1/(k (k-1) s^2) sum_n sum_pixels (Y_n - Ybar_k)^2``, which converges smoothly;
+- the 1/k line through the full-N estimate, ``Vhat_N N / k``;
+- for the test integrand with known variance, the closed form ``sigma^2 / k``.
+
+Values are in image units (not per second): this is the MSE of the combined render of k runs.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from lterror.ensemble import RELATIVE_EPSILON
+from lterror.errors import InputError
+from lterror.report._runs import reference_plane, region_plane, run_path
+from lterror.report._style import OKABE_ITO, figure_format, plt, save_figure, style
+from lterror.io.images import read_image
+
+#: the test integrand of METHOD.md section 5: f(u) = 1 / (u + EPS), u uniform on [0, 1)
+INTEGRAND_EPS = 1e-4
+INTEGRAND_VALUE = math.log((1.0 + INTEGRAND_EPS) / INTEGRAND_EPS)  # ln 10001
+# E[f^2] = int_0^1 (u + eps)^-2 du = 1/eps - 1/(1 + eps)
+INTEGRAND_VARIANCE = 1.0 / INTEGRAND_EPS - 1.0 / (1.0 + INTEGRAND_EPS) - INTEGRAND_VALUE ** 2
+
+
+@dataclass(frozen=True)
+class MseVsN:
+    """The curves of an MSE-versus-N plot, all indexed by ``k`` (2..N).
+
+    Attributes
+    ----------
+    k : numpy.ndarray
+        Number of runs averaged.
+    naive : numpy.ndarray
+        MSE of the mean of the first k runs against the reference.
+    proxy : numpy.ndarray
+        Proxy estimate Vhat_k of the expected MSE of that mean, from the same k runs.
+    line : numpy.ndarray
+        ``proxy[-1] * N / k``: the 1/k line through the full-N estimate.
+    closed_form : numpy.ndarray or None
+        ``sigma^2 / k`` where the variance is known (the test integrand).
+    title : str
+        What was measured.
+    """
+
+    k: np.ndarray
+    naive: np.ndarray
+    proxy: np.ndarray
+    line: np.ndarray
+    closed_form: np.ndarray | None
+    title: str
+
+    @property
+    def n(self) -> int:
+        return int(self.k[-1])
+
+
+def curves_from_runs(runs: Iterable[np.ndarray], reference: np.ndarray, *, title: str = "",
+                     closed_form_variance: float | None = None) -> MseVsN:
+    """Compute the curves from runs given one at a time (streamed: memory is two images).
+
+    Parameters
+    ----------
+    runs : iterable of array_like
+        The runs' analysis planes (any shape, all equal to ``reference``'s), in order.
+    reference : array_like
+        The true value of each pixel.
+    title : str, optional
+        Stored in the result (plot title).
+    closed_form_variance : float, optional
+        Known per-run variance (per pixel, averaged): adds ``sigma^2 / k``.
+    """
+    ref = np.asarray(reference, dtype=np.float64)
+    mean = np.zeros_like(ref)
+    m2 = np.zeros_like(ref)
+    naive, proxy = [], []
+    k = 0
+    for run in runs:
+        x = np.asarray(run, dtype=np.float64)
+        if x.shape != ref.shape:
+            raise InputError(f"run {k} has shape {x.shape}, the reference {ref.shape}")
+        k += 1
+        delta = x - mean  # Welford: stable running mean and sum of squared deviations
+        mean += delta / k
+        m2 += delta * (x - mean)
+        if k >= 2:
+            naive.append(float(np.mean((mean - ref) ** 2)))
+            proxy.append(float(np.mean(m2) / ((k - 1) * k)))
+    if k < 2:
+        raise InputError(f"MSE versus N needs at least 2 runs, got {k}")
+    ks = np.arange(2, k + 1, dtype=np.float64)
+    proxy_a = np.array(proxy)
+    closed = None if closed_form_variance is None else closed_form_variance / ks
+    return MseVsN(k=ks, naive=np.array(naive), proxy=proxy_a, line=proxy_a[-1] * k / ks,
+                  closed_form=closed, title=title)
+
+
+def integrand_curves(*, runs: int = 1000, samples: int = 1000, seed: int = 1) -> MseVsN:
+    """The test integrand f(u) = 1/(u + 0.0001), u uniform on [0, 1), integral ln 10001.
+
+    Each run is the mean of ``samples`` evaluations of f (a one-pixel "image"); its variance is
+    known in closed form: ``(1/eps - 1/(1 + eps) - ln^2 10001) / samples`` (about 9914 / samples).
+
+    Parameters
+    ----------
+    runs : int, optional
+        N, the number of runs (at least 2).
+    samples : int, optional
+        Samples per run.
+    seed : int, optional
+        Seed of the uniform samples.
+    """
+    if runs < 2 or samples < 1:
+        raise InputError(f"--runs must be >= 2 and --samples >= 1 (got {runs} and {samples})")
+    rng = np.random.default_rng(seed)
+    u = rng.random((runs, samples))
+    values = (1.0 / (u + INTEGRAND_EPS)).mean(axis=1)
+    title = (f"f(u) = 1/(u + 0.0001), integral ln 10001 = {INTEGRAND_VALUE:.5f}; "
+             f"{samples} sample{'s' if samples > 1 else ''} per run, seed {seed}")
+    return curves_from_runs((v[None] for v in values), np.array([INTEGRAND_VALUE]), title=title,
+                            closed_form_variance=INTEGRAND_VARIANCE / samples)
+
+
+def descriptor_curves(desc, *, reference: str | os.PathLike | None = None) -> MseVsN:
+    """Curves for the runs a descriptor lists, against its reference (or ``reference``).
+
+    Raises
+    ------
+    InputError
+        Neither the descriptor nor the caller gives a reference (the naive MSE needs the truth),
+        or a run file is missing.
+    """
+    ref_path = reference if reference is not None else getattr(desc, "reference", "mean")
+    if ref_path is None or str(ref_path) == "mean":
+        raise InputError(f"descriptor {desc.name!r} was computed without a reference; MSE versus N "
+                         "compares with the truth: pass --reference REF.exr (for the example "
+                         "ensemble, its known truth image)")
+    y_ref = reference_plane(desc, ref_path)
+    relative = getattr(desc, "error", "absolute") == "relative"
+    scale = 1.0 / (y_ref + RELATIVE_EPSILON) if relative else 1.0
+
+    def planes():
+        for i in range(len(desc.runs)):
+            p = run_path(desc, i)
+            if not p.is_file():
+                raise InputError(f"{p}: run {i} of {desc.name!r} not found; MSE versus N reads every run")
+            yield region_plane(desc, read_image(p), what=str(p)) * scale
+
+    return curves_from_runs(planes(), y_ref * scale, title=f"{desc.name}, reference {Path(ref_path).name}")
+
+
+def mse_vs_n_figure(curves: MseVsN, *, width: float = 5.0, height: float = 3.4):
+    """Log-log plot of the curves; returns the matplotlib Figure (lines have gids ``mse-naive`` ...)."""
+    with style():
+        fig, ax = plt.subplots(figsize=(width, height), layout="constrained")
+        ax.loglog(curves.k, curves.naive, color=OKABE_ITO[1], linewidth=0.9, alpha=0.85,
+                  label="MSE of the mean of the first k runs (vs. truth)", gid="mse-naive")
+        ax.loglog(curves.k, curves.proxy, color=OKABE_ITO[0], linewidth=1.6,
+                  label="proxy estimate of E(MSE) from the first k runs", gid="mse-proxy")
+        ax.loglog(curves.k, curves.line, color="0.2", linewidth=1.0, linestyle="--",
+                  label=f"1/k line from the estimate at N = {curves.n}", gid="mse-line")
+        if curves.closed_form is not None:
+            ax.loglog(curves.k, curves.closed_form, color=OKABE_ITO[2], linewidth=1.2, linestyle=":",
+                      label="closed form σ²/k", gid="mse-closed-form")
+        ax.set_xlabel("k (runs averaged)")
+        ax.set_ylabel("MSE of the combined render")
+        ax.set_xlim(2, curves.n)
+        ax.grid(True, which="major", color="0.9", linewidth=0.6)
+        ax.set_axisbelow(True)
+        ax.legend(loc="lower left", frameon=False)
+        if curves.title:
+            ax.set_title(f"{curves.title}; N = {curves.n}", fontsize=8)
+    return fig
+
+
+def plot_mse_vs_n(curves: MseVsN, *, out: str | os.PathLike) -> Path:
+    """Write the MSE-versus-N plot to ``out`` (.svg, .pdf or .png); return its path."""
+    figure_format(out)
+    return save_figure(mse_vs_n_figure(curves), out)

@@ -1,0 +1,135 @@
+"""The error spectrum ensemble (ESE) plot, in the style of Celarek et al. (2019), figure 1.
+
+For each algorithm: the ensemble mean of the radially averaged error power spectra as a line, and
+three nested translucent bands in the same colour between the percentile-group curves of METHOD.md
+section 3.11: tail (G1 to G6), body (G2 to G5) and head (G3 to G4). The error power is on a log
+scale over linear frequency in cycles per pixel. Runs are time normalised, so the curves of
+algorithms with different budgets are comparable at equal time.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from lterror.errors import InputError
+from lterror.report._style import colour_for, figure_format, plain, plt, save_figure, style
+
+# (first group, last group, alpha): 0-based rows of ese_bands; nested, so overlaps darken inwards
+BANDS = (("tail", 0, 5, 0.13), ("body", 1, 4, 0.17), ("head", 2, 3, 0.22))
+
+
+def region_size(desc) -> tuple[int, int]:
+    """(height, width) of a descriptor's analysis region."""
+    region = getattr(desc, "region", None) or {}
+    try:
+        return int(region["height"]), int(region["width"])
+    except (KeyError, TypeError, ValueError):
+        s = int(np.asarray(desc.sdpp).shape[0])
+        return s, int(np.asarray(desc.sdpp).shape[1])
+
+
+def check_same_region(descriptors: Sequence) -> None:
+    """Refuse descriptors whose spectra are not comparable in one plot.
+
+    Raises
+    ------
+    InputError
+        The descriptors have different analysis region sizes (or frequency bins): unnormalised
+        power spectra of different sizes differ by the pixel count, and their bins differ.
+    """
+    sizes = [(region_size(d), len(np.asarray(d.frequency))) for d in descriptors]
+    if len(set(sizes)) > 1:
+        listing = ", ".join(f"{d.name} ({h}x{w} region, {b} bins)"
+                            for d, ((h, w), b) in zip(descriptors, sizes))
+        raise InputError(
+            f"cannot plot descriptors of different analysis region sizes in one ESE plot: {listing}; "
+            "their unnormalised spectra are not comparable. Plot them separately, or analyse the "
+            "runs with the same resolution and region")
+
+
+def _n_text(descriptors: Sequence) -> str:
+    ns = [int(d.n) for d in descriptors]
+    if len(set(ns)) == 1:
+        return f"N = {ns[0]} runs" + (" each" if len(ns) > 1 else "")
+    return "N = " + ", ".join(f"{n} ({plain(d.name)})" for d, n in zip(descriptors, ns))
+
+
+def ese_figure(descriptors: Sequence, *, colors: Mapping[str, str] | None = None,
+               title: str | None = None, width: float = 5.0, height: float = 3.4):
+    """Draw the ESE plot of one or more descriptors on shared axes.
+
+    Parameters
+    ----------
+    descriptors : sequence of Descriptor
+        One per algorithm, all with the same analysis region size.
+    colors : mapping, optional
+        Colour per descriptor ``name`` (see :func:`lterror.report.palette`); others get palette
+        colours in order.
+    title : str, optional
+        Axes title.
+    width, height : float, optional
+        Figure size in inches (5 x 3.4 fits one column of a two-column paper at 0.7 scale).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The mean line of descriptor ``i`` has gid ``ese-mean-i`` and its legend text
+        ``legend-label-i`` (for tests and for editing the SVG).
+
+    Raises
+    ------
+    InputError
+        No descriptors, or different region sizes (:func:`check_same_region`).
+    """
+    descriptors = list(descriptors)
+    if not descriptors:
+        raise InputError("no descriptors to plot: give at least one NAME.json / NAME.npz")
+    check_same_region(descriptors)
+    with style():
+        fig, ax = plt.subplots(figsize=(width, height), layout="constrained")
+        handles = []
+        for i, d in enumerate(descriptors):
+            color = colour_for(d.name, colors, i)
+            freq = np.asarray(d.frequency, dtype=float)
+            bands = np.asarray(d.ese_bands, dtype=float)
+            for kind, lo, hi, alpha in BANDS:
+                a, b = bands[lo], bands[hi]
+                if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+                    continue  # empty percentile group (N < 10): no band rather than a wrong one
+                ax.fill_between(freq, np.minimum(a, b), np.maximum(a, b), color=color, alpha=alpha,
+                                linewidth=0, gid=f"ese-{kind}-{i}")
+            (line,) = ax.plot(freq, np.asarray(d.ese_mean, dtype=float), color=color, linewidth=1.4,
+                              label=plain(d.label), gid=f"ese-mean-{i}")
+            handles.append(line)
+        ax.set_yscale("log")
+        ax.set_xlim(float(min(np.min(d.frequency) for d in descriptors)),
+                    float(max(np.max(d.frequency) for d in descriptors)))
+        ax.set_xlabel("frequency (cycles per pixel)")
+        ax.set_ylabel("error power (time-normalised)")
+        ax.grid(True, which="major", color="0.9", linewidth=0.6)
+        ax.set_axisbelow(True)
+        if title:
+            fig.suptitle(plain(title))  # above the legend, which sits above the axes
+        legend = ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.01),
+                           frameon=False, borderaxespad=0.0, handlelength=1.6,
+                           title=f"{_n_text(descriptors)}; bands: tail 0-100 %, body 10-90 %, head 20-80 %",
+                           alignment="left")
+        legend.get_title().set_fontsize(7.5)
+        legend.get_title().set_gid("legend-title")
+        for i, text in enumerate(legend.get_texts()):
+            text.set_gid(f"legend-label-{i}")
+    return fig
+
+
+def plot_ese(descriptors: Sequence, *, out: str | os.PathLike, colors: Mapping[str, str] | None = None,
+             title: str | None = None) -> Path:
+    """Write the ESE plot of ``descriptors`` to ``out`` (.svg, .pdf or .png); return its path.
+
+    See :func:`ese_figure` for the parameters.
+    """
+    figure_format(out)  # refuse a bad suffix before drawing
+    return save_figure(ese_figure(descriptors, colors=colors, title=title), out)
