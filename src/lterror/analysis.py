@@ -220,7 +220,7 @@ def analyze(
     if name is None:
         name = run_list[0].path.parent.name or "runs"
 
-    first = read_image(run_list[0].path)
+    first = run_list[0].read()
     height, width, n_channels = first.shape
     if min(height, width) < 2:
         raise InputError(f"{run_list[0].path}: image of {height}x{width} pixels is smaller than 2x2")
@@ -235,7 +235,7 @@ def analyze(
 
     ref_planes = None
     if reference is not None:
-        ref_img = read_image(reference)
+        ref_img = _reference_pixels(reference)
         if ref_img.shape[:2] != (height, width):
             raise InputError(f"{reference}: reference is {ref_img.shape[1]}x{ref_img.shape[0]} pixels but the "
                              f"runs are {width}x{height}; use the reference rendered at the runs' resolution")
@@ -266,7 +266,7 @@ def analyze(
 
             def pass1(k: int, i: int):
                 run = run_list[i]
-                img = first if i == 0 else read_image(run.path)
+                img = first if i == 0 else run.read()
                 if img.shape != first.shape:
                     raise InputError(f"{run.path}: image is {img.shape[1]}x{img.shape[0]}x{img.shape[2]} but "
                                      f"{run_list[0].path} is {width}x{height}x{n_channels}; all runs of an "
@@ -338,7 +338,7 @@ def analyze(
     mean_spp = float(np.mean([r.spp for r in kept_runs]))
     common = dict(
         time_per_sample=tau, mean_spp=mean_spp, frequency=operator.frequency.copy(), mean_image=mean_image,
-        reference="mean" if reference is None else str(reference), error="relative" if relative else "absolute",
+        reference=_reference_name(reference), error="relative" if relative else "absolute",
         region=reg, runs=[r.as_dict() for r in kept_runs],
         dropped_runs=[{"path": str(run_list[i].path), "nonfinite_pixels": total.nonfinite[i]} for i in dropped],
         scene=scene, algorithm=algorithm, source=source,
@@ -367,5 +367,92 @@ def analyze(
 def _as_runs(runs, *, reference, spp, seconds) -> list[Run]:
     if isinstance(runs, (list, tuple)) and runs and all(isinstance(r, Run) for r in runs):
         return list(runs)
-    paths = collect_run_paths(runs, exclude=[reference] if reference is not None else [])
+    if isinstance(runs, np.ndarray) or (isinstance(runs, (list, tuple)) and runs
+                                        and all(isinstance(r, np.ndarray) for r in runs)):
+        return _array_runs(runs, spp=spp, seconds=seconds)
+    exclude = [reference] if isinstance(reference, (str, os.PathLike)) else []
+    paths = collect_run_paths(runs, exclude=exclude)
     return resolve_runs(paths, spp=spp, seconds=seconds)
+
+
+def _array_runs(arrays, *, spp, seconds) -> list[Run]:
+    """Runs given as arrays: ``(N, H, W)``, ``(N, H, W, C)`` or a list of ``(H, W[, C])`` arrays."""
+    if spp is None or seconds is None:
+        raise InputError("runs given as arrays need spp= and seconds= (a number for all runs or one per run)")
+    n = len(arrays)
+    spps = np.broadcast_to(np.asarray(spp, dtype=np.float64), (n,))
+    secs = np.broadcast_to(np.asarray(seconds, dtype=np.float64), (n,))
+    runs = []
+    for i, a in enumerate(arrays):
+        a = np.asarray(a)
+        if a.ndim == 2:
+            a = a[..., None]
+        if a.ndim != 3 or a.shape[2] not in (1, 3):
+            raise InputError(f"run {i}: array of shape {a.shape}; expected (H, W), (H, W, 1) or (H, W, 3)")
+        if not (spps[i] > 0 and secs[i] > 0):
+            raise InputError(f"run {i}: spp and seconds must be positive, got {spps[i]:g} and {secs[i]:g}")
+        runs.append(Run(Path(f"<array {i}>"), float(spps[i]), float(secs[i]), None,
+                        array=np.ascontiguousarray(a, dtype=np.float32)))
+    return runs
+
+
+def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None = None,
+                  progress: bool = False, **options) -> list[Descriptor]:
+    """Analyse every (scene, algorithm) of a study directory made by ``lterror generate``.
+
+    Descriptors are written to ``out`` (default ``STUDY_DIR/descriptors``) as
+    ``<scene>--<algorithm>.{npz,json}``; ``options`` are those of :func:`analyze`. A scene with a
+    reference image in the study is analysed against it unless ``reference=`` is given.
+    """
+    from lterror.manifest import Manifest, find_study_manifest
+
+    root = Path(study_dir)
+    mpath = root / "manifest.sqlite"
+    if not mpath.is_file():
+        found = find_study_manifest(root)
+        raise InputError(f"{root}: not a study directory (no manifest.sqlite)"
+                         + (f"; the study is {Path(found).parent}" if found else
+                            "; make one with `lterror generate STUDY.toml --out DIR`"))
+    manifest = Manifest(mpath)
+    out = root / "descriptors" if out is None else Path(out)
+    results = []
+    for scene, algorithm in manifest.pairs():
+        rows = sorted(manifest.runs(scene=scene, algorithm=algorithm, status="done"), key=lambda r: r["idx"])
+        runs = [Run(root / r["path"], float(r["spp"]), float(r["seconds"]),
+                    None if r.get("seed") is None else int(r["seed"])) for r in rows]
+        opts = dict(options)
+        if opts.get("reference") is None:
+            ref = _study_reference(manifest, root, scene)
+            if ref is not None:
+                opts["reference"] = ref
+        desc = analyze(runs, name=algorithm, scene=scene, algorithm=algorithm, source=str(root),
+                       progress=progress, **opts)
+        desc.save(out)
+        results.append(desc)
+    if not results:
+        raise InputError(f"{mpath}: the study has no finished runs yet; run `lterror generate` first")
+    return results
+
+
+def _study_reference(manifest, root: Path, scene: str) -> Path | None:
+    getter = getattr(manifest, "reference", None)
+    if getter is None:
+        return None
+    ref = getter(scene)
+    if ref is None:
+        return None
+    ref = Path(ref)
+    return ref if ref.is_absolute() else root / ref
+
+
+def _reference_pixels(reference) -> np.ndarray:
+    if isinstance(reference, np.ndarray):
+        ref = reference if reference.ndim == 3 else reference[..., None]
+        return ref.astype(np.float32, copy=False)
+    return read_image(reference)
+
+
+def _reference_name(reference) -> str:
+    if reference is None:
+        return "mean"
+    return "<array>" if isinstance(reference, np.ndarray) else str(reference)

@@ -22,7 +22,7 @@ import json
 import math
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -47,6 +47,16 @@ class Run:
     spp: float
     seconds: float
     seed: int | None = None
+    #: in-memory pixels (the Python API accepts arrays); None for a file
+    array: object = field(default=None, compare=False, repr=False)
+
+    def read(self):
+        """The run's pixels, float32 ``(H, W, C)``."""
+        if self.array is not None:
+            return self.array
+        from lterror.io.images import read_image
+
+        return read_image(self.path)
 
     def as_dict(self) -> dict:
         spp = int(self.spp) if float(self.spp).is_integer() else float(self.spp)

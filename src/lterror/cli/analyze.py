@@ -1,0 +1,112 @@
+"""``lterror analyze`` and ``lterror example``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from lterror.errors import InputError
+
+
+def _print_summary(descriptors, out_dir) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="lterror: error per second of rendering (METHOD.md section 3)")
+    for col in ("label", "N", "mse", "mse 95% interval", "E(MSE) combined", "bias²"):
+        table.add_column(col, justify="left" if col == "label" else "right")
+    for d in descriptors:
+        for sub in [d, *d.channels.values()]:
+            label = sub.label if sub.channel == "Y" else f"{sub.label} [{sub.channel}]"
+            if sub.scene:
+                label = f"{sub.scene}: {label}"
+            lo, hi = sub.mse_ci95
+            table.add_row(label, str(sub.n), f"{sub.mse:.4g}", f"{lo:.4g} - {hi:.4g}",
+                          f"{sub.expected_mse_combined:.4g}", "-" if sub.bias2 is None else f"{sub.bias2:.3g}")
+    console = Console()
+    console.print(table)
+    dropped = [r["path"] for d in descriptors for r in d.dropped_runs]
+    if dropped:
+        console.print(f"dropped {len(dropped)} run(s) with non-finite pixels: {', '.join(dropped[:5])}")
+    if out_dir is not None:
+        console.print(f"descriptors written to {out_dir}")
+
+
+@click.command()
+@click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--reference", type=click.Path(path_type=Path), default=None,
+              help="Reference image; without one the mean of the runs is the reference.")
+@click.option("--relative", is_flag=True, help="Relative error E / (Y_ref + 0.001).")
+@click.option("--region", type=click.Choice(["center", "full"]), default="center", show_default=True,
+              help="'center': the authors' centred power-of-two square; 'full': the whole frame, annular ESE bins.")
+@click.option("--channels", type=click.Choice(["y", "rgb"], case_sensitive=False), default="y", show_default=True,
+              help="'rgb' also writes one descriptor per colour channel (NAME-R, NAME-G, NAME-B).")
+@click.option("--spp", type=float, default=None, help="Sample budget of every run (if no manifest or file name says).")
+@click.option("--seconds", type=float, default=None, help="Render seconds of every run (if no manifest or file name says).")
+@click.option("--name", default=None, help="Algorithm name for the label and the files (default: the runs' folder).")
+@click.option("--out", type=click.Path(path_type=Path), default=None,
+              help="Folder for NAME.npz and NAME.json (default for a study: DIR/descriptors).")
+@click.option("--drop-nonfinite-runs", is_flag=True, help="Exclude runs with NaN/Inf pixels instead of failing.")
+@click.option("--workers", type=click.IntRange(min=1), default=None, help="Threads (default: all cores).")
+@click.option("--cache-dir", type=click.Path(path_type=Path), default=None,
+              help="Folder for the temporary cache of reference-less mode (default: the system's temp folder).")
+def analyze(runs, reference, relative, region, channels, spp, seconds, name, out, drop_nonfinite_runs,
+            workers, cache_dir):
+    """Compute the error descriptor of an ensemble of short runs.
+
+    RUNS is a folder of runs, the run files, or a study directory made by `lterror generate`
+    (then every scene and algorithm is analysed into DIR/descriptors). Each run's spp and seconds
+    come from a study manifest, a manifest.csv beside the runs, the file-name convention
+    _sampleBudget_<int>_timeBudget_<seconds>, or --spp/--seconds.
+    """
+    from lterror.analysis import analyze as run_analysis
+    from lterror.analysis import analyze_study
+
+    options = dict(reference=reference, relative=relative, region=region, channels=channels.lower(),
+                   spp=spp, seconds=seconds, drop_nonfinite_runs=drop_nonfinite_runs, workers=workers,
+                   cache_dir=cache_dir)
+    progress = sys.stderr.isatty()
+    if len(runs) == 1 and (runs[0] / "manifest.sqlite").is_file() and (runs[0] / "runs").is_dir():
+        if name is not None:
+            raise InputError(f"{runs[0]}: --name cannot be used for a whole study (names come from the study file)")
+        descriptors = analyze_study(runs[0], out=out, progress=progress, **options)
+        _print_summary(descriptors, out or runs[0] / "descriptors")
+        return
+    desc = run_analysis(list(runs), name=name, out=out, progress=progress, **options)
+    _print_summary([desc], out)
+
+
+@click.command()
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--runs", "n_runs", type=click.IntRange(min=2), default=64, show_default=True, help="Number of runs N.")
+@click.option("--size", default="128x128", show_default=True, help="WIDTHxHEIGHT of each run.")
+@click.option("--spp", type=click.IntRange(min=1), default=4, show_default=True, help="Simulated samples per pixel.")
+@click.option("--white", type=click.FloatRange(min=0), default=0.5, show_default=True,
+              help="White-noise standard deviation at 1 spp (times sqrt of the mean luminance).")
+@click.option("--lowfreq", type=click.FloatRange(min=0), default=0.2, show_default=True,
+              help="Standard deviation of the low-frequency blotches at 1 spp.")
+@click.option("--outliers", type=click.FloatRange(min=0), default=0.5, show_default=True,
+              help="Expected number of fireflies per run.")
+@click.option("--seed", type=int, default=1, show_default=True, help="Seed of the ensemble.")
+def example(out, n_runs, size, spp, white, lowfreq, outliers, seed):
+    """Write a SYNTHETIC example ensemble (no renderer involved) with known truth.
+
+    Each run is a known mean image plus white noise, low-frequency blotches and rare fireflies,
+    with variance falling as 1/spp like a Monte Carlo renderer's. Writes OUT/runs/*.exr with
+    OUT/runs/manifest.csv (spp, simulated seconds, seed), OUT/reference.exr (the true mean) and
+    OUT/truth.json. Try: lterror analyze OUT/runs --reference OUT/reference.exr
+    """
+    from lterror.example import ExampleModel, write_example
+
+    try:
+        width, height = (int(v) for v in size.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--size {size!r}: expected WIDTHxHEIGHT, e.g. 128x128") from None
+    if width < 2 or height < 2:
+        raise InputError(f"--size {size!r}: each side must be at least 2 pixels")
+    model = ExampleModel(width=width, height=height, white=white, lowfreq=lowfreq, outlier_rate=outliers)
+    rdir = write_example(out, runs=n_runs, spp=spp, seed=seed, model=model)
+    click.echo(f"wrote {n_runs} synthetic runs to {rdir} (reference: {Path(out) / 'reference.exr'}, "
+               f"truth: {Path(out) / 'truth.json'})")
