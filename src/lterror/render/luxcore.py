@@ -1,0 +1,580 @@
+"""LuxCoreRender backend (``pyluxcore``): path tracing, bidirectional path tracing, vertex
+connection and merging, light tracing; random, Sobol and Metropolis (PSSMLT) samplers.
+
+Facts about pyluxcore 2.11.2 this module handles (measured; see ``docs/luxcore.md``):
+
+- ``import pyluxcore`` prints to stdout and preloads TBB's malloc replacement
+  (``libtbbmalloc_proxy``) into the process; importing Mitsuba after that aborts the process
+  (``free(): invalid pointer``). The extension module is therefore loaded directly, without the
+  package's ``__init__`` (:func:`_pyluxcore`), which also keeps stdout clean.
+- Log messages go to a Python handler that keeps the last lines (they are quoted in errors);
+  the handler is unregistered at exit (``SetLogHandler(None)``): a handler left registered
+  aborts the interpreter at shutdown.
+- Halt conditions are only checked in ``UpdateStats()``: the backend polls it. The engine
+  overshoots ``batch.haltspp``; the real sample count is read from the statistics.
+- ``native.threads.count = 0`` means one thread: the key is always set explicitly.
+- ``renderengine.seed`` is clamped to >= 1 and thread ``i`` uses ``seed + i``: run seed ``s``
+  with ``T`` threads becomes ``1 + s * T`` so distinct seeds never share a random stream.
+- ``GetOutputFloat(RGB)`` is linear radiance with rows bottom-up: flipped here. No pixel filter
+  (``film.filter.type = NONE``), a ``NOP`` image pipeline.
+- The perspective camera's field of view spans the *larger* image axis and its image is one
+  pixel off vertically against Mitsuba's: the backend sets ``screenwindow`` explicitly so the
+  model's fov (smaller axis) and framing are reproduced.
+- Path depth: LuxCore's ``path.pathdepth.total = d`` equals Mitsuba's ``max_depth = d`` for
+  d >= 2 (Mitsuba counts segments; LuxCore's depth 1 is also direct lighting, so
+  ``max_depth = 1`` is refused).
+- BIDIRCPU/BIDIRVMCPU are biased by their Russian roulette: it is switched off
+  (``path.russianroulette.depth`` beyond the maximum depth).
+- BIDIRVMCPU with the metropolis sampler is 24-40 % too bright: refused. BIDIRVMCPU leaves
+  rows black at low spp unless the sampler's bucket size is 1.
+- The metropolis sampler is mis-normalised below 4 spp, and keeps its large-step rate at 0.5
+  during a built-in cooldown (about 1 M samples): a burn-in (render, ``Pause``, ``Film.Clear``,
+  ``Resume``) makes the requested rate real. See :class:`LuxCoreBackend`.
+"""
+
+from __future__ import annotations
+
+import atexit
+import collections
+import glob
+import importlib.machinery
+import importlib.util
+import math
+import os
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from lterror.errors import RenderError, StudyError
+from lterror.render.base import RenderBackend, RenderResult
+from lterror.scenes.model import Material, Scene
+
+ENGINES = {"path": "PATHCPU", "bdpt": "BIDIRCPU", "vcm": "BIDIRVMCPU", "lighttracer": "LIGHTCPU"}
+INTEGRATORS = tuple(ENGINES)
+SAMPLERS = ("random", "sobol", "metropolis")
+#: below this budget LuxCore's metropolis sampler is mis-normalised (0.88 of the reference at 2 spp)
+METROPOLIS_MIN_SPP = 4
+#: LuxCore keeps the large-step rate at 0.5 for at least 500 k large steps (about 1 M samples)
+METROPOLIS_COOLDOWN_SAMPLES = 1_000_000
+#: default burn-in: twice the cooldown's minimum, since it also waits for its luminance estimate
+DEFAULT_BURNIN_SAMPLES = 2_000_000
+#: LuxCore's renderengine.seed is an unsigned 32-bit integer clamped to >= 1
+SEED_SPACE = 2**32 - 1
+#: LuxCore's depth for max_depth = -1 (unlimited): long enough that nothing measurable is cut
+UNLIMITED_DEPTH = 1024
+
+METROPOLIS_KEYS = ("large_step_rate", "max_consecutive_reject", "image_mutation_rate", "burnin_samples",
+                   "burnin_in_seconds")
+VCM_KEYS = ("start_radius", "alpha", "light_paths")
+DEFAULTS: dict[str, Any] = {
+    # LuxCore's own defaults, except the burn-in, which is lterror's
+    "large_step_rate": 0.4, "max_consecutive_reject": 512, "image_mutation_rate": 0.1,
+    "burnin_samples": DEFAULT_BURNIN_SAMPLES, "burnin_in_seconds": True,
+    "start_radius": 0.003, "alpha": 0.95, "light_paths": 16384,
+    "rr_depth": 3,
+}
+
+
+# ------------------------------------------------------------------------------------------
+# importing pyluxcore quietly and safely
+
+_LUX = None
+_LOG: collections.deque[str] = collections.deque(maxlen=200)
+_LOG_LOCK = threading.Lock()
+
+
+def _log_handler(message: str) -> None:
+    with _LOG_LOCK:
+        _LOG.append(str(message).rstrip())
+
+
+def _unregister_log_handler() -> None:
+    if _LUX is not None:
+        _LUX.SetLogHandler(None)
+
+
+def _pyluxcore():
+    """The ``pyluxcore`` extension module, loaded without the package's ``__init__``.
+
+    The package's ``__init__`` prints to stdout and loads ``libtbbmalloc_proxy`` globally, after
+    which importing Mitsuba in the same process aborts it; the extension itself finds its
+    libraries through its RPATH. Initialised once with a log handler that keeps the recent log.
+
+    Raises
+    ------
+    RenderError
+        pyluxcore is not installed or cannot be loaded.
+    """
+    global _LUX
+    if _LUX is not None:
+        return _LUX
+    spec = importlib.util.find_spec("pyluxcore")
+    if spec is None or not spec.submodule_search_locations:
+        raise RenderError("renderer = 'luxcore' needs pyluxcore: pip install --no-deps pyluxcore==2.11.2 "
+                          "(see docs/luxcore.md; scripts/setup.sh does this)")
+    found = []
+    for d in spec.submodule_search_locations:
+        found += sorted(glob.glob(os.path.join(d, "pyluxcore*.so")) + glob.glob(os.path.join(d, "pyluxcore*.pyd")))
+    if not found:
+        raise RenderError(f"pyluxcore at {list(spec.submodule_search_locations)} has no extension module; "
+                          "reinstall it: pip install --no-deps --force-reinstall pyluxcore==2.11.2")
+    name = "pyluxcore.pyluxcore"
+    try:
+        loader = importlib.machinery.ExtensionFileLoader(name, found[0])
+        mod = importlib.util.module_from_spec(importlib.util.spec_from_file_location(name, found[0], loader=loader))
+        loader.exec_module(mod)
+    except ImportError as exc:
+        raise RenderError(f"cannot load pyluxcore from {found[0]}: {exc}; reinstall it: "
+                          "pip install --no-deps --force-reinstall pyluxcore==2.11.2") from None
+    mod.Init(_log_handler)
+    _LUX = mod
+    atexit.register(_unregister_log_handler)
+    return mod
+
+
+def _recent_log(n: int = 6) -> str:
+    with _LOG_LOCK:
+        lines = [line for line in _LOG if line][-n:]
+    return " | ".join(lines)
+
+
+# ------------------------------------------------------------------------------------------
+# validation
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _bad(key: str, value: Any, allowed: str, why: str = "") -> StudyError:
+    why = f" ({why})" if why else ""
+    return StudyError(f"{key} = {value!r} is not allowed for the luxcore renderer{why}; allowed values: {allowed}")
+
+
+def settings(algorithm: dict[str, Any]) -> dict[str, Any]:
+    """The full, validated LuxCore settings of an ``[[algorithm]]`` table, defaults filled in.
+
+    Only keys that apply to the chosen integrator and sampler appear; this dict is what every
+    :class:`RenderResult` carries in ``extra`` (and the runner records in the manifest).
+    """
+    integrator = algorithm.get("integrator", "path")
+    sampler = algorithm.get("sampler", "random")
+    if integrator not in ENGINES:
+        raise _bad("integrator", integrator, ", ".join(INTEGRATORS))
+    if sampler not in SAMPLERS:
+        raise _bad("sampler", sampler, ", ".join(SAMPLERS))
+    if integrator == "vcm" and sampler == "metropolis":
+        raise StudyError("integrator = 'vcm' with sampler = 'metropolis' is refused for the luxcore renderer: "
+                         "LuxCore's BIDIRVMCPU renders 24-40 % too bright with it; allowed samplers for vcm: "
+                         "random, sobol")
+    out: dict[str, Any] = {"engine": ENGINES[integrator], "integrator": integrator, "sampler": sampler}
+    for key in METROPOLIS_KEYS:
+        if key in algorithm and sampler != "metropolis":
+            raise StudyError(f"{key} applies to sampler = 'metropolis' only (this algorithm has sampler = "
+                             f"{sampler!r}); remove it or use the metropolis sampler")
+    for key in VCM_KEYS:
+        if key in algorithm and integrator != "vcm":
+            raise StudyError(f"{key} applies to integrator = 'vcm' only (this algorithm has integrator = "
+                             f"{integrator!r}); remove it or use vcm")
+    if "rr_depth" in algorithm and integrator != "path":
+        raise StudyError(f"rr_depth applies to integrator = 'path' only: for {integrator!r} LuxCore's Russian "
+                         "roulette is biased, so lterror switches it off; remove rr_depth")
+
+    depth = algorithm.get("max_depth")
+    if depth is not None and not (_is_int(depth) and (depth >= 2 or depth == -1)):
+        raise _bad("max_depth", depth, "an integer >= 2, or -1 (unlimited)",
+                   "LuxCore cannot render emitters-only paths: its depth 1 is direct lighting, like max_depth = 2")
+    if depth == -1 and integrator != "path":
+        raise _bad("max_depth", depth, "an integer >= 2",
+                   f"{integrator} runs without Russian roulette, so its paths need a finite depth")
+    out["max_depth"] = depth
+    spp = algorithm.get("spp")
+    if spp is not None and not (_is_int(spp) and spp >= 1):
+        raise _bad("spp", spp, "an integer >= 1")
+
+    if integrator == "path":
+        rr = algorithm.get("rr_depth", DEFAULTS["rr_depth"])
+        if not (_is_int(rr) and rr >= 1):
+            raise _bad("rr_depth", rr, "an integer >= 1")
+        out["rr_depth"] = rr
+
+    if sampler == "metropolis":
+        if spp is not None and spp < METROPOLIS_MIN_SPP:
+            raise _bad("spp", spp, f"an integer >= {METROPOLIS_MIN_SPP}",
+                       f"LuxCore's metropolis sampler is mis-normalised below {METROPOLIS_MIN_SPP} spp: "
+                       "0.88 of the reference at 2 spp")
+        p = {k: algorithm.get(k, DEFAULTS[k]) for k in METROPOLIS_KEYS}
+        if not (_is_num(p["large_step_rate"]) and 0.0 <= p["large_step_rate"] <= 1.0):
+            raise _bad("large_step_rate", p["large_step_rate"], "a number in [0, 1]")
+        if not (_is_int(p["max_consecutive_reject"]) and p["max_consecutive_reject"] >= 1):
+            raise _bad("max_consecutive_reject", p["max_consecutive_reject"], "an integer >= 1")
+        if not (_is_num(p["image_mutation_rate"]) and 0.0 <= p["image_mutation_rate"] <= 1.0):
+            raise _bad("image_mutation_rate", p["image_mutation_rate"], "a number in [0, 1]")
+        if not (_is_int(p["burnin_samples"]) and p["burnin_samples"] >= 0):
+            raise _bad("burnin_samples", p["burnin_samples"], "an integer >= 0 (samples, not spp)")
+        if not isinstance(p["burnin_in_seconds"], bool):
+            raise _bad("burnin_in_seconds", p["burnin_in_seconds"], "true, false")
+        if p["burnin_samples"] < METROPOLIS_COOLDOWN_SAMPLES and p["large_step_rate"] != 0.5:
+            raise _bad("burnin_samples", p["burnin_samples"], f"an integer >= {METROPOLIS_COOLDOWN_SAMPLES}",
+                       f"large_step_rate = {p['large_step_rate']} cannot take effect: LuxCore's metropolis "
+                       "sampler uses 0.5 during a cooldown of about 1 M samples whatever was asked; only "
+                       "large_step_rate = 0.5 may run without a burn-in")
+        out.update(p)
+
+    if integrator == "vcm":
+        p = {k: algorithm.get(k, DEFAULTS[k]) for k in VCM_KEYS}
+        if not (_is_num(p["start_radius"]) and p["start_radius"] > 0):
+            raise _bad("start_radius", p["start_radius"], "a number > 0 (a fraction of the scene's size)")
+        if not (_is_num(p["alpha"]) and 0.0 < p["alpha"] < 1.0):
+            raise _bad("alpha", p["alpha"], "a number in (0, 1)")
+        if not (_is_int(p["light_paths"]) and p["light_paths"] >= 1):
+            raise _bad("light_paths", p["light_paths"], "an integer >= 1")
+        out.update(p)
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# neutral scene -> LuxCore
+
+
+def _triple(v) -> str:
+    return " ".join(f"{float(x):.9g}" for x in v)
+
+
+def material_props(name: str, material: Material, emission=None) -> dict[str, Any]:
+    """LuxCore scene properties (``scene.materials.<name>.*``) for a neutral material.
+
+    ``rough_*``: LuxCore's ``uroughness`` u enters its microfacet distribution as
+    ``roughness = u * v = u**2``, and its Schlick form ``r / (pi (1 + (r - 1) cos^2)^2)`` with
+    ``r = alpha**2`` is exactly the GGX distribution: ``uroughness = vroughness = alpha``.
+    Conductors: ``mirror`` reflects ``kr`` at every angle, as Mitsuba's ``material = none``
+    conductor does; ``metal2`` takes a Fresnel texture (``fresnelcolor``, Schlick from ``kr``),
+    which reaches 1 at grazing angles, where Mitsuba keeps the tint constant.
+    """
+    p = f"scene.materials.{name}."
+    k = material.kind
+    props: dict[str, Any] = {}
+    if k == "diffuse":
+        props.update({p + "type": "matte", p + "kd": _triple(material.reflectance)})
+    elif k == "dielectric":
+        props.update({p + "type": "glass", p + "kr": "1 1 1", p + "kt": "1 1 1",
+                      p + "interiorior": float(material.ior), p + "exteriorior": 1.0})
+    elif k == "rough_dielectric":
+        props.update({p + "type": "roughglass", p + "kr": "1 1 1", p + "kt": "1 1 1",
+                      p + "interiorior": float(material.ior), p + "exteriorior": 1.0,
+                      p + "uroughness": float(material.alpha), p + "vroughness": float(material.alpha)})
+    elif k == "conductor":
+        props.update({p + "type": "mirror", p + "kr": _triple(material.reflectance)})
+    elif k == "rough_conductor":
+        tex = f"scene.textures.{name}__fresnel."
+        props.update({tex + "type": "fresnelcolor", tex + "kr": _triple(material.reflectance),
+                      p + "type": "metal2", p + "fresnel": f"{name}__fresnel",
+                      p + "uroughness": float(material.alpha), p + "vroughness": float(material.alpha)})
+    else:
+        raise RenderError(f"material kind {k!r} has no LuxCore translation")
+    if emission is not None:
+        # radiance as given: gain 1, no power/efficacy normalisation; one-sided (LuxCore's
+        # triangle lights emit on the side of the geometric normal, as the model wants)
+        props.update({p + "emission": _triple(emission), p + "emission.gain": "1 1 1",
+                      p + "emission.power": 0.0, p + "emission.efficency": 0.0})
+    return props
+
+
+def camera_props(scene: Scene, resolution: tuple[int, int]) -> dict[str, Any]:
+    """Perspective camera with the model's fov on the smaller axis and Mitsuba's framing."""
+    cam = scene.camera
+    w, h = resolution
+    s = min(w, h)
+    px = 2.0 / s  # one pixel in screen-window units
+    # fov spans screen extent [-1, 1]; put that on the smaller axis, shift by one pixel in y
+    window = (-w / s, w / s, -h / s - px, h / s - px)
+    return {"scene.camera.type": "perspective", "scene.camera.lookat.orig": _triple(cam.origin),
+            "scene.camera.lookat.target": _triple(cam.target), "scene.camera.up": _triple(cam.up),
+            "scene.camera.fieldofview": float(cam.fov), "scene.camera.screenwindow": _triple(window)}
+
+
+def _to_properties(lux, mapping: dict[str, Any]):
+    """A ``pyluxcore.Properties`` from a flat dict (space-separated strings become lists)."""
+    props = lux.Properties()
+    for key, value in mapping.items():
+        if isinstance(value, str) and " " in value.strip():
+            vals = [float(x) for x in value.split()]
+        elif isinstance(value, (list, tuple)):
+            vals = list(value)
+        else:
+            vals = [value]
+        props.Set(lux.Property(key, vals))
+    return props
+
+
+def build_scene(lux, scene: Scene, resolution: tuple[int, int]):
+    """A ``pyluxcore.Scene`` for a neutral scene."""
+    for m in scene.meshes:
+        if m.material not in scene.materials:
+            raise RenderError(f"scene {scene.name!r}: mesh {m.name!r} uses material {m.material!r}, "
+                              f"which is not in the scene's materials ({', '.join(scene.materials)})")
+    lx = lux.Scene()
+    props = dict(camera_props(scene, resolution))
+    for name, mat in scene.materials.items():
+        props.update(material_props(f"m_{name}", mat))
+    # an emitter gets its own copy of its material, with the emission
+    for i, m in enumerate(scene.meshes):
+        if m.emission is not None:
+            props.update(material_props(f"e{i}_{m.material}", scene.materials[m.material], m.emission))
+    lx.Parse(_to_properties(lux, props))
+    obj: dict[str, Any] = {}
+    for i, m in enumerate(scene.meshes):
+        shape = f"s{i}"
+        verts = [tuple(map(float, v)) for v in np.asarray(m.vertices, dtype=np.float64)]
+        faces = [tuple(map(int, f)) for f in np.asarray(m.faces, dtype=np.int64)]
+        normals = None if m.normals is None else [tuple(map(float, n)) for n in np.asarray(m.normals)]
+        lx.DefineMesh(shape, verts, faces, normals, None, None, None)
+        mat = f"e{i}_{m.material}" if m.emission is not None else f"m_{m.material}"
+        obj[f"scene.objects.o{i}.shape"] = shape
+        obj[f"scene.objects.o{i}.material"] = mat
+    lx.Parse(_to_properties(lux, obj))
+    return lx
+
+
+def _luxcore_depth(max_depth: int | None, scene_depth: int) -> int:
+    d = scene_depth if max_depth is None else max_depth
+    return UNLIMITED_DEPTH if d == -1 else int(d)
+
+
+def map_seed(seed: int, threads: int) -> int:
+    """LuxCore's ``renderengine.seed`` for run seed ``seed``: ``1 + seed * threads``.
+
+    LuxCore clamps the seed to >= 1 and seeds thread ``i`` with ``seed + i``, so this keeps the
+    random streams of distinct run seeds disjoint.
+
+    Raises
+    ------
+    RenderError
+        The mapped seed does not fit LuxCore's unsigned 32-bit seed.
+    """
+    if not (_is_int(seed) and seed >= 0):
+        raise RenderError(f"seed = {seed!r}: need an integer >= 0")
+    mapped = 1 + seed * threads
+    if mapped + threads - 1 > SEED_SPACE:
+        raise RenderError(f"seed = {seed} with {threads} threads does not fit LuxCore's 32-bit seed; use seeds "
+                          f"below {(SEED_SPACE - threads + 1) // threads}")
+    return mapped
+
+
+# ------------------------------------------------------------------------------------------
+# the backend
+
+
+class LuxCoreBackend(RenderBackend):
+    """LuxCoreRender in the worker's own process (one render session per run).
+
+    Algorithm keys: ``integrator`` = ``path`` (PATHCPU, default), ``bdpt`` (BIDIRCPU), ``vcm``
+    (BIDIRVMCPU: vertex connection and merging, biased but consistent) or ``lighttracer``
+    (LIGHTCPU); ``sampler`` = ``random`` (default), ``sobol`` or ``metropolis``; ``max_depth``
+    (Mitsuba's segment count, >= 2; default: the scene's); ``spp``.
+
+    Options: ``rr_depth`` (path only; LuxCore's Russian-roulette start depth, default 3).
+    Metropolis: ``large_step_rate`` (PSSMLT's large-mutation probability, default 0.4),
+    ``max_consecutive_reject`` (512), ``image_mutation_rate`` (0.1), ``burnin_samples`` (samples
+    rendered and discarded before each run so that LuxCore's cooldown is over and the requested
+    rate is real, default 2 000 000; at least 1 000 000 unless the rate is 0.5) and
+    ``burnin_in_seconds`` (whether the run's ``seconds`` include the burn-in, default true: it
+    is part of the algorithm's cost). VCM: ``start_radius`` (LuxCore's
+    ``bidirvm.startradius.scale``, a fraction of the scene's size, default 0.003), ``alpha``
+    (radius reduction per pass, default 0.95) and ``light_paths`` (light paths per pass, default
+    16384).
+
+    Depth: for ``path`` LuxCore's depth equals Mitsuba's ``max_depth``. For ``bdpt`` and ``vcm``
+    ``max_depth`` limits both the eye and the light sub-path; LuxCore's bidirectional MIS weights
+    do not account for the limits, so these agree with a depth-``max_depth`` path tracer only
+    where paths longer than ``max_depth`` carry little energy (docs/luxcore.md). ``lighttracer``
+    gets ``light.maxdepth = max_depth - 1`` and does not render emitters seen directly.
+    """
+
+    name = "luxcore"
+    option_keys = frozenset({"rr_depth", *METROPOLIS_KEYS, *VCM_KEYS})
+
+    def __init__(self) -> None:
+        self._scene = None
+        self._settings: dict[str, Any] = {}
+        self._threads = 1
+        self._resolution = (0, 0)
+        self._scene_name = ""
+        self._depth = 0
+
+    @classmethod
+    def validate(cls, algorithm: dict[str, Any]) -> None:
+        settings(algorithm)
+
+    @classmethod
+    def version(cls) -> str:
+        return f"luxcore {_pyluxcore().Version()}"
+
+    def prepare(self, scene: Any, algorithm: dict[str, Any], *, resolution: tuple[int, int],
+                threads: int) -> None:
+        self._settings = settings(algorithm)
+        if not (_is_int(threads) and threads >= 1):
+            raise RenderError(f"threads = {threads!r}: need a positive integer (LuxCore reads 0 as one thread)")
+        if not isinstance(scene, Scene):
+            raise RenderError(f"scene {scene!r}: the luxcore renderer takes built-in scenes only "
+                              "(scene files: use renderer = 'command' with luxcoreconsole)")
+        lux = _pyluxcore()
+        self._resolution = (int(resolution[0]), int(resolution[1]))
+        self._threads = threads
+        self._scene_name = scene.name
+        self._depth = _luxcore_depth(self._settings["max_depth"], scene.max_depth)
+        if self._depth < 2:
+            raise StudyError(f"scene {scene.name!r} has max_depth = {scene.max_depth}; the luxcore renderer "
+                             "needs max_depth >= 2 (set max_depth in the [[algorithm]] table)")
+        try:
+            self._scene = build_scene(lux, scene, self._resolution)
+        except RuntimeError as exc:
+            raise RenderError(f"LuxCore could not build scene {scene.name!r}: {exc} ({_recent_log()})") from None
+        self._settings["max_depth"] = -1 if self._depth == UNLIMITED_DEPTH else self._depth
+
+    # -- configuration ------------------------------------------------------------------
+
+    def config(self, *, seed: int, halt_spp: int) -> dict[str, Any]:
+        """The render configuration properties for one run (everything but the scene)."""
+        s = self._settings
+        w, h = self._resolution
+        d = self._depth
+        cfg: dict[str, Any] = {
+            "renderengine.type": s["engine"],
+            "renderengine.seed": map_seed(seed, self._threads),
+            "native.threads.count": self._threads,
+            "film.width": w, "film.height": h,
+            "film.filter.type": "NONE",
+            "film.imagepipelines.0.0.type": "NOP",
+            "batch.haltspp": int(halt_spp), "batch.halttime": 0,
+            "film.noiseestimation.warmup": 2**30,  # no adaptive noise estimation work
+            "lightstrategy.type": "LOG_POWER",
+        }
+        if s["engine"] == "PATHCPU":
+            cfg.update({"path.pathdepth.total": d, "path.pathdepth.diffuse": d, "path.pathdepth.glossy": d,
+                        "path.pathdepth.specular": d, "path.russianroulette.depth": s["rr_depth"],
+                        "path.hybridbackforward.enable": 0})
+        elif s["engine"] == "LIGHTCPU":
+            cfg.update({"light.maxdepth": d - 1, "path.maxdepth": d - 1, "path.russianroulette.depth": d + 1})
+        else:
+            cfg.update({"path.maxdepth": d, "light.maxdepth": d, "path.russianroulette.depth": d + 1})
+        smp = s["sampler"]
+        cfg["sampler.type"] = smp.upper()
+        if smp == "metropolis":
+            cfg.update({"sampler.metropolis.largesteprate": float(s["large_step_rate"]),
+                        "sampler.metropolis.maxconsecutivereject": int(s["max_consecutive_reject"]),
+                        "sampler.metropolis.imagemutationrate": float(s["image_mutation_rate"])})
+        elif s["engine"] == "BIDIRVMCPU":
+            # larger buckets leave whole rows black at 2-4 spp
+            cfg[f"sampler.{smp}.bucketsize"] = 1
+        if s["engine"] == "BIDIRVMCPU":
+            cfg.update({"bidirvm.lightpath.count": int(s["light_paths"]),
+                        "bidirvm.startradius.scale": float(s["start_radius"]),
+                        "bidirvm.alpha": float(s["alpha"])})
+        return cfg
+
+    # -- rendering ----------------------------------------------------------------------
+
+    def warmup(self) -> None:
+        """An untimed tiny render (thread pools, first-use allocations); no burn-in."""
+        self._render(seed=0, spp=self._min_spp(), burnin=0)
+
+    def _min_spp(self) -> int:
+        return METROPOLIS_MIN_SPP if self._settings.get("sampler") == "metropolis" else 1
+
+    def render(self, *, seed: int, spp: int) -> RenderResult:
+        """Render one run. A metropolis budget below 4 spp (calibration probes) is raised to 4
+        and the real spp is reported."""
+        if self._scene is None:
+            raise RenderError("LuxCoreBackend.render() called before prepare()")
+        if not (_is_int(spp) and spp >= 1):
+            raise RenderError(f"spp = {spp!r}: need a positive integer")
+        burnin = self._settings.get("burnin_samples", 0) if self._settings["sampler"] == "metropolis" else 0
+        return self._render(seed=seed, spp=max(spp, self._min_spp()), burnin=burnin)
+
+    def _render(self, *, seed: int, spp: int, burnin: int) -> RenderResult:
+        lux = _pyluxcore()
+        w, h = self._resolution
+        pixels = w * h
+        cfg = self.config(seed=seed, halt_spp=0 if burnin else spp)
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        try:
+            session = lux.RenderSession(lux.RenderConfig(_to_properties(lux, cfg), self._scene))
+        except RuntimeError as exc:
+            raise RenderError(f"LuxCore rejected the configuration ({exc}); log: {_recent_log()}") from None
+        burnin_seconds = 0.0
+        burnin_spp = 0.0
+        try:
+            session.Start()
+            start = time.perf_counter()
+            setup_seconds = start - wall0
+            if burnin:
+                self._poll(session, target=burnin)
+                session.Pause()
+                burnin_spp = self._samples(session) / pixels
+                burnin_seconds = time.perf_counter() - start
+                session.GetFilm().Clear()
+                session.Resume()
+                self._poll(session, target=spp * pixels)
+            else:
+                self._poll(session, target=spp * pixels)
+            wall = time.perf_counter()
+            samples = self._samples(session)
+            stats = session.GetStats()
+            engine_seconds = float(stats.Get("stats.renderengine.time").GetFloat())
+            film = session.GetFilm()
+            raw = np.zeros((film.GetHeight(), film.GetWidth(), 3), dtype=np.float32)
+            film.GetOutputFloat(lux.FilmOutputType.RGB, raw)
+        except RuntimeError as exc:
+            raise RenderError(f"LuxCore render failed (seed {seed}, spp {spp}): {exc}; log: {_recent_log()}") from None
+        finally:
+            try:
+                session.Stop()
+            except RuntimeError:
+                pass
+        cpu = time.process_time() - cpu0
+        render_seconds = wall - start - burnin_seconds
+        s = self._settings
+        count_burnin = bool(s.get("burnin_in_seconds", True))
+        seconds = (wall - wall0) if (count_burnin or not burnin) else (wall - wall0 - burnin_seconds)
+        real_spp = samples / pixels
+        image = np.ascontiguousarray(raw[::-1])  # LuxCore's rows are bottom-up
+        extra = dict(s)
+        extra.update({"renderer_seed": map_seed(seed, self._threads), "spp_requested": int(spp),
+                      "spp_exact": real_spp, "setup_seconds": setup_seconds, "render_seconds": render_seconds,
+                      "engine_seconds": engine_seconds})
+        if s["sampler"] == "metropolis":
+            extra.update({"burnin_spp": burnin_spp, "burnin_seconds": burnin_seconds})
+        return RenderResult(image=image, seconds=seconds, cpu_seconds=cpu, threads=self._threads,
+                            spp=max(1, int(round(real_spp))), extra=extra)
+
+    @staticmethod
+    def _samples(session) -> float:
+        return float(session.GetStats().Get("stats.renderengine.total.samplecount").GetFloat())
+
+    def _poll(self, session, *, target: float) -> None:
+        """Wait until the session has rendered ``target`` samples (or has halted).
+
+        LuxCore only checks ``batch.haltspp`` inside ``UpdateStats()``, so this polls it, sleeping
+        half the predicted remaining time (from the measured sample rate) so that the overshoot
+        stays a small fraction of the budget; the caller records the real sample count.
+        """
+        sleep = 1e-4
+        while True:
+            session.UpdateStats()
+            done = self._samples(session)
+            if done >= target or session.HasDone():
+                return
+            rate = float(session.GetStats().Get("stats.renderengine.total.samplesec").GetFloat())
+            if rate > 0:
+                sleep = (target - done) / rate * 0.5
+            time.sleep(min(max(sleep, 5e-5), 0.02))
+
+    def close(self) -> None:
+        self._scene = None
