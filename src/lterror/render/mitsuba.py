@@ -455,7 +455,7 @@ def _xml_with_settings(path: Path, *, integrator: str, sampler: str, spp: int, m
                     integ.remove(child)  # Mitsuba's default
                 else:
                     child.set("value", old_depth)
-    root.insert(0, integ)
+    root.append(integ)  # after any <default> it may refer to
     sensor = root.find("sensor")
     if sensor is None:
         raise RenderError(f"{path}: no <sensor> at the top level of the scene file; lterror sets the "
@@ -509,9 +509,10 @@ class MitsubaBackend(RenderBackend):
     ``gaussian``; default ``box``) and ``rr_depth`` (depth at which Russian roulette starts;
     Mitsuba's default 5).
 
-    Samplers other than ``independent`` round the budget up (``stratified`` and ``multijitter``
-    to a square, ``ldsampler`` to a power of two, ``orthogonal`` to a squared prime):
-    :attr:`RenderResult.spp` is the budget actually rendered.
+    Samplers other than ``independent`` round the budget up (e.g. ``stratified`` 5 -> 9,
+    ``multijitter`` 5 -> 6, ``ldsampler`` 5 -> 16): :attr:`RenderResult.spp` is the budget
+    Mitsuba actually rendered. Quasi-Monte Carlo samplers' error does not fall as 1/time, so
+    per-second figures for them describe the runs' own budget only (METHOD.md section 4).
     """
 
     name = "mitsuba"
@@ -521,6 +522,7 @@ class MitsubaBackend(RenderBackend):
         self._scene = None
         self._variant: str | None = None
         self._threads = 1
+        self._warm_spp = 1
         self._info: dict[str, Any] = {}
 
     @classmethod
@@ -562,7 +564,7 @@ class MitsubaBackend(RenderBackend):
                 if not path.is_file():
                     raise RenderError(f"{path}: no such Mitsuba scene file")
                 text = _xml_with_settings(path, **opts)
-                resolver = mi.Thread.thread().file_resolver()
+                resolver = mi.file_resolver()
                 resolver.prepend(str(path.resolve().parent))
                 self._scene = mi.load_string(text)
             else:
@@ -572,8 +574,14 @@ class MitsubaBackend(RenderBackend):
             raise
         except Exception as exc:  # Mitsuba reports scene errors as RuntimeError with its message
             raise RenderError(f"mitsuba could not load the scene {getattr(scene, 'name', scene)}: {exc}") from None
+        self._warm_spp = opts["spp"]
         self._info = {"variant": self._variant, "integrator": opts["integrator"], "sampler": opts["sampler"],
                       "pixel_filter": opts["pixel_filter"]}
+
+    def warmup(self, spp: int | None = None) -> None:
+        """Render once, untimed, at the algorithm's budget (or ``spp``): Dr.Jit compiles a kernel
+        per budget, and a warm-up at another spp would leave that compilation in the first run."""
+        self.render(seed=0, spp=int(spp or self._warm_spp))
 
     def render(self, *, seed: int, spp: int) -> RenderResult:
         if self._scene is None:

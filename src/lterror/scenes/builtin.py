@@ -107,7 +107,7 @@ def _cornell() -> Scene:
         g.mesh("light", g.rect((0, 1.995, 0), (0.5, 0.4), "-y"), "emitter",
                emission=(18.4, 14.0, 6.75)),
     )
-    return Scene(name="cornell", camera=Camera((0.0, 1.0, 3.9), (0.0, 1.0, 0.0), fov=39.0),
+    return Scene(name="cornell", camera=Camera((0.0, 1.0, 3.9), (0.0, 1.0, 0.0), fov=37.5),
                  materials=mats, meshes=meshes, resolution=(128, 128), max_depth=8,
                  description="diffuse Cornell box (open front), small ceiling light")
 
@@ -144,18 +144,18 @@ def _torus(material: str) -> Scene:
             else Material("rough_conductor", reflectance=(0.95, 0.75, 0.35), alpha=0.15))
     mats = {"wall": Material("diffuse", (0.6, 0.6, 0.6)), "floor": Material("diffuse", (0.45, 0.45, 0.5)),
             "body": body, "emitter": EMITTER_MATERIAL}
-    major, minor, tilt = 0.55, 0.2, 55.0
+    major, minor, tilt = 0.5, 0.17, 30.0
     lift = major * math.sin(math.radians(tilt)) + minor + 1e-3  # rests on the floor
-    room = g.box((-2, 0, -2), (2, 3, 2), inward=True, skip=("-y",))
+    room = g.box((-3, 0, -3), (3, 3, 3), inward=True, skip=("-y",))
     meshes = (
         g.mesh("room", room, "wall"),
-        g.mesh("floor", g.rect((0, 0, 0), (4, 4), "+y"), "floor"),
+        g.mesh("floor", g.rect((0, 0, 0), (6, 6), "+y"), "floor"),
         g.mesh("torus", g.torus((0.0, lift, 0.0), major, minor, major_segments=72,
                                 minor_segments=32, tilt_deg=tilt), "body"),
-        g.mesh("light", g.rect((0, 2.995, -0.3), (1.2, 0.6), "-y"), "emitter",
-               emission=(12.0, 12.0, 12.0)),
+        g.mesh("light", g.rect((0, 2.995, -0.3), (1.4, 0.7), "-y"), "emitter",
+               emission=(15.0, 15.0, 15.0)),
     )
-    return Scene(name="torus", camera=Camera((0.0, 1.35, 1.95), (0.0, 0.55, 0.0), fov=50.0),
+    return Scene(name="torus", camera=Camera((0.0, 1.9, 2.9), (0.0, 0.3, 0.0), fov=36.0),
                  materials=mats, meshes=meshes, resolution=(128, 128), max_depth=10,
                  description=f"{material} torus in a closed room under a rectangular ceiling light",
                  parameters={"material": material})
@@ -190,7 +190,7 @@ def _ajar(opening_deg: float) -> Scene:
         # in the far room, facing away from the gap (-x): all light reaching the camera room is
         # reflected off the far room's walls first and then squeezes through the gap
         g.mesh("light", g.rect((-0.9, 1.3, -0.2), (0.8, 0.8), "-x"), "emitter",
-               emission=(60.0, 55.0, 45.0)),
+               emission=(400.0, 370.0, 300.0)),
     )
     return Scene(name="ajar", camera=Camera((3.8, 1.4, 1.7), (0.0, 0.8, -0.5), fov=50.0),
                  materials=mats, meshes=meshes, resolution=(128, 128), max_depth=12,
@@ -235,7 +235,7 @@ BUILTIN_SCENES: dict[str, BuiltinScene] = {
                                    kind=str, choices=("glass", "glossy")),
     }),
     "ajar": BuiltinScene("ajar", "Veach-door-like: two rooms joined by a narrow gap", _ajar, {
-        "opening_deg": SceneParameter(10.0, "door opening angle in degrees (the gap's width)",
+        "opening_deg": SceneParameter(15.0, "door opening angle in degrees (the gap's width)",
                                       low=0.0, high=90.0),
     }),
     "box": BuiltinScene("box", "rough glass sphere in a box, equal-power light of variable size", _box, {

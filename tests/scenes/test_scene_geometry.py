@@ -1,0 +1,88 @@
+"""Geometry helpers: windings (front = counter-clockwise = normal side), normals, validation."""
+
+import numpy as np
+import pytest
+
+from lterror.scenes import geometry as g
+
+
+@pytest.mark.parametrize("normal", ["+x", "-x", "+y", "-y", "+z", "-z"])
+def test_rect_faces_its_normal(normal):
+    v, f, n = g.rect((1, 2, 3), (2, 4), normal)
+    axis = "xyz".index(normal[1])
+    want = np.zeros(3)
+    want[axis] = 1 if normal[0] == "+" else -1
+    assert n is None
+    np.testing.assert_allclose(g.face_normals(v, f), [want, want])
+    np.testing.assert_allclose(v.mean(axis=0), (1, 2, 3))
+    others = [i for i in range(3) if i != axis]
+    np.testing.assert_allclose(np.ptp(v, axis=0)[others], (2, 4))
+
+
+def test_quad_degenerate_raises():
+    with pytest.raises(ValueError, match="parallel"):
+        g.quad((0, 0, 0), (1, 0, 0), (2, 0, 0))
+
+
+@pytest.mark.parametrize("inward", [False, True])
+def test_box_normals_point_out_or_in(inward):
+    v, f, _ = g.box((0, 0, 0), (1, 2, 3), inward=inward)
+    fn = g.face_normals(v, f)
+    out = v[f].mean(axis=1) - (0.5, 1.0, 1.5)
+    sign = np.sign(np.sum(fn * out, axis=1))
+    assert len(f) == 12 and np.all(sign == (-1 if inward else 1))
+
+
+def test_box_skip_leaves_out_faces():
+    v, f, _ = g.box((0, 0, 0), (1, 1, 1), skip=("+y", "-z"))
+    fn = g.face_normals(v, f)
+    assert len(f) == 8
+    assert not np.any(np.all(np.isclose(fn, (0, 1, 0)), axis=1))
+    assert not np.any(np.all(np.isclose(fn, (0, 0, -1)), axis=1))
+
+
+def test_sphere_outward_and_smooth():
+    c = np.array([0.5, 1.0, -2.0])
+    v, f, n = g.uv_sphere(c, 0.7, rings=8, segments=12)
+    np.testing.assert_allclose(np.linalg.norm(v - c, axis=1), 0.7)
+    np.testing.assert_allclose(n, (v - c) / 0.7, atol=1e-12)
+    fn = g.face_normals(v, f)
+    assert np.all(np.sum(fn * (v[f].mean(axis=1) - c), axis=1) > 0)
+    assert len(f) == 2 * 12 * (8 - 1)
+    # closed surface: every edge is shared by exactly two faces, in opposite directions
+    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    directed = {tuple(e) for e in edges}
+    assert len(directed) == len(edges) and all((b, a) in directed for a, b in directed)
+
+
+def test_torus_outward_and_closed():
+    v, f, n = g.torus((0, 1, 0), 1.0, 0.25, major_segments=16, minor_segments=8, tilt_deg=40)
+    fn = g.face_normals(v, f)
+    assert np.all(np.sum(fn * n[f].mean(axis=1), axis=1) > 0)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
+    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    directed = {tuple(e) for e in edges}
+    assert len(directed) == len(edges) and all((b, a) in directed for a, b in directed)
+    with pytest.raises(ValueError):
+        g.torus((0, 0, 0), 0.2, 0.5)
+
+
+def test_transform_and_facing_quad():
+    v, f, n = g.transform(g.uv_sphere((1, 0, 0), 0.1, rings=4, segments=6), rotate_y_deg=90,
+                          translate=(0, 1, 0))
+    np.testing.assert_allclose(v.mean(axis=0), (0, 1, -1), atol=1e-12)  # +x turns towards -z
+    for d in [(1, 2, 3), (0, -1, 0), (0, 1, 0)]:
+        v, f, _ = g.facing_quad((0, 0, 0), d, (0.5, 0.25))
+        want = np.asarray(d) / np.linalg.norm(d)
+        np.testing.assert_allclose(g.face_normals(v, f), [want, want], atol=1e-12)
+        e1, e2 = v[1] - v[0], v[3] - v[0]
+        assert np.isclose(np.linalg.norm(e1) * np.linalg.norm(e2), 0.125)
+
+
+def test_merge_and_mesh():
+    a = g.rect((0, 0, 0), (1, 1), "+y")
+    b = g.uv_sphere((0, 1, 0), 0.5, rings=4, segments=6)
+    v, f, n = g.merge(a, b)
+    assert n is None and len(v) == 4 + len(b[0]) and f.max() == len(v) - 1
+    m = g.mesh("s", b, "glass", emission=(1, 2, 3))
+    assert m.faces.dtype == np.int32 and m.vertices.dtype == np.float64 and m.emission == (1.0, 2.0, 3.0)
