@@ -272,19 +272,23 @@ def analyze(
                                      f"{run_list[0].path} is {width}x{height}x{n_channels}; all runs of an "
                                      "ensemble must have the same size and channels")
                 part = partials[k]
-                if not math.isfinite(float(img.sum(dtype=np.float64))):
+                # luminance of the whole frame: any NaN or Inf pixel in any channel makes its sum
+                # non-finite (all weights are positive; float32 values cannot overflow float64)
+                lum = plane(img, "Y")
+                if not math.isfinite(float(lum.sum())):
                     part.nonfinite[i] = int(np.count_nonzero(~np.isfinite(img).all(axis=2)))
                     advance()
                     return
                 part.mean.add(img)
                 crop = img[rows, cols]
+                region_planes = [lum[rows, cols]] + [plane(crop, ch) for ch in planes[1:]]
                 if contexts is not None:
-                    for ch in planes:
-                        part.errors[ch].add(i, plane(crop, ch), run.spp)
+                    for ch, p in zip(planes, region_planes):
+                        part.errors[ch].add(i, p, run.spp)
                 else:
                     slot = cache.slot(i, "r+")
-                    for j, ch in enumerate(planes):
-                        slot[j] = plane(crop, ch)
+                    for j, p in enumerate(region_planes):
+                        slot[j] = p
                     del slot
                 advance()
 

@@ -10,8 +10,11 @@ interpolation is needed.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import scipy.fft
@@ -47,10 +50,10 @@ class SpectrumOperator:
     interleaved: scipy.sparse.csr_matrix = None
 
     def __post_init__(self):
-        m = self.matrix.tocoo()
-        rows = np.repeat(m.row, 2)
-        cols = np.stack([2 * m.col, 2 * m.col + 1], axis=1).ravel()
-        inter = scipy.sparse.csr_matrix((np.repeat(m.data, 2), (rows, cols)),
+        # each stored entry (bin, k) becomes (bin, 2k) and (bin, 2k + 1): same order, no sorting
+        m = self.matrix
+        indices = np.stack([2 * m.indices, 2 * m.indices + 1], axis=1).ravel()
+        inter = scipy.sparse.csr_matrix((np.repeat(m.data, 2), indices, 2 * m.indptr),
                                         shape=(m.shape[0], 2 * m.shape[1]))
         object.__setattr__(self, "interleaved", inter)
 
@@ -61,7 +64,7 @@ class SpectrumOperator:
     def power_spectrum(self, error: np.ndarray, *, workers: int = 1) -> np.ndarray:
         """Half power spectrum ``|rfft2(error)|**2`` (unnormalised), float64, flattened."""
         f = scipy.fft.rfft2(error, workers=workers)
-        return f.real * f.real + f.imag * f.imag
+        return (f.real * f.real + f.imag * f.imag).ravel()
 
     def radial_average(self, error: np.ndarray, *, workers: int = 1) -> np.ndarray:
         """The radially averaged power spectrum ``a[r]`` of one error image."""
@@ -79,6 +82,33 @@ def _fold_to_half(rows: np.ndarray, cols: np.ndarray, height: int, width: int) -
     return r * half + c
 
 
+#: bump when an operator's definition changes, so that stale disk caches are not used
+_CACHE_VERSION = 1
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "lterror"
+
+
+def _cached_matrix(key: str, build) -> scipy.sparse.csr_matrix:
+    """A fixed operator matrix from the disk cache, built and stored (atomically) on first use."""
+    path = _cache_dir() / f"{key}-v{_CACHE_VERSION}.npz"
+    with contextlib.suppress(OSError, ValueError, KeyError):
+        with np.load(path, allow_pickle=False) as z:
+            return scipy.sparse.csr_matrix((z["data"], z["indices"], z["indptr"]), shape=tuple(z["shape"]))
+    m = build()
+    with contextlib.suppress(OSError):  # a read-only home only costs the rebuild next time
+        import io
+
+        from lterror.io.atomic import atomic_write_bytes
+
+        buf = io.BytesIO()
+        np.savez(buf, data=m.data, indices=m.indices, indptr=m.indptr, shape=np.array(m.shape))
+        atomic_write_bytes(path, buf.getvalue())
+    return m
+
+
 @functools.lru_cache(maxsize=8)
 def radial_operator(size: int) -> SpectrumOperator:
     """The authors' radial average for a square ``size`` x ``size`` region (METHOD.md 3.10).
@@ -91,6 +121,11 @@ def radial_operator(size: int) -> SpectrumOperator:
     s = int(size)
     if s < 2 or s % 2:
         raise ValueError(f"radial_operator: size must be even and >= 2, got {size}")
+    m = _cached_matrix(f"radial-{s}", lambda: _build_radial(s))
+    return SpectrumOperator(s, s, m, np.arange(s // 2) / s, "radial")
+
+
+def _build_radial(s: int) -> scipy.sparse.csr_matrix:
     n_angles = 4 * s
     r = np.arange(s // 2, dtype=np.float64)[:, None]
     phi = 2.0 * np.pi * np.arange(n_angles, dtype=np.float64)[None, :] / n_angles
@@ -113,7 +148,7 @@ def radial_operator(size: int) -> SpectrumOperator:
     b, c, w = (np.concatenate(parts) for parts in zip(*entries))
     m = scipy.sparse.coo_matrix((w / n_angles, (b, c)), shape=(s // 2, s * (s // 2 + 1))).tocsr()
     m.sum_duplicates()
-    return SpectrumOperator(s, s, m, np.arange(s // 2) / s, "radial")
+    return m
 
 
 @functools.lru_cache(maxsize=8)
