@@ -3,8 +3,8 @@
 Every descriptor's ``mse`` is normalised to one second of rendering (METHOD.md section 3.4), so
 algorithms with different budgets are compared at equal time by their ``mse``. The uncertainty
 comes from the N per-run values ``mse_per_run`` (m_n): each algorithm's interval is the
-descriptor's own ``mse_ci95``; the ratio of two algorithms' mse gets a percentile bootstrap
-interval, resampling the runs of each algorithm independently (their ensembles are independent).
+descriptor's own ``mse_ci95``; the ratio of two algorithms' mse gets a BCa bootstrap interval,
+resampling the runs of each algorithm independently (their ensembles are independent).
 A difference is reported only when that interval excludes 1.
 
 The per-second figures hold only where the error variance falls as 1/time (METHOD.md section 4);
@@ -72,12 +72,23 @@ class Row:
 def _fmt(x: float) -> str:
     if not np.isfinite(x):
         return str(x)
-    return f"{x:.2f}" if 0.1 <= abs(x) < 100 else f"{x:.3g}"
+    if 0.1 <= abs(x) < 100:
+        return f"{x:.2f}"
+    if abs(x) >= 100:
+        return f"{x:.3g}"
+    # two significant digits, trailing zeros kept: 0.013, 0.010 (not 0.01)
+    return np.format_float_positional(x, precision=2, unique=False, fractional=False, trim="k") \
+        if abs(x) >= 1e-4 else f"{x:.1e}"
 
 
 def ratio_interval(m_a: np.ndarray, m_b: np.ndarray, *, confidence: float = 0.95,
                    resamples: int = 4000, seed: int = 0) -> tuple[float, float, float]:
-    """Ratio ``mean(m_a) / mean(m_b)`` with a percentile bootstrap interval over runs.
+    """Ratio ``mean(m_a) / mean(m_b)`` with a BCa bootstrap interval over runs.
+
+    The runs of each ensemble are resampled independently. Per-run MSEs are right-skewed (outlier
+    runs), and plain percentile intervals of a ratio of such means cover too rarely at N of a few
+    dozen; the bias-corrected and accelerated (BCa) interval (Efron 1987; acceleration from the
+    two-sample jackknife) corrects for that skew.
 
     Parameters
     ----------
@@ -95,22 +106,42 @@ def ratio_interval(m_a: np.ndarray, m_b: np.ndarray, *, confidence: float = 0.95
     -------
     (ratio, low, high) : tuple of float
     """
+    from scipy.special import ndtr, ndtri
+
     a = np.asarray(m_a, dtype=np.float64)
     b = np.asarray(m_b, dtype=np.float64)
     if a.size < 2 or b.size < 2:
         raise InputError(f"a ratio interval needs at least 2 runs per algorithm (got {a.size} and {b.size})")
+    ratio = float(a.mean() / b.mean())
     rng = np.random.default_rng(seed)
-    ratios = np.empty(resamples)
+    boot = np.empty(resamples)
     chunk = max(1, 2_000_000 // max(a.size, b.size))  # bounded memory for N in the thousands
     for start in range(0, resamples, chunk):
         k = min(chunk, resamples - start)
         ma = a[rng.integers(0, a.size, (k, a.size))].mean(axis=1)
         mb = b[rng.integers(0, b.size, (k, b.size))].mean(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
-            ratios[start:start + k] = ma / mb
+            boot[start:start + k] = ma / mb
+    boot = boot[np.isfinite(boot)]
     alpha = (1.0 - confidence) / 2.0
-    lo, hi = np.nanquantile(ratios, [alpha, 1.0 - alpha])
-    return float(a.mean() / b.mean()), float(lo), float(hi)
+    if boot.size == 0 or not np.isfinite(ratio):
+        return ratio, float("nan"), float("nan")
+    # bias correction: where the observed ratio sits in the bootstrap distribution
+    frac = (np.count_nonzero(boot < ratio) + 0.5 * np.count_nonzero(boot == ratio)) / boot.size
+    z0 = float(ndtri(np.clip(frac, 1.0 / boot.size, 1.0 - 1.0 / boot.size)))
+    # acceleration: jackknife influence of every run of either ensemble on the ratio
+    jack_a = ((a.sum() - a) / (a.size - 1)) / b.mean()
+    jack_b = a.mean() / ((b.sum() - b) / (b.size - 1))
+    u = [(x.size - 1) * (j.mean() - j) / x.size for x, j in ((a, jack_a), (b, jack_b))]
+    num = sum(float(np.sum(v ** 3)) for v in u)
+    den = sum(float(np.sum(v ** 2)) for v in u)
+    acc = num / (6.0 * den ** 1.5) if den > 0 else 0.0
+    qs = []
+    for z in (ndtri(alpha), ndtri(1.0 - alpha)):
+        q = ndtr(z0 + (z0 + z) / (1.0 - acc * (z0 + z)))
+        qs.append(float(np.clip(q, 0.0, 1.0)))
+    lo, hi = np.quantile(boot, qs)
+    return ratio, float(lo), float(hi)
 
 
 def verdict(name_a: str, name_b: str, ratio: float, low: float, high: float, *,

@@ -180,10 +180,19 @@ def _data_uri(path: Path) -> str:
     return f"data:{mime};base64,{base64.b64encode(path.read_bytes()).decode('ascii')}"
 
 
+def _display_width(path: Path) -> str:
+    """``width`` attribute: PNGs at half their pixels (200 dpi figures shown at 100 px per inch,
+    sharp on high-density screens); SVGs are sized by the style sheet."""
+    if path.suffix != ".png":
+        return ""
+    head = path.read_bytes()[:24]
+    return f' width="{int.from_bytes(head[16:20], "big") // 2}"' if head[12:16] == b"IHDR" else ""
+
+
 def _figure(path: Path, out: Path, alt: str, caption: str, extra: Sequence[Path] = ()) -> str:
     links = " ".join(f'<a href="{esc(p.relative_to(out).as_posix())}">{esc(p.suffix[1:].upper())}</a>'
                      for p in (path, *extra))
-    return (f'<figure><img src="{_data_uri(path)}" alt="{esc(alt)}">'
+    return (f'<figure><img src="{_data_uri(path)}"{_display_width(path)} alt="{esc(alt)}">'
             f"<figcaption>{caption} <span class=\"links\">{links}</span></figcaption></figure>")
 
 
@@ -215,7 +224,7 @@ def _table(rows: list[Row], descriptors: Sequence, colors: dict) -> str:
             f"<tr{cls}><td>{swatch}{esc(r.name)}</td><td><code>{esc(r.label)}</code></td><td>{r.n}</td>"
             f"<td>{_num(r.mse)} [{_interval(r.mse_ci95)}]</td>"
             f"<td>{_num(float(d.rmse))} &plusmn; {_num(float(d.rmse_std))}</td><td>{budget}</td>"
-            f"<td>{combined}</td><td>{_num(d.bias2)}</td><td>{ratio}</td><td>{esc(r.verdict)}</td></tr>")
+            f"<td>{combined}</td><td>{_num(d.bias2)}</td><td>{ratio}</td><td class=\"verdict\">{esc(r.verdict)}</td></tr>")
     return f'<table class="comparison"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table>'
 
 
@@ -314,14 +323,14 @@ p.meta { color: #555; margin-top: 0.2em; } p.note, .caveat { color: #333; backgr
 table { border-collapse: collapse; margin: 0.6em 0; font-size: 13px; }
 th, td { border-bottom: 1px solid #e3e3e3; padding: 0.35em 0.6em; text-align: left; vertical-align: top; }
 th { background: #f4f4f4; font-weight: 600; } tr.best td { background: #eef6fb; }
-td code { font-size: 12px; white-space: nowrap; }
+td code { font-size: 12px; } td.verdict { min-width: 15em; }
 .swatch { display: inline-block; width: 0.9em; height: 0.9em; margin-right: 0.4em; vertical-align: -0.1em;
           border-radius: 2px; }
 figure { margin: 0.6em 0 1.2em; } figure img { max-width: 100%; height: auto; display: block; }
 figure img[src^="data:image/svg"] { width: 720px; }
 figcaption { color: #444; font-size: 12.5px; max-width: 820px; margin-top: 0.3em; }
 .links a { margin-left: 0.3em; font-size: 11.5px; }
-.row { display: flex; flex-wrap: wrap; gap: 1.5em; align-items: flex-start; } .row figure { flex: 1 1 480px; }
+.row { display: flex; flex-wrap: wrap; gap: 1.5em; align-items: flex-start; } .row figure { flex: 0 1 auto; }
 nav ul { padding-left: 1.2em; } pre { background: #f6f6f6; padding: 0.8em; overflow-x: auto; }
 """
 

@@ -77,8 +77,8 @@ def ese_figure(descriptors: Sequence, *, colors: Mapping[str, str] | None = None
     Returns
     -------
     matplotlib.figure.Figure
-        The mean line of descriptor ``i`` has gid ``ese-mean-i`` and its legend text
-        ``legend-label-i`` (for tests and for editing the SVG).
+        The mean line of descriptor ``i`` has gid ``ese-mean-i``, its legend text ``legend-label-i``
+        and the axes background ``ese-axes`` (for tests and for editing the SVG).
 
     Raises
     ------
@@ -106,6 +106,7 @@ def ese_figure(descriptors: Sequence, *, colors: Mapping[str, str] | None = None
                               label=plain(d.label), gid=f"ese-mean-{i}")
             handles.append(line)
         ax.set_yscale("log")
+        ax.patch.set_gid("ese-axes")  # the axes frame in the SVG: maps the data to file coordinates
         ax.set_xlim(float(min(np.min(d.frequency) for d in descriptors)),
                     float(max(np.max(d.frequency) for d in descriptors)))
         ax.set_xlabel("frequency (cycles per pixel)")

@@ -1,0 +1,66 @@
+"""Real descriptors for the report tests: example-model ensembles written as EXR and analysed.
+
+One scene (its name contains ``<script>`` on purpose) with two algorithms of the same 64x64 size:
+"pt" (white noise only) and an MLT-like one (low-frequency blotches and fireflies) whose name also
+contains markup, both analysed against the true mean; plus a 32x32 descriptor for the region-size
+refusal. The ensembles are small (N = 24 / 12) so the whole fixture takes about a second.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+import lterror
+from lterror.example import ExampleModel, write_example
+
+SCENE = "box <script>alert('scene')</script>"
+PT = "pt"
+MLT = "mlt <script>alert(1)</script> & co"
+
+
+def _ensemble(root: Path, folder: str, model: ExampleModel, *, runs: int, seed: int, name: str,
+              scene: str | None, out: Path):
+    rdir = write_example(root / folder, runs=runs, spp=4, seed=seed, model=model)
+    return lterror.analyze(rdir, reference=root / folder / "reference.exr", name=name, scene=scene, out=out)
+
+
+@pytest.fixture(scope="session")
+def report_data(tmp_path_factory) -> dict:
+    root = tmp_path_factory.mktemp("report-data")
+    desc_dir = root / "descriptors"
+    pt = _ensemble(root, "pt", ExampleModel(width=64, height=64, white=0.5, lowfreq=0.0), runs=24, seed=1,
+                   name=PT, scene=SCENE, out=desc_dir)
+    mlt = _ensemble(root, "mlt", ExampleModel(width=64, height=64, white=0.2, lowfreq=0.4, outlier_rate=1.0,
+                                               outlier_amplitude=60.0, seconds_per_sample=0.08),
+                    runs=24, seed=2, name=MLT, scene=SCENE, out=desc_dir)
+    small = _ensemble(root, "small", ExampleModel(width=32, height=32), runs=12, seed=3, name="small",
+                      scene=None, out=root / "other")
+    return {"root": root, "descriptors_dir": desc_dir, "pt": pt, "mlt": mlt, "small": small}
+
+
+@pytest.fixture(scope="session")
+def study_dir(report_data) -> Path:
+    """A study directory: the two ensembles recorded in a real study manifest, descriptors beside."""
+    from lterror.manifest import Manifest
+
+    root = report_data["root"] / "study"
+    (root / "descriptors").mkdir(parents=True)
+    pairs = []
+    with Manifest(root, create=True) as m:
+        for key in ("pt", "mlt"):
+            d = report_data[key]
+            pairs.append({"scene": SCENE, "algorithm": d.name, "folder": str(Path(d.runs[0]["path"]).parent),
+                          "renderer": "example", "spp": 4})
+        m.set_study(text=f'name = "report test"\n# synthetic example model\n', identity={"test": 1},
+                    runs=24, source=None, pairs=pairs)
+        for key in ("pt", "mlt"):
+            d = report_data[key]
+            for i, r in enumerate(d.runs):
+                m.record_run(scene=SCENE, algorithm=d.name, idx=i, seed=r["seed"], path=r["path"],
+                             status="done", spp=int(r["spp"]), seconds=r["seconds"], renderer="example-model",
+                             renderer_version=lterror.__version__, threads=1)
+    for p in report_data["descriptors_dir"].iterdir():
+        (root / "descriptors" / p.name).write_bytes(p.read_bytes())
+    return root

@@ -1,0 +1,80 @@
+"""The equal-time verdict, over many seeded pairs of ensembles from the example model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lterror.ensemble import luminance
+from lterror.example import ExampleModel
+from lterror.report import compare, ratio_interval, verdict
+
+N = 100        # runs per ensemble
+PAIRS = 200    # seeded pairs per condition
+SPP = 4
+# 16x16 white noise plus fireflies (1 per run on average) keeps a pair at ~25 ms and makes m_n
+# right-skewed like an MLT ensemble's: coefficient of variation 0.60, skewness 1.0 (measured on
+# 6000 runs)
+MODEL = ExampleModel(width=16, height=16, white=0.5, lowfreq=0.0, outlier_rate=1.0, outlier_amplitude=3.0)
+# the same images rendered 1/0.7 times faster: the true per-second mse ratio is exactly 0.7
+FASTER = ExampleModel(width=16, height=16, white=0.5, lowfreq=0.0, outlier_rate=1.0, outlier_amplitude=3.0,
+                      seconds_per_sample=MODEL.seconds_per_sample * 0.7)
+
+
+def _raw_mse(seed0: int) -> np.ndarray:
+    ref = luminance(MODEL.mean_image())
+    return np.array([np.mean((luminance(MODEL.sample(seed0 + i, SPP)) - ref) ** 2) for i in range(N)])
+
+
+def _per_second(model: ExampleModel, raw: np.ndarray, seed0: int) -> np.ndarray:
+    """m_n of METHOD.md 3.4-3.5: E_n = (Y_n - Y_ref) sqrt(tau spp), tau = mean t_n / spp."""
+    tau = np.mean([model.run_seconds(seed0 + i, SPP) / SPP for i in range(N)])
+    return raw * tau * SPP
+
+
+def test_verdict_over_seeded_pairs():
+    # the faster model renders the same images per seed: only its times differ
+    np.testing.assert_array_equal(MODEL.sample(5, SPP), FASTER.sample(5, SPP))
+    same_says_none = found = 0
+    for p in range(PAIRS):
+        sa, sb = 1_000_000 + 1000 * p, 2_000_000 + 1000 * p
+        raw_a, raw_b = _raw_mse(sa), _raw_mse(sb)
+        a = _per_second(MODEL, raw_a, sa)
+        b = _per_second(MODEL, raw_b, sb)
+        b_fast = _per_second(FASTER, raw_b, sb)
+        # same model: the lower of the two is "best", compared with the other
+        lo_m, hi_m = (a, b) if a.mean() <= b.mean() else (b, a)
+        sig, text = verdict("A", "B", *ratio_interval(lo_m, hi_m, resamples=2000, seed=p))
+        same_says_none += text.startswith("no significant difference") and not sig
+        # true ratio 0.7
+        sig, text = verdict("fast", "slow", *ratio_interval(b_fast, a, resamples=2000, seed=p))
+        found += sig and text.startswith("fast has lower error than slow: ratio ")
+    # Measured with these seeds: 190/200 and 197/200; over random pools the interval covers
+    # 0.94-0.96 of the time and the power is ~0.97 at N = 100.
+    # False failure: P(Binomial(200, 0.06) > 20) ~ 0.6 %; P(Binomial(200, 0.03) > 20) < 1e-6.
+    assert same_says_none / PAIRS >= 0.90, f"same model: 'no significant difference' in {same_says_none}/{PAIRS}"
+    assert found / PAIRS >= 0.90, f"true ratio 0.7: difference found in {found}/{PAIRS}"
+
+
+def test_verdict_text_format():
+    sig, text = verdict("A", "B", 0.61, 0.52, 0.72)
+    assert sig and text == "A has lower error than B: ratio 0.61, 95 % interval 0.52-0.72"
+    sig, text = verdict("A", "B", 0.9, 0.7, 1.1)
+    assert not sig and text.startswith("no significant difference")
+
+
+def test_ratio_interval_brackets_the_ratio():
+    rng = np.random.default_rng(1)
+    a, b = rng.gamma(2.0, 1.0, 64), rng.gamma(2.0, 2.0, 64)
+    r, lo, hi = ratio_interval(a, b)
+    assert lo < r < hi and r == pytest.approx(a.mean() / b.mean())
+
+
+def test_compare_ranks_real_descriptors(report_data):
+    rows = compare([report_data["mlt"], report_data["pt"]])
+    best = [r for r in rows if r.is_best]
+    assert len(best) == 1 and best[0].name == "pt" and best[0].ratio == 1.0
+    other = next(r for r in rows if not r.is_best)
+    assert other.ratio == pytest.approx(report_data["mlt"].mse / report_data["pt"].mse)
+    assert other.ratio_ci95[0] <= other.ratio <= other.ratio_ci95[1]
+    assert other.mse_ci95 == tuple(report_data["mlt"].mse_ci95)

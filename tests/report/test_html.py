@@ -1,0 +1,95 @@
+"""The HTML report in a real headless Chromium: it loads cleanly from file://, images decode, the
+table has a row per algorithm, names are escaped; plus the report's content without a browser."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from lterror.report import report
+
+CHROMIUM = Path("/usr/bin/chromium")
+FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+         "--no-first-run"]
+
+
+@pytest.fixture(scope="module")
+def written(study_dir, tmp_path_factory) -> Path:
+    return report(study_dir, out=tmp_path_factory.mktemp("report") / "report")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    missing = None
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        missing = "the playwright Python package is not installed (pip install playwright)"
+    if missing is None and not CHROMIUM.is_file():
+        missing = f"{CHROMIUM} not found (apt-get install chromium)"
+    if missing:
+        if os.environ.get("CI"):
+            pytest.fail(f"browser test cannot run in CI: {missing}")
+        pytest.skip(f"browser test skipped: {missing}")
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=FLAGS)
+        yield b
+        b.close()
+
+
+def test_report_in_chromium(written, browser, artifacts_dir, report_data):
+    page = browser.new_page(viewport={"width": 1300, "height": 900})
+    console, failed, dialogs, requests = [], [], [], []
+    page.on("console", lambda m: console.append(f"{m.type}: {m.text}") if m.type in ("error", "warning") else None)
+    page.on("pageerror", lambda e: console.append(f"pageerror: {e}"))
+    page.on("requestfailed", lambda r: failed.append(r.url))
+    page.on("request", lambda r: requests.append(r.url))
+    page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
+    page.goto(written.resolve().as_uri(), wait_until="load")
+    assert console == [] and failed == [] and dialogs == []
+    # nothing but the page itself and its inline data: no network, no files beside it are needed
+    assert [u for u in requests if not u.startswith("data:")] == [written.resolve().as_uri()]
+    widths = page.evaluate("Array.from(document.images).map(i => i.complete ? i.naturalWidth : 0)")
+    # per scene: ESE, SDpp, covariance, mean image, one outlier figure per algorithm
+    assert len(widths) == 6 and all(w > 0 for w in widths), widths
+    rows = page.evaluate("Array.from(document.querySelectorAll('table.comparison tbody tr'))"
+                         ".map(r => r.cells[0].innerText.trim())")
+    assert sorted(rows) == sorted(["pt", report_data["mlt"].name])
+    # the names are text, not markup: shown literally, and no script element exists
+    assert page.evaluate("document.scripts.length") == 0
+    assert page.inner_text("h2 >> nth=0") == report_data["pt"].scene
+    page.screenshot(path=str(artifacts_dir / "report.png"), full_page=True)
+    page.close()
+
+
+def test_report_content(written, study_dir):
+    html = written.read_text()
+    assert "<script" not in html.lower()
+    assert "box &lt;script&gt;alert(&#x27;scene&#x27;)&lt;/script&gt;" in html
+    assert "mlt &lt;script&gt;alert(1)&lt;/script&gt; &amp; co" in html
+    # settings from the manifest: renderer and version, seeds range, machine
+    assert "example-model 0.1.0" in html and "100000-100023" in html
+    # the per-second caveat of METHOD.md section 4 and the verdict
+    assert "quasi-Monte Carlo" in html and "Markov chains" in html
+    assert ("pt has lower error than mlt" in html) or ("no significant difference between pt and mlt" in html)
+    figures = written.parent / "figures"
+    assert {p.name for p in figures.rglob("ese.*")} == {"ese.svg", "ese.pdf", "ese.png"}
+    assert not list(written.parent.rglob(".*.partial"))
+
+
+def test_report_of_a_folder_of_descriptors(report_data, tmp_path):
+    folder = tmp_path / "descs"
+    shutil.copytree(report_data["descriptors_dir"], folder)
+    index = report(folder)
+    assert index == folder / "report" / "index.html"
+    assert "No study manifest" in index.read_text()
+
+
+def test_report_without_descriptors_is_a_clear_error(tmp_path):
+    from lterror.errors import InputError
+
+    with pytest.raises(InputError, match="no descriptors"):
+        report(tmp_path)

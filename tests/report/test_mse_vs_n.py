@@ -1,0 +1,75 @@
+"""MSE versus N: the test integrand's closed form, and the curves on real runs with the truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate
+
+from lterror.errors import InputError
+from lterror.ensemble import luminance
+from lterror.example import ExampleModel
+from lterror.io.images import read_image
+from lterror.report import curves_from_runs, descriptor_curves, integrand_curves, plot_mse_vs_n
+from lterror.report.mse_vs_n import INTEGRAND_VALUE, INTEGRAND_VARIANCE
+
+
+def test_integrand_constants_match_quadrature():
+    f = lambda u: 1.0 / (u + 1e-4)  # noqa: E731
+    value = integrate.quad(f, 0, 1, points=[1e-3, 1e-2], limit=200)[0]
+    second = integrate.quad(lambda u: f(u) ** 2, 0, 1, points=[1e-4, 1e-3, 1e-2], limit=200)[0]
+    assert INTEGRAND_VALUE == pytest.approx(math.log(10001)) == pytest.approx(value, rel=1e-8)
+    assert INTEGRAND_VARIANCE == pytest.approx(second - value ** 2, rel=1e-6)
+
+
+def test_integrand_proxy_follows_the_closed_form(tmp_path):
+    c = integrand_curves(runs=400, samples=2000, seed=3)
+    assert c.k[0] == 2 and c.n == 400
+    np.testing.assert_allclose(c.closed_form, INTEGRAND_VARIANCE / 2000 / c.k)
+    np.testing.assert_allclose(c.line, c.proxy[-1] * 400 / c.k)
+    # the sample variance of 400 heavy-tailed run means: its relative error is a few times
+    # 1/sqrt(400); a factor 1.6 either way fails with probability well below 1e-3 for this seed
+    # family (measured over seeds 1-200: range 0.78-1.33, mean 1.00, sd 0.094; 1.6 is > 5 sd)
+    assert 1 / 1.6 < c.proxy[-1] / c.closed_form[-1] < 1.6
+    out = plot_mse_vs_n(c, out=tmp_path / "i.svg")
+    text = out.read_text()
+    assert "closed form" in text and "N = 400" in text
+
+
+def test_curves_equal_direct_computation():
+    rng = np.random.default_rng(0)
+    ref = rng.random((8, 8))
+    runs = [ref + rng.normal(0, 0.3, ref.shape) for _ in range(10)]
+    c = curves_from_runs(runs, ref)
+    for k in (2, 5, 10):
+        stack = np.stack(runs[:k])
+        mean = stack.mean(axis=0)
+        assert c.naive[k - 2] == pytest.approx(np.mean((mean - ref) ** 2), rel=1e-12)
+        # METHOD.md section 4: Vhat = 1/(k (k-1) s^2) sum_n sum_pixels (Y_n - Ybar)^2
+        vhat = np.sum((stack - mean) ** 2) / (k * (k - 1) * ref.size)
+        assert c.proxy[k - 2] == pytest.approx(vhat, rel=1e-12)
+
+
+def test_descriptor_curves_on_the_example_with_its_truth(report_data, tmp_path):
+    d = report_data["pt"]
+    c = descriptor_curves(d)  # the descriptor's own reference: the model's true mean
+    assert c.n == d.n == 24
+    model = ExampleModel(width=64, height=64, white=0.5, lowfreq=0.0)
+    truth = model.luminance_variance(4.0).mean() / 24
+    # Vhat_N estimates sigma^2/N from 24 x 4096 white-noise pixels: relative sd ~ 1/sqrt(24*4096/2);
+    # 5 % is > 10 sd
+    assert c.proxy[-1] == pytest.approx(truth, rel=0.05)
+    ref = luminance(read_image(d.reference))
+    first = luminance(read_image(d.runs[0]["path"]))
+    second = luminance(read_image(d.runs[1]["path"]))
+    assert c.naive[0] == pytest.approx(np.mean(((first + second) / 2 - ref) ** 2), rel=1e-9)
+    assert plot_mse_vs_n(c, out=tmp_path / "m.png").stat().st_size > 1000
+
+
+def test_descriptor_without_reference_is_refused(report_data, monkeypatch):
+    d = report_data["pt"]
+    monkeypatch.setattr(d, "reference", "mean")
+    with pytest.raises(InputError, match="without a reference.*--reference"):
+        descriptor_curves(d)
