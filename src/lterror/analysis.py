@@ -84,29 +84,40 @@ class _Partial:
 
 
 class _Cache:
-    """Memory-mapped temporary file with one slot of float64 region planes per run.
+    """Temporary file with one slot of float64 region planes per run.
 
-    Slots are mapped one at a time, so the process's resident memory does not grow with N.
+    Slots are written with ``pwrite`` (no mapping, so no page faults in this process) and read back
+    memory-mapped one slot at a time, so resident memory does not grow with N.
     """
 
     def __init__(self, n: int, shape: tuple[int, ...], directory: str | None):
         self.shape = shape
         self.slot_bytes = int(np.prod(shape)) * 8
-        fd, self.path = tempfile.mkstemp(prefix="lterror-cache-", suffix=".f64", dir=directory)
+        self.fd, self.path = tempfile.mkstemp(prefix="lterror-cache-", suffix=".f64", dir=directory)
         try:
-            os.ftruncate(fd, self.slot_bytes * n)
+            os.ftruncate(self.fd, self.slot_bytes * n)
         except OSError as exc:
-            os.close(fd)
-            os.unlink(self.path)
+            self.close()
             raise InputError(f"cannot create the analysis cache in {directory or tempfile.gettempdir()} "
                              f"({exc}); free disk space or pass cache_dir= / --cache-dir") from None
-        os.close(fd)
 
-    def slot(self, index: int, mode: str) -> np.memmap:
-        return np.memmap(self.path, dtype=np.float64, mode=mode, offset=index * self.slot_bytes,
+    def write(self, index: int, planes: Sequence[np.ndarray]) -> None:
+        offset = index * self.slot_bytes
+        for p in planes:
+            data = np.ascontiguousarray(p, dtype=np.float64)
+            written = os.pwrite(self.fd, data, offset)
+            if written != data.nbytes:
+                raise InputError(f"{self.path}: short write to the analysis cache (disk full?); "
+                                 "free disk space or pass --cache-dir")
+            offset += data.nbytes
+
+    def read(self, index: int) -> np.memmap:
+        return np.memmap(self.path, dtype=np.float64, mode="r", offset=index * self.slot_bytes,
                          shape=self.shape)
 
     def close(self):
+        with contextlib.suppress(OSError):
+            os.close(self.fd)
         with contextlib.suppress(FileNotFoundError):
             os.unlink(self.path)
 
@@ -286,10 +297,7 @@ def analyze(
                     for ch, p in zip(planes, region_planes):
                         part.errors[ch].add(i, p, run.spp)
                 else:
-                    slot = cache.slot(i, "r+")
-                    for j, p in enumerate(region_planes):
-                        slot[j] = p
-                    del slot
+                    cache.write(i, region_planes)
                 advance()
 
             _run_striped(n, workers, pass1)
@@ -322,9 +330,9 @@ def analyze(
 
                 def pass2(k: int, j: int):
                     i = kept[j]
-                    slot = cache.slot(i, "r")
+                    slot = cache.read(i)
                     for c, ch in enumerate(planes):
-                        partials[k].errors[ch].add(i, np.array(slot[c]), run_list[i].spp)
+                        partials[k].errors[ch].add(i, slot[c], run_list[i].spp)
                     del slot
                     advance()
 
