@@ -447,24 +447,9 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
 
 
 def _study_reference(manifest, root: Path, scene: str) -> Path | None:
-    getter = getattr(manifest, "reference", None)
-    if getter is None:
-        return None
-    ref = getter(scene)
-    if ref is None:
-        return None
-    ref = Path(ref)
-    return ref if ref.is_absolute() else root / ref
-
-
-def _reference_pixels(reference) -> np.ndarray:
-    if isinstance(reference, np.ndarray):
-        ref = reference if reference.ndim == 3 else reference[..., None]
-        return ref.astype(np.float32, copy=False)
-    return read_image(reference)
-
-
-def _reference_name(reference) -> str:
-    if reference is None:
-        return "mean"
-    return "<array>" if isinstance(reference, np.ndarray) else str(reference)
+    """The reference image the study file gives for ``scene``, if any."""
+    for info in manifest.pair_info():
+        if info.get("scene") == scene and info.get("reference"):
+            ref = Path(info["reference"])
+            return ref if ref.is_absolute() else root / ref
+    return None
