@@ -573,8 +573,8 @@ class LuxCoreBackend(RenderBackend):
                 return
             rate = float(session.GetStats().Get("stats.renderengine.total.samplesec").GetFloat())
             if rate > 0:
-                sleep = (target - done) / rate * 0.5
-            time.sleep(min(max(sleep, 5e-5), 0.02))
+                sleep = (target - done) / rate * 0.3
+            time.sleep(min(max(sleep, 5e-5), 0.002))
 
     def close(self) -> None:
         self._scene = None
