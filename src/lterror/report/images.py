@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from matplotlib.ticker import FuncFormatter
 
 from lterror.errors import InputError
 from lterror.report._runs import error_image, reference_plane
@@ -26,6 +27,7 @@ SIGNED_CMAP = "RdBu_r"
 #: percentile of the pooled pixel values that sets the top of a shared scale (robust to fireflies)
 SCALE_PERCENTILE = 99.5
 PANEL_INCHES = 2.1
+_SIGNED_FORMAT = FuncFormatter(lambda v, _pos: "0" if v == 0 else f"{v:.2g}".replace("-", "\u2212"))
 MAX_COLUMNS = 4
 
 
@@ -118,7 +120,7 @@ def covariance_figure(descriptors: Sequence, *, vmax: float | None = None, title
             ax.set_title(plain(d.name))
         cb = fig.colorbar(im, ax=axes, shrink=0.85, extend=_extend(images, top, signed=True))
         cb.set_label("covariance (share of mse variance)")
-        cb.formatter.set_powerlimits((-2, 3))
+        cb.formatter = _SIGNED_FORMAT  # tick labels carry their exponent: no offset text over the title
         if title:
             fig.suptitle(plain(title))
     return fig
@@ -214,6 +216,7 @@ def outlier_figure(desc, *, reference: str | os.PathLike | None = None, vmax: fl
             im = ax.imshow(err, cmap=SIGNED_CMAP, vmin=-top, vmax=top)
             ax.set_title(f"{kind}: run {i}, m = {m[i]:.3g}")
         cb = fig.colorbar(im, ax=axes, shrink=0.85, extend=_extend(errors, top, signed=True))
+        cb.formatter = _SIGNED_FORMAT
         cb.set_label("error (time-normalised)" + (", relative" if desc.error == "relative" else ""))
         fig.suptitle(plain(desc.name), fontsize=9)
     return fig

@@ -117,7 +117,9 @@ def ese_figure(descriptors: Sequence, *, colors: Mapping[str, str] | None = None
             fig.suptitle(plain(title))  # above the legend, which sits above the axes
         legend = ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.01),
                            frameon=False, borderaxespad=0.0, handlelength=1.6,
-                           title=f"{_n_text(descriptors)}; bands: tail 0-100 %, body 10-90 %, head 20-80 %",
+                           title=f"{_n_text(descriptors)}; bands between the group means of the runs "
+                                 "ranked by MSE:\ntail 0-10 to 90-100 %, body 10-20 to 80-90 %, "
+                                 "head 20-50 to 50-80 %",
                            alignment="left")
         legend.get_title().set_fontsize(7.5)
         legend.get_title().set_gid("legend-title")
