@@ -453,3 +453,16 @@ def _study_reference(manifest, root: Path, scene: str) -> Path | None:
             ref = Path(info["reference"])
             return ref if ref.is_absolute() else root / ref
     return None
+
+
+def _reference_pixels(reference) -> np.ndarray:
+    if isinstance(reference, np.ndarray):
+        ref = reference if reference.ndim == 3 else reference[..., None]
+        return ref.astype(np.float32, copy=False)
+    return read_image(reference)
+
+
+def _reference_name(reference) -> str:
+    if reference is None:
+        return "mean"
+    return "<array>" if isinstance(reference, np.ndarray) else str(reference)
