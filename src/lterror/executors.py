@@ -1,0 +1,349 @@
+"""Where renders run: persistent worker processes behind one small interface.
+
+The runner (:mod:`lterror.runner`) talks to an :class:`Executor`:
+
+- :meth:`Executor.register` a :class:`Job` (one scene with one algorithm: what a worker loads once),
+- :meth:`Executor.submit` :class:`Task` s (one seed at one spp, written to one EXR or, for
+  calibration, discarded) and iterate :meth:`Executor.as_completed` for their :class:`Outcome` s
+  (tasks submitted while iterating are picked up: that is how failed runs are retried),
+- :meth:`Executor.broadcast` one task to every worker at once (budget calibration measures under
+  the same concurrency as the runs).
+
+:class:`LocalExecutor` runs K processes on this machine. Each keeps the backends it loaded (the
+scene is loaded once per job via ``prepare``, then one untimed ``warmup``), renders many seeds
+and writes each EXR itself (atomically, with :func:`lterror.io.write_exr`); only small metadata goes
+back to the parent. A Dask executor fits the same interface: ``register`` scatters the job, a
+worker plugin keeps the loaded backends, ``submit``/``as_completed`` map to Dask's.
+
+Workers are started with the ``spawn`` method (renderers start thread pools and JIT compilers that
+do not survive ``fork``), ignore Ctrl-C (the parent stops them), and die with the parent even when
+it is killed with SIGKILL (Linux ``PR_SET_PDEATHSIG``; elsewhere they exit when their pipe closes).
+A worker that dies mid-render (a renderer crash) yields a failed :class:`Outcome` and is replaced.
+"""
+
+from __future__ import annotations
+
+import abc
+import collections
+import multiprocessing as mp
+import os
+import signal
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from multiprocessing.connection import wait
+from typing import Any, Iterator
+
+__all__ = ["Executor", "Job", "LocalExecutor", "Outcome", "Task", "default_workers", "usable_cores"]
+
+
+@dataclass(frozen=True)
+class Job:
+    """One (scene, algorithm) a worker loads once.
+
+    ``scene`` is a :class:`lterror.study.SceneSpec` (built-in scenes are rebuilt in the worker from
+    their name and parameters, which is cheaper than pickling meshes); ``resolution`` is
+    ``(width, height)`` or None to keep a scene file's own.
+    """
+
+    key: str
+    renderer: str
+    scene: Any
+    algorithm: dict[str, Any]
+    resolution: tuple[int, int] | None
+    threads: int
+
+
+@dataclass(frozen=True)
+class Task:
+    """Render ``job`` once with ``seed`` and ``spp``; write the image to ``out`` (None: discard)."""
+
+    job: str
+    seed: int
+    spp: int
+    out: str | None = None
+    tag: Any = None
+
+
+@dataclass
+class Outcome:
+    """What came back for a task: the render's measurements, or ``error`` (then ``ok`` is False)."""
+
+    task: Task
+    ok: bool
+    seconds: float | None = None
+    cpu_seconds: float | None = None
+    threads: int | None = None
+    spp: int | None = None
+    version: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+    error: str | None = None
+    worker: int | None = None
+
+
+def usable_cores() -> int:
+    """CPU cores this process may use (affinity mask, not the machine's total)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def default_workers(threads: int) -> int:
+    """Enough workers to fill the cores with ``threads`` threads per run."""
+    return max(1, usable_cores() // max(1, threads))
+
+
+class Executor(abc.ABC):
+    """The interface the runner uses; see the module docstring."""
+
+    n_workers: int
+
+    @abc.abstractmethod
+    def register(self, job: Job) -> None: ...
+
+    @abc.abstractmethod
+    def submit(self, task: Task) -> None: ...
+
+    @abc.abstractmethod
+    def as_completed(self) -> Iterator[Outcome]: ...
+
+    @abc.abstractmethod
+    def broadcast(self, task: Task) -> list[Outcome]: ...
+
+    @abc.abstractmethod
+    def close(self) -> None: ...
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# worker side
+
+
+def _die_with_parent() -> None:
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
+
+def _format_error(exc: BaseException) -> str:
+    from lterror.errors import LterrorError
+
+    msg = f"{type(exc).__name__}: {exc}"
+    if not isinstance(exc, LterrorError):  # an unexpected exception: keep where it came from
+        tb = traceback.format_exception(type(exc), exc, exc.__traceback__)
+        msg += "\n" + "".join(tb[-3:])[-1500:]
+    return msg
+
+
+class _WorkerState:
+    """The backends one worker process has loaded, least recently used first."""
+
+    def __init__(self, cache_size: int = 2):
+        self.jobs: dict[str, Job] = {}
+        self.loaded: collections.OrderedDict[str, Any] = collections.OrderedDict()
+        self.versions: dict[str, str] = {}
+        self.cache_size = cache_size
+
+    def backend(self, key: str):
+        if key in self.loaded:
+            self.loaded.move_to_end(key)
+            return self.loaded[key]
+        from lterror.render import get_backend
+
+        job = self.jobs[key]
+        cls = get_backend(job.renderer)
+        while len(self.loaded) >= self.cache_size:
+            _, old = self.loaded.popitem(last=False)
+            old.close()
+        backend = cls()
+        scene = job.scene.load(resolution=job.resolution) if hasattr(job.scene, "load") else job.scene
+        backend.prepare(scene, dict(job.algorithm), resolution=job.resolution, threads=job.threads)
+        backend.warmup()
+        self.loaded[key] = backend
+        self.versions[key] = cls.version()
+        return backend
+
+    def run(self, task: Task, worker: int) -> Outcome:
+        try:
+            backend = self.backend(task.job)
+        except Exception as exc:
+            return Outcome(task, False, error=f"loading the scene failed: {_format_error(exc)}",
+                           worker=worker)
+        try:
+            res = backend.render(seed=task.seed, spp=task.spp)
+            if task.out is not None:
+                from lterror.io import write_exr
+
+                write_exr(task.out, res.image)
+        except Exception as exc:
+            return Outcome(task, False, error=_format_error(exc), worker=worker,
+                           version=self.versions.get(task.job))
+        return Outcome(task, True, seconds=float(res.seconds), cpu_seconds=float(res.cpu_seconds),
+                       threads=int(res.threads), spp=int(res.spp), version=self.versions[task.job],
+                       extra=dict(res.extra), worker=worker)
+
+    def close(self) -> None:
+        for b in self.loaded.values():
+            try:
+                b.close()
+            except Exception:
+                pass
+        self.loaded.clear()
+
+
+def _worker_main(conn, worker: int) -> None:
+    _die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    state = _WorkerState()
+    try:
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                return  # the parent is gone
+            kind = msg[0]
+            if kind == "job":
+                state.jobs[msg[1].key] = msg[1]
+            elif kind == "task":
+                conn.send(state.run(msg[1], worker))
+            elif kind == "stop":
+                return
+    finally:
+        state.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# parent side
+
+
+class _Worker:
+    def __init__(self, ctx, index: int):
+        self.index = index
+        self.conn, child = ctx.Pipe(duplex=True)
+        self.proc = ctx.Process(target=_worker_main, args=(child, index), daemon=True,
+                                name=f"lterror-worker-{index}")
+        self.proc.start()
+        child.close()
+        self.jobs: set[str] = set()
+        self.task: Task | None = None
+
+
+class LocalExecutor(Executor):
+    """K persistent worker processes on this machine.
+
+    Parameters
+    ----------
+    workers : int
+        Number of processes (see :func:`default_workers`).
+    """
+
+    def __init__(self, workers: int):
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.n_workers = int(workers)
+        self._ctx = mp.get_context("spawn")
+        self._jobs: dict[str, Job] = {}
+        self._queue: collections.deque[Task] = collections.deque()
+        self._workers = [_Worker(self._ctx, i) for i in range(self.n_workers)]
+        self._closed = False
+
+    def register(self, job: Job) -> None:
+        self._jobs[job.key] = job
+
+    def submit(self, task: Task) -> None:
+        if task.job not in self._jobs:
+            raise KeyError(f"job {task.job!r} is not registered")
+        self._queue.append(task)
+
+    def _send(self, w: _Worker, task: Task) -> None:
+        if task.job not in w.jobs:
+            w.conn.send(("job", self._jobs[task.job]))
+            w.jobs.add(task.job)
+        w.conn.send(("task", task))
+        w.task = task
+
+    def _replace(self, w: _Worker) -> None:
+        try:
+            w.conn.close()
+        except OSError:
+            pass
+        self._workers[w.index] = _Worker(self._ctx, w.index)
+
+    def _collect(self, timeout: float | None = None) -> list[Outcome]:
+        """Wait for at least one busy worker to answer (or die); return what came back."""
+        busy = [w for w in self._workers if w.task is not None]
+        if not busy:
+            return []
+        waitables: dict[Any, _Worker] = {}
+        for w in busy:
+            waitables[w.conn] = w
+            waitables[w.proc.sentinel] = w
+        out = []
+        for ready in wait(list(waitables), timeout):
+            w = waitables[ready]
+            if w.task is None:
+                continue  # already handled through its other handle
+            task = w.task
+            try:
+                if ready is w.conn or w.conn.poll():
+                    out.append(w.conn.recv())
+                    w.task = None
+                    continue
+            except (EOFError, OSError):
+                pass
+            w.proc.join(timeout=5)
+            code = w.proc.exitcode
+            how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+            out.append(Outcome(task, False, error=f"the worker process died while rendering ({how}); the "
+                               "renderer crashed or ran out of memory", worker=w.index))
+            w.task = None
+            self._replace(w)
+        return out
+
+    def as_completed(self) -> Iterator[Outcome]:
+        while True:
+            for w in self._workers:
+                if w.task is None and self._queue:
+                    self._send(w, self._queue.popleft())
+            if all(w.task is None for w in self._workers) and not self._queue:
+                return
+            yield from self._collect()
+
+    def broadcast(self, task: Task) -> list[Outcome]:
+        if any(w.task is not None for w in self._workers):
+            raise RuntimeError("broadcast needs idle workers; drain as_completed() first")
+        for w in self._workers:
+            self._send(w, task)
+        outcomes: list[Outcome] = []
+        while any(w.task is not None for w in self._workers):
+            outcomes += self._collect()
+        return outcomes
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for w in self._workers:
+            try:
+                w.conn.send(("stop",))
+            except OSError:
+                pass
+        deadline = time.monotonic() + 10
+        for w in self._workers:
+            w.proc.join(timeout=max(0.1, deadline - time.monotonic()))
+            if w.proc.is_alive():
+                w.proc.kill()
+                w.proc.join(timeout=5)
+            w.conn.close()

@@ -1,0 +1,298 @@
+"""The study directory's manifest: ``DIR/manifest.sqlite``.
+
+Tables
+------
+``runs``
+    One row per (scene, algorithm, idx) that was rendered or attempted: ``scene``, ``algorithm``
+    (the labels), ``idx``, ``seed``, ``spp``, ``seconds`` (the render call alone), ``path`` (POSIX,
+    relative to DIR), ``status`` (``done`` or ``failed``), ``renderer``, ``renderer_version``,
+    ``host``, ``timestamp`` (UTC ISO 8601), ``threads``, ``cpu_seconds``, ``error`` (last failure),
+    ``attempts``, ``extra`` (JSON), ``scene_slug``, ``algorithm_slug``.
+``pairs``
+    Every (scene, algorithm) of the study in study order, with its folder and budget.
+``study``
+    Key/value: ``text`` (the study file's content), ``identity`` (JSON of what may not change on
+    resume), ``source`` (the file's path), ``runs``, ``created``, ``updated``.
+``calibration``
+    One row per calibrated (scene, algorithm): the target, the chosen spp, its measured seconds,
+    every measurement, the concurrency it was measured under.
+
+The database is in WAL mode; every change is one transaction, so a reader (``lterror analyze``)
+can read while ``generate`` writes, and a killed ``generate`` leaves it consistent. A run's row is
+marked ``done`` only after its EXR exists (the runner's rule).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import sqlite3
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Iterable
+
+from lterror.errors import StudyError
+from lterror.naming import slugify
+
+__all__ = ["MANIFEST_NAME", "Manifest", "find_study_manifest"]
+
+MANIFEST_NAME = "manifest.sqlite"
+SCHEMA_VERSION = 1
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+    scene TEXT NOT NULL, algorithm TEXT NOT NULL, idx INTEGER NOT NULL,
+    seed INTEGER NOT NULL, spp INTEGER, seconds REAL, path TEXT NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ('done', 'failed')),
+    renderer TEXT, renderer_version TEXT, host TEXT, timestamp TEXT,
+    threads INTEGER, cpu_seconds REAL, error TEXT, attempts INTEGER NOT NULL DEFAULT 1,
+    extra TEXT, scene_slug TEXT, algorithm_slug TEXT,
+    PRIMARY KEY (scene, algorithm, idx)
+);
+CREATE UNIQUE INDEX IF NOT EXISTS runs_seed ON runs (seed);
+CREATE TABLE IF NOT EXISTS pairs (
+    position INTEGER PRIMARY KEY, scene TEXT NOT NULL, algorithm TEXT NOT NULL,
+    scene_slug TEXT NOT NULL, algorithm_slug TEXT NOT NULL, folder TEXT NOT NULL,
+    renderer TEXT, spp INTEGER, target_seconds REAL, reference TEXT,
+    UNIQUE (scene, algorithm)
+);
+CREATE TABLE IF NOT EXISTS study (key TEXT PRIMARY KEY, value TEXT);
+CREATE TABLE IF NOT EXISTS calibration (
+    scene TEXT NOT NULL, algorithm TEXT NOT NULL, target_seconds REAL NOT NULL,
+    spp INTEGER NOT NULL, seconds REAL NOT NULL, measurements TEXT NOT NULL,
+    workers INTEGER, threads INTEGER, host TEXT, renderer_version TEXT, timestamp TEXT,
+    PRIMARY KEY (scene, algorithm)
+);
+"""
+
+_RUN_COLUMNS = ("scene", "algorithm", "idx", "seed", "spp", "seconds", "path", "status", "renderer",
+                "renderer_version", "host", "timestamp", "threads", "cpu_seconds", "error", "attempts",
+                "extra", "scene_slug", "algorithm_slug")
+
+
+def now_utc() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def find_study_manifest(folder: str | Path) -> Path | None:
+    """The ``manifest.sqlite`` in ``folder`` or the nearest of its parents, or None.
+
+    This is how ``lterror analyze DIR/runs/<scene>/<algorithm>`` finds the study's spp and seconds.
+    """
+    p = Path(folder).resolve()
+    if p.is_file():
+        p = p.parent
+    for d in (p, *p.parents):
+        candidate = d / MANIFEST_NAME
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+class Manifest:
+    """Read (and, for the runner, write) a study's manifest.
+
+    Parameters
+    ----------
+    path : path-like
+        ``DIR/manifest.sqlite``, or the study folder ``DIR``.
+    create : bool, optional
+        Create the database (and its folder) if it does not exist; otherwise a missing manifest is a
+        :class:`~lterror.errors.StudyError`.
+    """
+
+    def __init__(self, path: str | Path, *, create: bool = False):
+        p = Path(path)
+        if p.is_dir() or (create and p.suffix != ".sqlite"):
+            p = p / MANIFEST_NAME
+        self.path = p
+        self.root = p.parent
+        if not p.is_file():
+            if not create:
+                raise StudyError(f"{p}: no study manifest here; run `lterror generate STUDY.toml --out "
+                                 f"{self.root}` first")
+            p.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self._db = sqlite3.connect(str(p), timeout=60.0, isolation_level=None)
+            self._db.row_factory = sqlite3.Row
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=FULL")
+            if create:
+                with self._tx():
+                    for stmt in _SCHEMA.split(";"):
+                        if stmt.strip():
+                            self._db.execute(stmt)
+                    self._db.execute("INSERT OR IGNORE INTO study (key, value) VALUES ('schema', ?)",
+                                     (str(SCHEMA_VERSION),))
+            else:
+                self._db.execute("SELECT 1 FROM runs LIMIT 1")
+        except sqlite3.DatabaseError as exc:
+            raise StudyError(f"{p}: not a usable lterror manifest ({exc}); remove it or choose another "
+                             "--out folder") from None
+
+    # -- plumbing -------------------------------------------------------------------------------
+
+    def _tx(self):
+        db = self._db
+
+        class _Tx:
+            def __enter__(self_):
+                db.execute("BEGIN IMMEDIATE")
+
+            def __exit__(self_, exc_type, *rest):
+                db.execute("COMMIT" if exc_type is None else "ROLLBACK")
+
+        return _Tx()
+
+    def close(self) -> None:
+        self._db.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- reading --------------------------------------------------------------------------------
+
+    def runs(self, scene: str | None = None, algorithm: str | None = None,
+             status: str | None = "done") -> list[dict[str, Any]]:
+        """Rows of ``runs`` as dicts, ordered by scene, algorithm and idx.
+
+        ``scene`` and ``algorithm`` match the label or its slug (the folder name); ``status`` None
+        gives every row. ``extra`` is decoded from JSON; ``path`` stays relative to :attr:`root`.
+        """
+        where, args = [], []
+        if scene is not None:
+            where.append("(scene = ? OR scene_slug = ?)")
+            args += [scene, scene]
+        if algorithm is not None:
+            where.append("(algorithm = ? OR algorithm_slug = ?)")
+            args += [algorithm, algorithm]
+        if status is not None:
+            where.append("status = ?")
+            args.append(status)
+        sql = "SELECT * FROM runs" + (" WHERE " + " AND ".join(where) if where else "")
+        sql += " ORDER BY scene, algorithm, idx"
+        rows = []
+        for r in self._db.execute(sql, args):
+            d = dict(r)
+            d["extra"] = json.loads(d["extra"]) if d.get("extra") else {}
+            rows.append(d)
+        return rows
+
+    def pairs(self) -> list[tuple[str, str]]:
+        """(scene, algorithm) labels of the study, in study order (pairs with runs if no study info)."""
+        rows = self._db.execute("SELECT scene, algorithm FROM pairs ORDER BY position").fetchall()
+        if rows:
+            return [(r[0], r[1]) for r in rows]
+        rows = self._db.execute("SELECT scene, algorithm, MIN(rowid) AS first FROM runs "
+                                "GROUP BY scene, algorithm ORDER BY first").fetchall()
+        return [(r[0], r[1]) for r in rows]
+
+    def pair_info(self) -> list[dict[str, Any]]:
+        """The ``pairs`` table as dicts: labels, slugs, ``folder`` (relative), budget, reference."""
+        return [dict(r) for r in self._db.execute("SELECT * FROM pairs ORDER BY position")]
+
+    def folder(self, scene: str, algorithm: str) -> Path:
+        """Absolute folder of a pair's EXRs."""
+        return self.root / "runs" / slugify(scene) / slugify(algorithm)
+
+    def study_value(self, key: str) -> str | None:
+        row = self._db.execute("SELECT value FROM study WHERE key = ?", (key,)).fetchone()
+        return None if row is None else row[0]
+
+    def study_text(self) -> str | None:
+        """The study file's content as last used by ``generate``."""
+        return self.study_value("text")
+
+    def calibration(self, scene: str, algorithm: str) -> dict[str, Any] | None:
+        row = self._db.execute("SELECT * FROM calibration WHERE scene = ? AND algorithm = ?",
+                               (scene, algorithm)).fetchone()
+        if row is None:
+            return None
+        d = dict(row)
+        d["measurements"] = json.loads(d["measurements"])
+        return d
+
+    def seeds(self) -> set[int]:
+        return {r[0] for r in self._db.execute("SELECT seed FROM runs")}
+
+    def counts(self) -> dict[tuple[str, str], dict[str, int]]:
+        """Per pair: number of ``done`` and ``failed`` rows."""
+        out: dict[tuple[str, str], dict[str, int]] = {}
+        for r in self._db.execute("SELECT scene, algorithm, status, COUNT(*) FROM runs "
+                                  "GROUP BY scene, algorithm, status"):
+            out.setdefault((r[0], r[1]), {"done": 0, "failed": 0})[r[2]] = r[3]
+        return out
+
+    # -- writing (the runner) -------------------------------------------------------------------
+
+    def set_study(self, *, text: str, identity: dict[str, Any], runs: int, source: str | None,
+                  pairs: Iterable[dict[str, Any]]) -> None:
+        """Store the study's content and its pairs (replacing a previous version)."""
+        ts = now_utc()
+        with self._tx():
+            values = {"text": text, "identity": json.dumps(identity, sort_keys=True), "runs": str(runs),
+                      "source": source or "", "updated": ts}
+            for k, val in values.items():
+                self._db.execute("INSERT OR REPLACE INTO study (key, value) VALUES (?, ?)", (k, val))
+            self._db.execute("INSERT OR IGNORE INTO study (key, value) VALUES ('created', ?)", (ts,))
+            self._db.execute("DELETE FROM pairs")
+            for pos, p in enumerate(pairs):
+                self._db.execute(
+                    "INSERT INTO pairs (position, scene, algorithm, scene_slug, algorithm_slug, folder, "
+                    "renderer, spp, target_seconds, reference) VALUES (?,?,?,?,?,?,?,?,?,?)",
+                    (pos, p["scene"], p["algorithm"], slugify(p["scene"]), slugify(p["algorithm"]),
+                     p["folder"], p.get("renderer"), p.get("spp"), p.get("target_seconds"),
+                     p.get("reference")))
+
+    def set_pair_spp(self, scene: str, algorithm: str, spp: int) -> None:
+        with self._tx():
+            self._db.execute("UPDATE pairs SET spp = ? WHERE scene = ? AND algorithm = ?",
+                             (spp, scene, algorithm))
+
+    def record_run(self, *, scene: str, algorithm: str, idx: int, seed: int, path: str, status: str,
+                   spp: int | None = None, seconds: float | None = None, renderer: str | None = None,
+                   renderer_version: str | None = None, threads: int | None = None,
+                   cpu_seconds: float | None = None, error: str | None = None,
+                   extra: dict[str, Any] | None = None, host: str | None = None) -> int:
+        """Insert or update one run's row in one transaction; returns its attempt count.
+
+        A ``done`` row keeps the attempt count and clears the error; ``failed`` increments it.
+        """
+        if status not in ("done", "failed"):
+            raise ValueError(f"status must be 'done' or 'failed', not {status!r}")
+        with self._tx():
+            old = self._db.execute("SELECT attempts, seed, status FROM runs WHERE scene = ? AND "
+                                   "algorithm = ? AND idx = ?", (scene, algorithm, idx)).fetchone()
+            if old is not None and old["seed"] != seed:
+                raise StudyError(f"{self.path}: run {scene}/{algorithm}/{idx} was rendered with seed "
+                                 f"{old['seed']}, not {seed}; the manifest does not belong to this study")
+            attempts = (old["attempts"] if old is not None else 0) + 1
+            row = dict(scene=scene, algorithm=algorithm, idx=idx, seed=seed, spp=spp, seconds=seconds,
+                       path=path, status=status, renderer=renderer, renderer_version=renderer_version,
+                       host=host or socket.gethostname(), timestamp=now_utc(), threads=threads,
+                       cpu_seconds=cpu_seconds, error=error if status == "failed" else None,
+                       attempts=attempts, extra=json.dumps(extra or {}, sort_keys=True, default=str),
+                       scene_slug=slugify(scene), algorithm_slug=slugify(algorithm))
+            self._db.execute(f"INSERT OR REPLACE INTO runs ({', '.join(_RUN_COLUMNS)}) VALUES "
+                             f"({', '.join('?' * len(_RUN_COLUMNS))})", [row[c] for c in _RUN_COLUMNS])
+        return attempts
+
+    def forget_run(self, scene: str, algorithm: str, idx: int) -> None:
+        """Turn a ``done`` row whose file vanished back into a failed one (it is rendered again)."""
+        with self._tx():
+            self._db.execute("UPDATE runs SET status = 'failed', error = 'output file missing' "
+                             "WHERE scene = ? AND algorithm = ? AND idx = ?", (scene, algorithm, idx))
+
+    def save_calibration(self, *, scene: str, algorithm: str, target_seconds: float, spp: int,
+                         seconds: float, measurements: list[dict[str, Any]], workers: int, threads: int,
+                         renderer_version: str | None) -> None:
+        with self._tx():
+            self._db.execute(
+                "INSERT OR REPLACE INTO calibration (scene, algorithm, target_seconds, spp, seconds, "
+                "measurements, workers, threads, host, renderer_version, timestamp) "
+                "VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                (scene, algorithm, target_seconds, spp, seconds, json.dumps(measurements), workers,
+                 threads, socket.gethostname(), renderer_version, now_utc()))

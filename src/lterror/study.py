@@ -1,0 +1,412 @@
+"""Study files: what to render, how often and with which budget.
+
+A study is a TOML file (the contract; it may grow but not change)::
+
+    name = "caustics"
+    seed = 1                     # study seed: every run's seed is derived from it
+    runs = 64                    # N per (scene, algorithm), at least 2
+    resolution = [128, 128]      # optional override of the scenes' own: [width, height]
+    threads = 1                  # optional: threads per run (default 1; workers fill the cores)
+    retries = 2                  # optional: extra attempts of a failed run, with the same seed
+
+    [[scene]]
+    name = "caustic"             # a built-in scene; other keys are its parameters ...
+    # builtin = "box"            # ... (the built-in's name when `name` is a different label)
+    # file = "scenes/x.xml"      # ... or a renderer's own scene file (relative to the study file)
+    # reference = "ref.exr"      # optional reference image
+
+    [[algorithm]]
+    name = "pt"                  # label used in outputs and reports
+    renderer = "mitsuba"         # "mitsuba" | "command" | "luxcore"
+    integrator = "path"
+    sampler = "independent"
+    max_depth = 8
+    spp = 4                      # a fixed budget ...
+    # target_seconds = 0.5       # ... or a time budget, calibrated to an spp
+
+Names are labels; where they become paths they go through :func:`lterror.naming.slugify`, and two
+labels with the same slug are refused. Every problem raises :class:`lterror.errors.StudyError`
+naming the file, the key as ``table[index].key`` (0-based, e.g. ``algorithm[1].sampler``) and the
+allowed values.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lterror.errors import StudyError
+from lterror.naming import slugify
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = ["AlgorithmSpec", "SceneSpec", "Study", "load_study", "parse_study", "MAX_RUNS", "MAX_PAIRS"]
+
+#: limits of the seed layout (see :func:`lterror.runner.derive_seed`)
+MAX_RUNS = 1 << 20
+MAX_PAIRS = 1 << 11
+
+TOP_KEYS = {"name", "seed", "runs", "resolution", "threads", "retries", "scene", "algorithm", "description"}
+SCENE_KEYS = {"name", "builtin", "file", "reference"}
+#: keys every [[algorithm]] table may have; a backend adds its own (RenderBackend.option_keys)
+ALGORITHM_KEYS = {"name", "renderer", "integrator", "sampler", "max_depth", "spp", "target_seconds",
+                  "description"}
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """One ``[[scene]]`` table.
+
+    ``builtin`` is the built-in scene's name (None for a ``file`` scene); ``params`` its
+    parameters; ``file`` and ``reference`` are absolute paths (resolved against the study file).
+    """
+
+    name: str
+    slug: str
+    builtin: str | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+    file: Path | None = None
+    reference: Path | None = None
+
+    def load(self, *, resolution: tuple[int, int] | None = None):
+        """The scene object a backend's ``prepare`` takes: a built-in Scene or the file's Path."""
+        if self.file is not None:
+            return self.file
+        from lterror import scenes
+
+        scene = scenes.builtin_scene(self.builtin, **self.params)
+        if resolution is not None:
+            scene = scene.with_resolution(*resolution)
+        return scene
+
+    def default_resolution(self) -> tuple[int, int] | None:
+        """The built-in scene's own (width, height); None for a file scene."""
+        if self.file is not None:
+            return None
+        return tuple(self.load().resolution)
+
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    """One ``[[algorithm]]`` table; ``options`` is the whole table as written (what a backend gets)."""
+
+    name: str
+    slug: str
+    renderer: str
+    options: dict[str, Any]
+    spp: int | None = None
+    target_seconds: float | None = None
+
+
+@dataclass(frozen=True)
+class Study:
+    """A parsed, validated study.
+
+    ``text`` is the file's content as read (stored in the manifest); ``path`` the file (None when
+    parsed from a string).
+    """
+
+    name: str
+    seed: int
+    runs: int
+    scenes: tuple[SceneSpec, ...]
+    algorithms: tuple[AlgorithmSpec, ...]
+    resolution: tuple[int, int] | None = None
+    threads: int = 1
+    retries: int = 2
+    text: str = ""
+    path: Path | None = None
+    data: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def slug(self) -> str:
+        return slugify(self.name)
+
+    def pairs(self) -> list[tuple[SceneSpec, AlgorithmSpec]]:
+        """Every (scene, algorithm) in study order: scenes outer, algorithms inner."""
+        return [(s, a) for s in self.scenes for a in self.algorithms]
+
+    def resolution_for(self, scene: SceneSpec) -> tuple[int, int] | None:
+        """(width, height) the scene is rendered at: the study's override or the scene's own."""
+        return self.resolution if self.resolution is not None else scene.default_resolution()
+
+    def identity(self) -> dict[str, Any]:
+        """What must not change on resume: the parsed study without ``runs``, ``retries`` and
+        references (which do not affect the runs), plus a hash of every scene file's content."""
+        data = json.loads(json.dumps(self.data, default=str))
+        for key in ("runs", "retries", "description"):
+            data.pop(key, None)
+        for table in data.get("scene", []):
+            table.pop("reference", None)
+        data["scene_files"] = {s.name: _sha256(s.file) for s in self.scenes if s.file is not None}
+        return data
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def load_study(path: str | Path) -> Study:
+    """Read and validate a study file.
+
+    Raises
+    ------
+    StudyError
+        The file is missing, not TOML, or invalid; the message names the key and the remedy.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise StudyError(f"{p}: no such study file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise StudyError(f"{p}: cannot read the study file ({exc})") from None
+    return parse_study(text, source=p)
+
+
+def parse_study(text: str, *, source: str | Path | None = None) -> Study:
+    """Parse and validate a study from TOML text.
+
+    Parameters
+    ----------
+    text : str
+        The TOML document.
+    source : path-like, optional
+        The file it came from: named in messages, and relative ``file``/``reference`` paths are
+        resolved against its folder (else against the working directory).
+    """
+    where = str(source) if source is not None else "<study>"
+    base = Path(source).resolve().parent if source is not None else Path.cwd()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(f"{where}: not a valid TOML file: {exc}") from None
+    v = _Validator(where)
+    v.unknown(data, TOP_KEYS, "")
+
+    name = v.string(data, "name", "", required=True)
+    seed = v.integer(data, "seed", "", required=True, minimum=0, maximum=2**63 - 1)
+    runs = v.integer(data, "runs", "", required=True, minimum=2, maximum=MAX_RUNS)
+    threads = v.integer(data, "threads", "", default=1, minimum=1)
+    retries = v.integer(data, "retries", "", default=2, minimum=0, maximum=100)
+    resolution = None
+    if "resolution" in data:
+        res = data["resolution"]
+        if (not isinstance(res, list) or len(res) != 2
+                or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 2 for x in res)):
+            raise StudyError(f"{where}: resolution = {res!r} must be [width, height] with two integers >= 2")
+        resolution = (int(res[0]), int(res[1]))
+
+    scene_tables = v.tables(data, "scene")
+    algo_tables = v.tables(data, "algorithm")
+    scenes = tuple(_parse_scene(v, t, i, base) for i, t in enumerate(scene_tables))
+    algorithms = tuple(_parse_algorithm(v, t, i) for i, t in enumerate(algo_tables))
+    v.unique_slugs("scene", [s.name for s in scenes])
+    v.unique_slugs("algorithm", [a.name for a in algorithms])
+    if len(scenes) * len(algorithms) > MAX_PAIRS:
+        raise StudyError(f"{where}: {len(scenes)} scenes x {len(algorithms)} algorithms is more than "
+                         f"{MAX_PAIRS} pairs; split the study")
+    for i, a in enumerate(algorithms):
+        for s in scenes:
+            if a.renderer == "command" and s.file is None:
+                raise StudyError(f"{where}: algorithm[{i}] ({a.name!r}) uses renderer = \"command\", which "
+                                 f"needs a scene file, but scene {s.name!r} is a built-in scene; give that "
+                                 "scene a `file` the command's renderer reads")
+            if a.renderer == "command" and resolution is None and _uses_size(a.options):
+                raise StudyError(f"{where}: algorithm[{i}].command uses {{width}}/{{height}} but the study "
+                                 "sets no resolution; add resolution = [width, height]")
+    return Study(name=name, seed=seed, runs=runs, scenes=scenes, algorithms=algorithms,
+                 resolution=resolution, threads=threads, retries=retries, text=text,
+                 path=Path(source).resolve() if source is not None else None, data=data)
+
+
+def _uses_size(options: dict[str, Any]) -> bool:
+    cmd = options.get("command") or []
+    return any(isinstance(a, str) and re.search(r"\{(width|height)\}", a) for a in cmd)
+
+
+def _parse_scene(v: "_Validator", t: dict[str, Any], i: int, base: Path) -> SceneSpec:
+    at = f"scene[{i}]"
+    name = v.string(t, "name", at, required=True)
+    file = t.get("file")
+    builtin = t.get("builtin")
+    if file is not None:
+        extra = set(t) - SCENE_KEYS
+        if extra:
+            raise StudyError(f"{v.where}: {at}.{sorted(extra)[0]} is not a key of a file scene; allowed "
+                             f"keys: {', '.join(sorted(SCENE_KEYS - {'builtin'}))} (parameters are for "
+                             "built-in scenes only)")
+        if builtin is not None:
+            raise StudyError(f"{v.where}: {at} has both `builtin` and `file`; give one of them")
+        fpath = _path(v, t, "file", at, base)
+        if not fpath.is_file():
+            raise StudyError(f"{v.where}: {at}.file = {t['file']!r}: no such file ({fpath})")
+        params: dict[str, Any] = {}
+        builtin_name = None
+    else:
+        builtin_name = v.string(t, "builtin", at) if builtin is not None else name
+        params = {k: val for k, val in t.items() if k not in SCENE_KEYS}
+        _check_builtin(v, at, builtin_name, params, "builtin" if builtin is not None else "name")
+        fpath = None
+    reference = _path(v, t, "reference", at, base) if "reference" in t else None
+    if reference is not None and not reference.is_file():
+        raise StudyError(f"{v.where}: {at}.reference = {t['reference']!r}: no such file ({reference})")
+    return SceneSpec(name=name, slug=slugify(name), builtin=builtin_name, params=params, file=fpath,
+                     reference=reference)
+
+
+def builtin_scene_names() -> list[str]:
+    """Names of lterror's built-in scenes."""
+    from lterror import scenes
+
+    for attr in ("builtin_scene_names", "builtin_names", "list_scenes"):
+        fn = getattr(scenes, attr, None)
+        if callable(fn):
+            return sorted(fn())
+    for attr in ("BUILTIN_SCENES", "SCENES", "BUILTINS"):
+        reg = getattr(scenes, attr, None)
+        if reg is not None:
+            return sorted(reg)
+    return []
+
+
+def _check_builtin(v: "_Validator", at: str, name: str, params: dict[str, Any], key: str) -> None:
+    from lterror import scenes
+
+    names = builtin_scene_names()
+    if not hasattr(scenes, "builtin_scene"):
+        raise StudyError(f"{v.where}: {at}.{key} = {name!r}: this lterror has no built-in scenes; "
+                         "give the scene a `file` instead")
+    if names and name not in names:
+        raise StudyError(f"{v.where}: {at}.{key} = {name!r} is not a built-in scene; allowed values: "
+                         f"{', '.join(names)} (or give a `file`, or `builtin` when `name` is a label)")
+    try:
+        scenes.builtin_scene(name, **params)
+    except StudyError as exc:
+        raise StudyError(f"{v.where}: {at}: {exc}") from None
+    except (TypeError, ValueError, KeyError) as exc:
+        raise StudyError(f"{v.where}: {at}: the built-in scene {name!r} does not accept these parameters "
+                         f"({', '.join(sorted(params)) or 'none'}): {exc}") from None
+
+
+def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int) -> AlgorithmSpec:
+    from lterror.render import BACKENDS, get_backend
+
+    at = f"algorithm[{i}]"
+    name = v.string(t, "name", at, required=True)
+    renderer = v.string(t, "renderer", at, required=True)
+    if renderer not in BACKENDS:
+        raise StudyError(f"{v.where}: {at}.renderer = {renderer!r} is not known; allowed values: "
+                         f"{', '.join(sorted(BACKENDS))}")
+    try:
+        backend = get_backend(renderer)
+    except ImportError as exc:
+        raise StudyError(f"{v.where}: {at}.renderer = {renderer!r} is not available here ({exc}); "
+                         "install it or choose another renderer") from None
+    v.unknown(t, ALGORITHM_KEYS | set(backend.option_keys), at)
+    has_spp, has_target = "spp" in t, "target_seconds" in t
+    if has_spp == has_target:
+        raise StudyError(f"{v.where}: {at} ({name!r}) needs exactly one budget: either spp (a fixed sample "
+                         "count) or target_seconds (a time per run, calibrated to an spp)"
+                         + ("; it has both" if has_spp else "; it has neither"))
+    spp = v.integer(t, "spp", at, minimum=1) if has_spp else None
+    target = None
+    if has_target:
+        target = t["target_seconds"]
+        if isinstance(target, bool) or not isinstance(target, (int, float)) or not target > 0:
+            raise StudyError(f"{v.where}: {at}.target_seconds = {target!r} must be a positive number of seconds")
+        target = float(target)
+    if "max_depth" in t:
+        v.integer(t, "max_depth", at, minimum=-1)
+        if t["max_depth"] == 0:
+            raise StudyError(f"{v.where}: {at}.max_depth = 0 renders nothing; use -1 (unlimited) or >= 1")
+    for key in ("integrator", "sampler"):
+        if key in t:
+            v.string(t, key, at)
+    try:
+        backend.validate(dict(t))
+    except StudyError as exc:
+        msg = str(exc)
+        m = re.match(r"(\w+)\s*(=|:|\s)", msg)
+        if m and m.group(1) in t:
+            msg = f"{at}.{msg}"  # the backend named the key: make it "algorithm[i].key = ..."
+        else:
+            msg = f"{at}: {msg}"
+        raise StudyError(f"{v.where}: {msg} (algorithm {name!r})") from None
+    return AlgorithmSpec(name=name, slug=slugify(name), renderer=renderer, options=dict(t), spp=spp,
+                         target_seconds=target)
+
+
+def _path(v: "_Validator", t: dict[str, Any], key: str, at: str, base: Path) -> Path:
+    val = t[key]
+    if not isinstance(val, str) or not val:
+        raise StudyError(f"{v.where}: {at}.{key} = {val!r} must be a path string")
+    p = Path(val).expanduser()
+    return (p if p.is_absolute() else base / p).resolve()
+
+
+class _Validator:
+    def __init__(self, where: str):
+        self.where = where
+
+    def _key(self, at: str, key: str) -> str:
+        return f"{at}.{key}" if at else key
+
+    def unknown(self, table: dict[str, Any], allowed: set[str], at: str) -> None:
+        for key in table:
+            if key not in allowed:
+                raise StudyError(f"{self.where}: {self._key(at, key)} is not a known key; allowed keys"
+                                 f"{' in ' + at.split('[')[0] if at else ''}: {', '.join(sorted(allowed))}")
+
+    def string(self, table, key, at, *, required=False):
+        if key not in table:
+            if required:
+                raise StudyError(f"{self.where}: {self._key(at, key)} is missing; give a non-empty string")
+            return None
+        val = table[key]
+        if not isinstance(val, str) or not val.strip():
+            raise StudyError(f"{self.where}: {self._key(at, key)} = {val!r} must be a non-empty string")
+        return val
+
+    def integer(self, table, key, at, *, required=False, default=None, minimum=None, maximum=None):
+        if key not in table:
+            if required:
+                raise StudyError(f"{self.where}: {self._key(at, key)} is missing; give an integer"
+                                 + (f" >= {minimum}" if minimum is not None else ""))
+            return default
+        val = table[key]
+        bounds = []
+        if minimum is not None:
+            bounds.append(f">= {minimum}")
+        if maximum is not None:
+            bounds.append(f"<= {maximum}")
+        if (isinstance(val, bool) or not isinstance(val, int) or (minimum is not None and val < minimum)
+                or (maximum is not None and val > maximum)):
+            raise StudyError(f"{self.where}: {self._key(at, key)} = {val!r} must be an integer "
+                             f"{' and '.join(bounds)}".rstrip())
+        return int(val)
+
+    def tables(self, data, key):
+        val = data.get(key)
+        if val is None:
+            raise StudyError(f"{self.where}: no [[{key}]] table; a study needs at least one")
+        if not isinstance(val, list) or not val or not all(isinstance(t, dict) for t in val):
+            raise StudyError(f"{self.where}: {key} must be one or more [[{key}]] tables")
+        return val
+
+    def unique_slugs(self, kind, names):
+        seen: dict[str, str] = {}
+        for i, n in enumerate(names):
+            s = slugify(n)
+            if s in seen:
+                raise StudyError(f"{self.where}: {kind}[{i}].name = {n!r} gives the same folder name {s!r} "
+                                 f"as {seen[s]!r}; give them names that differ in letters or digits")
+            seen[s] = n
