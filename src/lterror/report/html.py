@@ -121,7 +121,7 @@ def _sections(descriptors: Sequence, order: list[tuple[str, str]]) -> list[_Sect
     out = list(sections.values())
     for s in out:
         if counts[(s.scene, s.channel)] > 1:
-            s.scene = f"{s.scene}, {s.size[0]}x{s.size[1]} region"
+            s.scene = f"{s.scene}, {s.size[1]}x{s.size[0]} region"
     return out
 
 
@@ -368,8 +368,8 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
     out_dir.mkdir(parents=True, exist_ok=True)
     page_title = title or f"lterror report: {src.resolve().name}"
 
-    nav = "".join(f'<li><a href="#scene-{i}">{esc(s.title)}</a> ({len(s.descriptors)} algorithms)</li>'
-                  for i, s in enumerate(sections))
+    nav = "".join(f'<li><a href="#scene-{i}">{esc(s.title)}</a> ({len(s.descriptors)} '
+                  f'algorithm{"s" if len(s.descriptors) != 1 else ""})</li>' for i, s in enumerate(sections))
     body = [f"<h1>{esc(page_title)}</h1>",
             f'<p class="meta">Written {esc(datetime.now(timezone.utc).isoformat(timespec="seconds"))} by lterror '
             f"{esc(_version())} on {esc(socket.gethostname())} ({esc(platform.platform())}) from "
