@@ -18,6 +18,7 @@ import html
 import os
 import platform
 import socket
+import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -359,6 +360,7 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
     InputError, StudyError
         No descriptors found, or unreadable ones.
     """
+    started = time.time()
     src = Path(source)
     out_dir = Path(out) if out is not None else src / "report"
     descriptors, manifest_path = _load_all(src)
@@ -389,7 +391,17 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
             + "\n".join(body) + "\n</body></html>\n")
     index = out_dir / "index.html"
     atomic_write_text(index, page)
+    _remove_stale_figures(out_dir / "figures", before=started)
     return index
+
+
+def _remove_stale_figures(folder: Path, *, before: float) -> None:
+    """Drop figures of an earlier report (a scene or algorithm no longer there) from our folder."""
+    for p in sorted(folder.rglob("*"), reverse=True):
+        if p.is_file() and p.suffix in (".png", ".pdf", ".svg") and p.stat().st_mtime < before:
+            p.unlink()
+        elif p.is_dir() and not any(p.iterdir()):
+            p.rmdir()
 
 
 def _version() -> str:
