@@ -10,7 +10,8 @@ The runner (:mod:`lterror.runner`) talks to an :class:`Executor`:
   the same concurrency as the runs).
 
 :class:`LocalExecutor` runs K processes on this machine. Each keeps the backends it loaded (the
-scene is loaded once per job via ``prepare``, then one untimed ``warmup``), renders many seeds
+scene is loaded once per job via ``prepare``, then one untimed ``warmup``, and one more untimed
+render at each budget it has not rendered yet, since JIT renderers compile per budget), renders many seeds
 and writes each EXR itself (atomically, with :func:`lterror.io.write_exr`); only small metadata goes
 back to the parent. A Dask executor fits the same interface: ``register`` scatters the job, a
 worker plugin keeps the loaded backends, ``submit``/``as_completed`` map to Dask's.
@@ -154,6 +155,7 @@ class _WorkerState:
         self.jobs: dict[str, Job] = {}
         self.loaded: collections.OrderedDict[str, Any] = collections.OrderedDict()
         self.versions: dict[str, str] = {}
+        self.warm: dict[str, set[int]] = {}
         self.cache_size = cache_size
 
     def backend(self, key: str):
@@ -171,6 +173,7 @@ class _WorkerState:
         scene = job.scene.load(resolution=job.resolution) if hasattr(job.scene, "load") else job.scene
         backend.prepare(scene, dict(job.algorithm), resolution=job.resolution, threads=job.threads)
         backend.warmup()
+        self.warm[key] = set()
         self.loaded[key] = backend
         self.versions[key] = cls.version()
         return backend
@@ -182,6 +185,10 @@ class _WorkerState:
             return Outcome(task, False, error=f"loading the scene failed: {_format_error(exc)}",
                            worker=worker)
         try:
+            if task.spp not in self.warm[task.job] and getattr(backend, "warm_per_budget", True):
+                # Dr.Jit-based renderers may compile a kernel per budget: keep that out of the timing
+                backend.render(seed=task.seed, spp=task.spp)
+                self.warm[task.job].add(task.spp)
             res = backend.render(seed=task.seed, spp=task.spp)
             if task.out is not None:
                 from lterror.io import write_exr

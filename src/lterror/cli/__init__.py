@@ -20,6 +20,8 @@ _COMMANDS = [
     ("lterror.cli.analyze", "example"),
     ("lterror.cli.report", "plot"),
     ("lterror.cli.report", "report"),
+    ("lterror.cli.generate", "generate"),
+    ("lterror.cli.generate", "demo"),
 ]
 
 

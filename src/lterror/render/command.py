@@ -70,6 +70,8 @@ class CommandBackend(RenderBackend):
 
     name = "command"
     option_keys = frozenset({"command", "output", "timeout", "env", "cwd"})
+    #: every run is a new process: an untimed render per new budget (see executors) warms nothing
+    warm_per_budget = False
 
     @classmethod
     def validate(cls, algorithm: dict[str, Any]) -> None:

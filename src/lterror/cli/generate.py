@@ -1,0 +1,68 @@
+"""``lterror generate`` and ``lterror demo``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+def _workers(value):
+    if value is not None and value < 1:
+        raise click.BadParameter("give at least 1 worker", param_hint="--workers")
+    return value
+
+
+@click.command()
+@click.argument("study_file", metavar="STUDY.toml", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), default=None,
+              help="Study directory (default: ./<study name>). Re-running on it resumes.")
+@click.option("--workers", type=int, default=None,
+              help="Worker processes (default: fill the cores given the study's threads per run).")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+def generate(study_file, out, workers, no_progress):
+    """Render a study's N short, independent runs per (scene, algorithm).
+
+    Writes DIR/runs/<scene>/<algorithm>/<idx>_seed<seed>.exr and DIR/manifest.sqlite; resumes an
+    interrupted study (only unfinished runs, each with its own seed). Then `lterror analyze DIR`.
+    """
+    from lterror.runner import generate as run
+    from lterror.study import load_study
+
+    _workers(workers)
+    study = load_study(study_file)
+    out = out if out is not None else Path.cwd() / study.slug
+    summary = run(study, out=out, workers=workers, progress=not no_progress)
+    click.echo(summary.format())
+    if summary.failed:
+        raise SystemExit(1)
+    click.echo(f"next: lterror analyze {out}")
+
+
+@click.command()
+@click.option("--out", type=click.Path(path_type=Path), default=Path("lterror-demo"), show_default=True,
+              help="Where the demo study, its descriptors and report go.")
+@click.option("--quick", is_flag=True, help="A tiny version (32x32, 8 runs) that takes seconds.")
+@click.option("--workers", type=int, default=None, help="Worker processes (default: fill the cores).")
+@click.option("--no-report", is_flag=True, help="Skip the HTML report.")
+def demo(out, quick, workers, no_report):
+    """Run a built-in study end to end: PT vs light tracing on a caustic, equal time per run.
+
+    Generates the runs with Mitsuba 3, analyses both algorithms, writes the report and prints the
+    comparison table; about two minutes on two cores (seconds with --quick).
+    """
+    from rich.console import Console
+
+    from lterror.demo import comparison_table, run_demo
+
+    _workers(workers)
+    res = run_demo(out=out, quick=quick, workers=workers, report=not no_report)
+    console = Console()
+    console.print(res.summary.format())
+    console.print(comparison_table(res.descriptors))
+    console.print(f"study file:  {res.study_file}")
+    console.print(f"runs:        {res.out / 'runs'}  (manifest: {res.out / 'manifest.sqlite'})")
+    console.print(f"descriptors: {res.out / 'descriptors'}")
+    if res.report is not None:
+        console.print(f"report:      {res.report}")
+    console.print(f"done in {res.seconds:.0f} s")

@@ -1,0 +1,117 @@
+"""``lterror demo``: a complete study in a few minutes, from nothing to a comparison.
+
+The built-in study renders the ``caustic`` scene (a glass sphere under a small light) at 128x128
+with Mitsuba 3's path tracer (``pt``) and its light tracer (``ptracer``), each calibrated to the
+same time per run (equal-time comparison), 48 runs each; then analyses both algorithms
+(:func:`lterror.analysis.analyze_study`), writes the HTML report and prints the comparison. The
+light tracer connects light paths to the camera and so finds the caustic on the floor that the
+path tracer samples poorly: the per-second MSE, SDpp and ESE say by how much.
+
+``quick=True`` makes a tiny version (32x32, 8 runs, fixed 4 spp) for tests.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["DemoResult", "demo_study_text", "run_demo"]
+
+DEFAULT_OUT = "lterror-demo"
+
+
+def demo_study_text(*, quick: bool = False) -> str:
+    """The demo's study file (TOML)."""
+    if quick:
+        runs, res, budget = 8, (32, 32), "spp = 4"
+    else:
+        runs, res, budget = 48, (128, 128), "target_seconds = 0.4"
+    return f"""# lterror demo: path tracing vs light tracing on a caustic, equal time per run
+name = "lterror demo{' (quick)' if quick else ''}"
+seed = 2019
+runs = {runs}
+resolution = [{res[0]}, {res[1]}]
+
+[[scene]]
+name = "caustic"
+
+[[algorithm]]
+name = "pt"
+renderer = "mitsuba"
+integrator = "path"
+sampler = "independent"
+max_depth = 8
+{budget}
+
+[[algorithm]]
+name = "ptracer"
+renderer = "mitsuba"
+integrator = "ptracer"
+sampler = "independent"
+max_depth = 8
+{budget}
+"""
+
+
+@dataclass
+class DemoResult:
+    """Where the demo put everything, and what it found."""
+
+    out: Path
+    study_file: Path
+    summary: Any
+    descriptors: list = field(default_factory=list)
+    report: Path | None = None
+    seconds: float = 0.0
+
+
+def run_demo(*, out: str | os.PathLike = DEFAULT_OUT, quick: bool = False, workers: int | None = None,
+             progress: bool = True, report: bool = True) -> DemoResult:
+    """Generate the demo study into ``out``, analyse it and (optionally) write its report.
+
+    Re-running resumes (nothing is rendered twice). Returns a :class:`DemoResult`; raises
+    :class:`lterror.errors.RenderError` if runs failed after all retries.
+    """
+    from lterror.analysis import analyze_study
+    from lterror.errors import RenderError
+    from lterror.io.atomic import atomic_write_text
+    from lterror.runner import generate
+
+    t0 = time.perf_counter()
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    study_file = out / "study.toml"
+    text = demo_study_text(quick=quick)
+    if not study_file.is_file() or study_file.read_text(encoding="utf-8") != text:
+        atomic_write_text(study_file, text)
+    summary = generate(study_file, out=out, workers=workers, progress=progress)
+    if summary.failed:
+        raise RenderError(summary.format())
+    descriptors = analyze_study(out)
+    report_path = None
+    if report:
+        from lterror.report.html import report as write_report
+
+        report_path = Path(write_report(out))
+    return DemoResult(out=out, study_file=study_file, summary=summary, descriptors=descriptors,
+                      report=report_path, seconds=time.perf_counter() - t0)
+
+
+def comparison_table(descriptors):
+    """A rich table of the descriptors, best (lowest per-second MSE) first."""
+    from rich.table import Table
+
+    table = Table(title="equal-time comparison: error of one second of rendering (lower is better)")
+    for col in ("scene", "algorithm", "N", "spp", "s/run", "MSE/s", "95% interval", "RMSE ± s.d."):
+        table.add_column(col, justify="left" if col in ("scene", "algorithm") else "right")
+    best = min(d.mse for d in descriptors) if descriptors else 1.0
+    for d in sorted(descriptors, key=lambda d: (str(getattr(d, "scene", "")), d.mse)):
+        lo, hi = d.mse_ci95
+        ratio = "" if d.mse == best else f" ({d.mse / best:.2g}x)"
+        table.add_row(str(getattr(d, "scene", "") or ""), str(getattr(d, "algorithm", None) or d.name),
+                      str(d.n), f"{d.mean_spp:.4g}", f"{d.time_per_sample * d.mean_spp:.3g}",
+                      f"{d.mse:.4g}{ratio}", f"{lo:.4g} - {hi:.4g}", f"{d.rmse:.3g} ± {d.rmse_std:.2g}")
+    return table
