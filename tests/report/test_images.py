@@ -37,8 +37,11 @@ def test_tonemap_is_exposure_then_srgb():
     assert ev == 1.0 and rgb.dtype == np.uint8
     assert int(rgb[0, 0, 0]) == round(255 * (1.055 * 0.5 ** (1 / 2.4) - 0.055))
     assert srgb(np.array([0.002]))[0] == pytest.approx(12.92 * 0.002)
-    _, auto = tonemap(img)  # the 99th percentile of the luminance goes to 0.9
-    assert 0.25 * 2 ** auto == pytest.approx(0.9)
+    _, auto = tonemap(img)  # the log-average luminance goes to 0.18
+    assert 0.25 * 2 ** auto == pytest.approx(0.18, rel=1e-5)
+    bright = np.full((10, 10, 1), 0.1)
+    bright[0, :2] = 1e4  # a small light source does not darken the scene to black
+    assert 0.1 * 2 ** tonemap(bright)[1] > 0.05
 
 
 def test_mean_image_figure_states_exposure(report_data):

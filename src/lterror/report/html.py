@@ -137,6 +137,13 @@ def _range(values) -> str:
     return fmt(lo) if lo == hi else f"{fmt(lo)}-{fmt(hi)}"
 
 
+def _renderer_text(name, version) -> str:
+    name, version = (name or "").strip(), (version or "").strip()
+    if version.lower().startswith(name.lower()):  # "mitsuba" + "mitsuba 3.9.1 (llvm_ad_rgb)"
+        return version or "not recorded"
+    return f"{name} {version}".strip() or "not recorded"
+
+
 def _settings_rows(manifest_path: Path | None, descriptors: Sequence) -> tuple[list[list[str]], dict]:
     """Per (scene, algorithm): renderer and version, runs, spp, seconds, seeds, host, threads."""
     info: dict = {}
@@ -156,7 +163,7 @@ def _settings_rows(manifest_path: Path | None, descriptors: Sequence) -> tuple[l
         for pair in pairs + [p for p in by_pair if p not in pairs]:
             rs = by_pair.get(pair, [])
             done = [r for r in rs if r["status"] == "done"]
-            renderers = sorted({f"{r['renderer'] or '?'} {r['renderer_version'] or ''}".strip() for r in rs})
+            renderers = sorted({_renderer_text(r.get("renderer"), r.get("renderer_version")) for r in rs})
             hosts = sorted({r["host"] for r in rs if r.get("host")})
             rows.append([pair[0], pair[1], ", ".join(renderers) or "not recorded",
                          f"{len(done)} done" + (f", {len(rs) - len(done)} failed" if len(rs) > len(done) else ""),

@@ -133,14 +133,18 @@ def srgb(linear: np.ndarray) -> np.ndarray:
 
 
 def auto_exposure(image: np.ndarray) -> float:
-    """Exposure in EV (stops) that maps the 99th percentile of the luminance to 0.9."""
+    """Exposure in EV (stops) that maps the log-average luminance to 0.18 (middle grey).
+
+    The log average (geometric mean, Reinhard et al. 2002) is not dominated by a small bright light
+    source the way a high percentile is, so the lit scene, not the emitter, sets the exposure.
+    """
     img = np.asarray(image, dtype=np.float64)
     y = img[..., 0] if img.shape[-1] == 1 else img[..., :3] @ np.array([0.212671, 0.715160, 0.072169])
     y = y[np.isfinite(y) & (y > 0)]
     if y.size == 0:
         return 0.0
-    p = float(np.percentile(y, 99.0))
-    return float(np.log2(0.9 / p)) if p > 0 else 0.0
+    key = float(np.exp(np.mean(np.log(y + 1e-6 * float(np.max(y))))))
+    return float(np.log2(0.18 / key)) if key > 0 else 0.0
 
 
 def tonemap(image: np.ndarray, *, exposure: float | None = None) -> tuple[np.ndarray, float]:
