@@ -276,8 +276,12 @@ class Manifest:
                        cpu_seconds=cpu_seconds, error=error if status == "failed" else None,
                        attempts=attempts, extra=json.dumps(extra or {}, sort_keys=True, default=str),
                        scene_slug=slugify(scene), algorithm_slug=slugify(algorithm))
-            self._db.execute(f"INSERT OR REPLACE INTO runs ({', '.join(_RUN_COLUMNS)}) VALUES "
-                             f"({', '.join('?' * len(_RUN_COLUMNS))})", [row[c] for c in _RUN_COLUMNS])
+            # an upsert on the key, not INSERT OR REPLACE, which would silently delete another run
+            # holding the same seed instead of refusing it
+            updates = ", ".join(f"{c} = excluded.{c}" for c in _RUN_COLUMNS[3:])
+            self._db.execute(f"INSERT INTO runs ({', '.join(_RUN_COLUMNS)}) VALUES "
+                             f"({', '.join('?' * len(_RUN_COLUMNS))}) ON CONFLICT (scene, algorithm, idx) "
+                             f"DO UPDATE SET {updates}", [row[c] for c in _RUN_COLUMNS])
         return attempts
 
     def forget_run(self, scene: str, algorithm: str, idx: int) -> None:

@@ -1,0 +1,83 @@
+"""The study manifest: schema, writing rules, readers, finding it from a run folder."""
+
+from __future__ import annotations
+
+import sqlite3
+
+import pytest
+
+from lterror.errors import StudyError
+from lterror.manifest import Manifest, find_study_manifest
+
+
+def _fill(root):
+    m = Manifest(root, create=True)
+    m.set_study(text="name = 'x'", identity={"a": 1}, runs=2, source=None,
+                pairs=[{"scene": "Cornell Box", "algorithm": "PT 1", "folder": "runs/cornell-box/pt-1", "spp": 4},
+                       {"scene": "Cornell Box", "algorithm": "ld", "folder": "runs/cornell-box/ld", "spp": 4}])
+    for idx, seed in enumerate((11, 12)):
+        m.record_run(scene="Cornell Box", algorithm="PT 1", idx=idx, seed=seed, spp=4, seconds=0.5 + idx,
+                     path=f"runs/cornell-box/pt-1/{idx:05d}_seed{seed}.exr", status="done", threads=1,
+                     cpu_seconds=0.4, extra={"variant": "scalar_rgb"})
+    m.record_run(scene="Cornell Box", algorithm="ld", idx=0, seed=21, path="runs/cornell-box/ld/00000_seed21.exr",
+                 status="failed", error="boom")
+    return m
+
+
+def test_rows_pairs_and_filters(tmp_path):
+    m = _fill(tmp_path)
+    assert m.pairs() == [("Cornell Box", "PT 1"), ("Cornell Box", "ld")]
+    rows = m.runs(scene="Cornell Box", algorithm="PT 1")
+    assert [(r["idx"], r["seed"], r["spp"], r["seconds"]) for r in rows] == [(0, 11, 4, 0.5), (1, 12, 4, 1.5)]
+    assert rows[0]["extra"] == {"variant": "scalar_rgb"} and rows[0]["host"] and rows[0]["timestamp"]
+    assert rows[0]["path"] == "runs/cornell-box/pt-1/00000_seed11.exr"
+    # the folder names (slugs) select the same rows as the labels
+    assert m.runs(scene="cornell-box", algorithm="pt-1") == rows
+    assert m.runs(algorithm="ld") == []
+    failed = m.runs(algorithm="ld", status="failed")
+    assert failed[0]["error"] == "boom" and failed[0]["attempts"] == 1
+    assert len(m.runs(status=None)) == 3
+    assert m.folder("Cornell Box", "PT 1") == tmp_path / "runs" / "cornell-box" / "pt-1"
+    assert m.study_text() == "name = 'x'"
+
+
+def test_attempts_count_and_seed_is_fixed(tmp_path):
+    m = _fill(tmp_path)
+    kw = dict(scene="Cornell Box", algorithm="ld", idx=0, path="runs/cornell-box/ld/00000_seed21.exr")
+    assert m.record_run(seed=21, status="failed", error="again", **kw) == 2
+    assert m.record_run(seed=21, status="done", spp=4, seconds=1.0, **kw) == 3
+    row = m.runs(algorithm="ld")[0]
+    assert row["status"] == "done" and row["error"] is None and row["attempts"] == 3
+    with pytest.raises(StudyError, match="seed 21, not 99"):
+        m.record_run(seed=99, status="failed", **kw)
+    # seeds are unique in the study, enforced by the schema too
+    with pytest.raises(sqlite3.IntegrityError):
+        m.record_run(scene="Cornell Box", algorithm="ld", idx=5, seed=11, path="x.exr", status="done")
+    with pytest.raises(ValueError):
+        m.record_run(seed=21, status="pending", **kw)
+
+
+def test_wal_reader_beside_writer_and_find(tmp_path):
+    m = _fill(tmp_path)
+    assert m._db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    reader = Manifest(tmp_path / "manifest.sqlite")
+    assert len(reader.runs()) == 2
+    m.record_run(scene="Cornell Box", algorithm="ld", idx=1, seed=22, path="p.exr", status="done")
+    assert len(reader.runs()) == 3  # sees committed rows of the live writer
+    deep = tmp_path / "runs" / "cornell-box" / "pt-1"
+    deep.mkdir(parents=True)
+    assert find_study_manifest(deep) == tmp_path / "manifest.sqlite"
+    assert find_study_manifest(tmp_path) == tmp_path / "manifest.sqlite"
+    m.save_calibration(scene="Cornell Box", algorithm="ld", target_seconds=0.5, spp=64, seconds=0.49,
+                       measurements=[{"spp": 64, "seconds": 0.49}], workers=2, threads=1, renderer_version="v")
+    assert reader.calibration("Cornell Box", "ld")["spp"] == 64
+    assert reader.calibration("Cornell Box", "PT 1") is None
+
+
+def test_missing_or_foreign_manifest(tmp_path):
+    assert find_study_manifest(tmp_path) is None or find_study_manifest(tmp_path).parent != tmp_path
+    with pytest.raises(StudyError, match="no study manifest.*lterror generate"):
+        Manifest(tmp_path)
+    (tmp_path / "manifest.sqlite").write_bytes(b"not a database at all" * 100)
+    with pytest.raises(StudyError, match="not a usable lterror manifest"):
+        Manifest(tmp_path / "manifest.sqlite")
