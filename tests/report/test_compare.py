@@ -78,3 +78,25 @@ def test_compare_ranks_real_descriptors(report_data):
     assert other.ratio == pytest.approx(report_data["mlt"].mse / report_data["pt"].mse)
     assert other.ratio_ci95[0] <= other.ratio <= other.ratio_ci95[1]
     assert other.mse_ci95 == tuple(report_data["mlt"].mse_ci95)
+
+
+def test_mean_images_that_disagree_are_flagged(report_data, tmp_path):
+    """A biased algorithm (the same model's runs, twice as bright) is flagged; unbiased ones are not."""
+    import lterror
+    from lterror.io.images import read_image
+    from lterror.io.runsets import Run
+    from lterror.report import agreement_notes, mean_disagreement
+
+    pt = report_data["pt"]
+    biased = lterror.analyze([Run(tmp_path / f"b{i}.exr", r["spp"], r["seconds"], r["seed"],
+                                  array=read_image(r["path"]) * 2.0) for i, r in enumerate(pt.runs[:12])],
+                             name="biased")
+    unbiased = lterror.analyze([Run(tmp_path / f"u{i}.exr", r["spp"], r["seconds"], r["seed"],
+                                    array=read_image(r["path"])) for i, r in enumerate(pt.runs[12:])],
+                               name="unbiased")
+    # same true mean: ~5 % by chance; over 30 seeded null pairs the largest share was 0.12
+    assert mean_disagreement(pt, report_data["mlt"]) < 0.15
+    assert mean_disagreement(unbiased, biased) > 0.5
+    notes = agreement_notes([unbiased, biased])
+    assert len(notes) == 1 and "do not converge to the same image" in notes[0]
+    assert agreement_notes([pt, report_data["mlt"]]) == []

@@ -12,7 +12,8 @@ output's suffix (.svg, .pdf or .png).
 """
 
 from lterror.report._style import OKABE_ITO, palette
-from lterror.report.compare import PER_SECOND_CAVEAT, Row, compare, ratio_interval, verdict
+from lterror.report.compare import (PER_SECOND_CAVEAT, Row, agreement_notes, compare, mean_disagreement,
+                                    ratio_interval, verdict)
 from lterror.report.html import report
 from lterror.report.images import (covariance_figure, mean_image_figure, outlier_figure, plot_covariance,
                                    plot_mean_images, plot_outliers, plot_sdpp, sdpp_figure, tonemap)
@@ -20,7 +21,7 @@ from lterror.report.mse_vs_n import (MseVsN, curves_from_runs, descriptor_curves
                                      mse_vs_n_figure, plot_mse_vs_n)
 from lterror.report.plots import ese_figure, plot_ese
 
-__all__ = ["OKABE_ITO", "PER_SECOND_CAVEAT", "MseVsN", "Row", "compare", "covariance_figure",
+__all__ = ["OKABE_ITO", "PER_SECOND_CAVEAT", "MseVsN", "Row", "agreement_notes", "compare", "mean_disagreement", "covariance_figure",
            "curves_from_runs", "descriptor_curves", "ese_figure", "integrand_curves", "mean_image_figure",
            "mse_vs_n_figure", "outlier_figure", "palette", "plot_covariance", "plot_ese", "plot_mean_images",
            "plot_mse_vs_n", "plot_outliers", "plot_sdpp", "ratio_interval", "report", "sdpp_figure",

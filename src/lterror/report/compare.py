@@ -212,3 +212,71 @@ def compare(descriptors: Sequence, *, confidence: float = 0.95, resamples: int =
         rows.append(Row(**common, ratio=float(inv[0]), ratio_ci95=(float(inv[1]), float(inv[2])), significant=sig,
                         verdict=text, is_best=False))
     return rows
+
+
+#: two-sided per-pixel significance level of the mean-image comparison
+DISAGREEMENT_P = 0.05
+#: share of disagreeing pixels above which the report warns: five times the share expected by
+#: chance, so that correlated (blotchy) noise, which makes the share vary more, rarely triggers it
+#: (example model, 32x32, N = 6 and 12, with and without blotches and fireflies: mean 0.04-0.05,
+#: largest of 30 pairs 0.12; pt versus ptracer in the demo: 0.27-0.33)
+DISAGREEMENT_SHARE = 0.25
+
+
+def mean_disagreement(a, b) -> float | None:
+    """Share of region pixels where the mean images of two ensembles differ significantly.
+
+    A pixel differs when ``|Ybar_a - Ybar_b| > t * sqrt(se_a^2 + se_b^2)``, ``t`` the Student-t
+    quantile for a two-sided p of :data:`DISAGREEMENT_P` with ``min(N) - 1`` degrees of freedom (the
+    standard errors come from few runs), so about 5 % of the pixels differ by chance; a share above
+    :data:`DISAGREEMENT_SHARE` is a systematic difference. (One pixel at a time has little power at
+    small N; the share over all pixels has much more.)
+
+    An equal-time comparison of mse assumes that the algorithms converge to the same image. The
+    per-pixel variance of one run follows from the descriptor's SDpp (``V / (tau spp)``, METHOD.md
+    3.4 and 3.7), that of the mean of N runs from dividing by N. With a reference, V also holds the
+    squared bias, which only makes the test more lenient.
+
+    Returns
+    -------
+    float or None
+        None for relative-error descriptors or regions that differ (not comparable this way).
+    """
+    from lterror.ensemble import plane
+    from lterror.report._runs import region_slice
+
+    if a.error != "absolute" or b.error != "absolute" or np.shape(a.sdpp) != np.shape(b.sdpp):
+        return None
+    if np.shape(a.mean_image) != np.shape(b.mean_image) or a.region != b.region:
+        return None
+
+    def mean_and_se2(d):
+        img = np.asarray(d.mean_image)
+        rows, cols = region_slice(d, img.shape)
+        y = plane(img[rows, cols], d.channel or "Y")
+        var_run = np.asarray(d.sdpp, dtype=np.float64) ** 2 / (float(d.time_per_sample) * float(d.mean_spp))
+        return y, var_run / int(d.n)
+
+    from scipy.stats import t as student_t
+
+    ya, sa = mean_and_se2(a)
+    yb, sb = mean_and_se2(b)
+    threshold = float(student_t.ppf(1.0 - DISAGREEMENT_P / 2.0, max(1, min(int(a.n), int(b.n)) - 1)))
+    return float(np.mean(np.abs(ya - yb) > threshold * np.sqrt(sa + sb)))
+
+
+def agreement_notes(descriptors: Sequence) -> list[str]:
+    """Warnings for pairs of algorithms whose mean images disagree (see :func:`mean_disagreement`)."""
+    notes = []
+    ds = list(descriptors)
+    for i in range(len(ds)):
+        for j in range(i + 1, len(ds)):
+            share = mean_disagreement(ds[i], ds[j])
+            if share is not None and share > DISAGREEMENT_SHARE:
+                notes.append(
+                    f"The mean images of {ds[i].name} and {ds[j].name} differ significantly (per-pixel "
+                    f"p < {DISAGREEMENT_P:g}; {DISAGREEMENT_P * 100:g} % expected by chance) in "
+                    f"{share * 100:.0f} % of the pixels: they do not "
+                    "converge to the same image (one is biased, or they render different light paths), "
+                    "so their mse values are not a like-for-like comparison.")
+    return notes

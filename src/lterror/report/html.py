@@ -31,7 +31,7 @@ from lterror.io.atomic import atomic_write_text
 from lterror.naming import slugify
 from lterror.report import images as _images
 from lterror.report._style import palette, save_formats
-from lterror.report.compare import PER_SECOND_CAVEAT, Row, compare
+from lterror.report.compare import PER_SECOND_CAVEAT, Row, agreement_notes, compare
 from lterror.report.plots import ese_figure, region_size
 
 MANIFEST_NAME = "manifest.sqlite"
@@ -249,6 +249,8 @@ def _section_html(sec: _Section, out: Path, colors: dict, idx: int) -> str:
                  f'N = {esc(", ".join(sorted({str(d.n) for d in ds})))} runs.</p>')
     rows = compare(ds)
     parts.append(_table(rows, ds, colors))
+    for note in agreement_notes(ds):
+        parts.append(f'<p class="note warning">{esc(note)}</p>')
     if any(str(d.reference) == "mean" for d in ds):
         parts.append('<p class="note">Without a reference, the mean of the runs stands in for the truth: '
                      "mse is then low by the factor (N&minus;1)/N and the per-run MSEs are weakly dependent "
@@ -326,7 +328,7 @@ body { font: 14px/1.45 system-ui, -apple-system, "Segoe UI", Helvetica, Arial, s
        margin: 0 auto; padding: 1.5em 2em 4em; max-width: 1280px; background: #fff; }
 h1 { font-size: 1.6em; margin-bottom: 0.2em; } h2 { font-size: 1.3em; margin-top: 2em;
      border-bottom: 1px solid #ddd; padding-bottom: 0.2em; } h3 { font-size: 1.05em; margin: 1.4em 0 0.4em; }
-p.meta { color: #555; margin-top: 0.2em; } p.note, .caveat { color: #333; background: #f6f6f2;
+p.meta { color: #555; margin-top: 0.2em; } p.warning { border-left-color: #D55E00; } p.note, .caveat { color: #333; background: #f6f6f2;
      border-left: 3px solid #E69F00; padding: 0.5em 0.8em; }
 table { border-collapse: collapse; margin: 0.6em 0; font-size: 13px; }
 th, td { border-bottom: 1px solid #e3e3e3; padding: 0.35em 0.6em; text-align: left; vertical-align: top; }
