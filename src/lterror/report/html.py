@@ -225,7 +225,10 @@ def _table(rows: list[Row], descriptors: Sequence, colors: dict) -> str:
         d = by_name[r.name]
         swatch = f'<span class="swatch" style="background:{esc(colors.get(r.name, "#888"))}"></span>'
         budget = f"{_num(float(d.mean_spp))} &times; {_num(float(d.time_per_sample))} s"
-        combined = f"{_num(r.expected_mse_combined)}<br><small>budget {_num(float(d.mean_spp) * r.n)} spp</small>"
+        total = float(d.mean_spp) * r.n
+        total_text = f"{total:.0f}" if total >= 1 and abs(total - round(total)) < 1e-6 else f"{total:.3g}"
+        combined = (f"{_num(r.expected_mse_combined)}<br><small>budget {esc(total_text)} spp, "
+                    f"{_num(float(d.time_per_sample) * total)} s</small>")
         ratio = "1 (best)" if r.is_best else f"{_num(r.ratio)} [{_interval(r.ratio_ci95)}]"
         cls = ' class="best"' if r.is_best else (' class="worse"' if r.significant else "")
         body.append(
