@@ -25,3 +25,43 @@ def golden_dir() -> Path:
 def artifacts_dir() -> Path:
     ARTIFACTS.mkdir(exist_ok=True)
     return ARTIFACTS
+
+
+TINY_STUDY = """
+name = "tiny"
+seed = 7
+runs = 8
+resolution = [32, 32]
+[[scene]]
+name = "cornell"
+[[algorithm]]
+name = "pt"
+renderer = "mitsuba"
+integrator = "path"
+sampler = "independent"
+max_depth = 4
+spp = 4
+[[algorithm]]
+name = "ptracer"
+renderer = "mitsuba"
+integrator = "ptracer"
+sampler = "independent"
+max_depth = 4
+spp = 4
+"""
+
+
+@pytest.fixture(scope="session")
+def tiny_study(tmp_path_factory) -> Path:
+    """A real Mitsuba 3 study made once per session: cornell 32x32, `pt` and `ptracer` at 4 spp,
+    8 runs each. Returns the study directory (manifest.sqlite, runs/, study.toml beside it); tests
+    must not modify it (copy it first)."""
+    from lterror.runner import generate
+
+    root = tmp_path_factory.mktemp("tiny-study")
+    toml = root / "study.toml"
+    toml.write_text(TINY_STUDY)
+    out = root / "study"
+    summary = generate(toml, out=out, progress=False)
+    assert summary.ok, summary.format()
+    return out

@@ -40,6 +40,7 @@ is cached in the manifest's ``calibration`` table and reused on resume.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import math
 import os
@@ -62,12 +63,13 @@ _CALIBRATION_TOLERANCE = 0.10
 _MAX_CALIBRATION_MEASUREMENTS = 14
 
 
-def _round_keys(study_seed: int) -> list[int]:
-    return [int.from_bytes(hashlib.blake2b(f"lterror-seed/{study_seed}/{r}".encode(), digest_size=4).digest(),
-                           "little") for r in range(4)]
+@functools.lru_cache(maxsize=64)
+def _round_keys(study_seed: int) -> tuple[int, ...]:
+    return tuple(int.from_bytes(hashlib.blake2b(f"lterror-seed/{study_seed}/{r}".encode(), digest_size=4).digest(),
+                           "little") for r in range(4))
 
 
-def _feistel32(x: int, keys: list[int]) -> int:
+def _feistel32(x: int, keys: tuple[int, ...]) -> int:
     left, right = x >> 16, x & 0xFFFF
     for k in keys:
         f = ((right * 0x9E3779B1) ^ k) & 0xFFFFFFFF

@@ -58,7 +58,7 @@ def demo(out, quick, workers, no_report):
     _workers(workers)
     res = run_demo(out=out, quick=quick, workers=workers, report=not no_report)
     console = Console()
-    console.print(res.summary.format())
+    click.echo(res.summary.format())
     console.print(comparison_table(res.descriptors))
     console.print(f"study file:  {res.study_file}")
     console.print(f"runs:        {res.out / 'runs'}  (manifest: {res.out / 'manifest.sqlite'})")

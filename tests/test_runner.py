@@ -1,0 +1,215 @@
+"""The runner on real renders: seeds, SIGKILL and resume, retries, calibration, independence."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lterror.errors import StudyError
+from lterror.io import read_image
+from lterror.manifest import Manifest
+from lterror.runner import derive_seed, generate
+
+LTERROR = str(Path(sys.executable).with_name("lterror"))
+
+STUDY = """
+name = "kill me"
+seed = 11
+runs = {runs}
+resolution = [32, 32]
+[[scene]]
+name = "cornell"
+[[algorithm]]
+name = "pt"
+renderer = "mitsuba"
+max_depth = 4
+spp = {spp}
+[[algorithm]]
+name = "pt strat"
+renderer = "mitsuba"
+sampler = "stratified"
+max_depth = 4
+spp = {spp}
+"""
+
+
+def test_seeds_are_unique_stable_and_fit_int32():
+    seeds = [derive_seed(1, p, i) for p in range(64) for i in range(4000)]
+    assert len(set(seeds)) == len(seeds)
+    assert min(seeds) >= 0 and max(seeds) < 2**31
+    assert derive_seed(1, 3, 17) == derive_seed(1, 3, 17) != derive_seed(2, 3, 17)
+    with pytest.raises(ValueError):
+        derive_seed(1, 0, 2**20)
+
+
+def _check_complete(out: Path, runs: int, study_seed: int = 11) -> list[dict]:
+    m = Manifest(out)
+    rows = m.runs()
+    for pos, alg in enumerate(("pt", "pt strat")):
+        mine = [r for r in rows if r["algorithm"] == alg]
+        assert sorted(r["idx"] for r in mine) == list(range(runs))
+        assert all(r["seed"] == derive_seed(study_seed, pos, r["idx"]) for r in mine)
+    assert len({r["seed"] for r in rows}) == len(rows)
+    files = sorted(p for p in (out / "runs").rglob("*") if p.is_file())
+    assert sorted(p.relative_to(out).as_posix() for p in files) == sorted(r["path"] for r in rows)
+    assert not list(out.rglob("*.partial"))
+    for p in files:
+        assert read_image(p).shape == (32, 32, 3)
+    m.close()
+    return rows
+
+
+def test_sigkill_then_resume_then_extend(tmp_path):
+    toml = tmp_path / "study.toml"
+    toml.write_text(STUDY.format(runs=8, spp=256))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([LTERROR, "generate", str(toml), "--out", str(out), "--workers", "2",
+                             "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 90
+    done = 0
+    while time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+        try:
+            with sqlite3.connect(out / "manifest.sqlite", timeout=1) as db:
+                done = db.execute("SELECT COUNT(*) FROM runs WHERE status = 'done'").fetchone()[0]
+        except sqlite3.Error:
+            continue
+        if done >= 3:
+            break
+    assert proc.poll() is None, proc.stderr.read().decode()
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert 3 <= done < 16
+    summary = generate(toml, out=out, progress=False, workers=2)
+    assert summary.ok and summary.skipped >= done and summary.rendered == 16 - summary.skipped
+    rows = _check_complete(out, 8)
+
+    # nothing left: a second resume renders nothing; a lost file is rendered again, bit-identically
+    victim = out / rows[0]["path"]
+    before = read_image(victim)
+    victim.unlink()
+    again = generate(toml, out=out, progress=False, workers=1)
+    assert again.rendered == 1 and again.skipped == 15
+    assert np.array_equal(read_image(victim), before)
+
+    # a larger `runs` extends the study and keeps the old seeds; anything else changed is refused
+    toml.write_text(STUDY.format(runs=10, spp=256))
+    ext = generate(toml, out=out, progress=False, workers=2)
+    assert ext.rendered == 4 and ext.ok
+    rows2 = _check_complete(out, 10)
+    assert {(r["algorithm"], r["idx"], r["seed"]) for r in rows} <= {(r["algorithm"], r["idx"], r["seed"]) for r in rows2}
+    toml.write_text(STUDY.format(runs=10, spp=64))
+    with pytest.raises(StudyError, match="study file changed.*algorithm"):
+        generate(toml, out=out, progress=False)
+    toml.write_text(STUDY.format(runs=6, spp=256))
+    with pytest.raises(StudyError, match="runs = 6 is smaller than the 10"):
+        generate(toml, out=out, progress=False)
+
+
+FLAKY = """
+import random, struct, sys
+seed, spp, out, log = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4]
+with open(log, "a") as fh:
+    fh.write(f"{seed}\\n")
+if seed % 3 == 0:
+    sys.exit(f"cannot render seed {seed}")
+rng = random.Random(seed)
+with open(out, "wb") as fh:  # an 8x8 RGB PFM of noise
+    fh.write(b"PF\\n8 8\\n-1.0\\n" + struct.pack("<192f", *(rng.random() for _ in range(192))))
+"""
+
+
+def test_failed_runs_retry_with_the_same_seed(tmp_path):
+    """A research renderer (a Python script) that fails on every seed divisible by 3."""
+    (tmp_path / "renderer.py").write_text(FLAKY)
+    (tmp_path / "scene.txt").write_text("scene")
+    log = tmp_path / "seeds.log"
+    toml = tmp_path / "study.toml"
+    toml.write_text(f"""
+name = "flaky"
+seed = 4
+runs = 12
+retries = 2
+[[scene]]
+name = "s"
+file = "scene.txt"
+[[algorithm]]
+name = "flaky"
+renderer = "command"
+spp = 2
+output = "pfm"
+command = ["{sys.executable}", "-S", "renderer.py", "{{seed}}", "{{spp}}", "{{out}}", "{log}"]
+""")
+    seeds = [derive_seed(4, 0, i) for i in range(12)]
+    bad = {s for s in seeds if s % 3 == 0}
+    assert 0 < len(bad) < 12  # holds for study seed 4
+    summary = generate(toml, out=tmp_path / "out", workers=2, progress=False)
+    assert summary.done == 12 - len(bad)
+    assert {f["seed"] for f in summary.failed} == bad and all(f["attempts"] == 3 for f in summary.failed)
+    tried = [int(x) for x in log.read_text().split()]
+    assert sorted(tried) == sorted(seeds + 2 * sorted(bad))  # each bad seed 3 times, no new seeds
+    m = Manifest(tmp_path / "out")
+    failed = m.runs(status="failed")
+    assert {r["seed"] for r in failed} == bad
+    assert all("cannot render seed" in r["error"] for r in failed)
+    # a resume tries the failed ones again, with their seeds, and only them
+    log.write_text("")
+    again = generate(toml, out=tmp_path / "out", workers=2, progress=False)
+    assert again.skipped == 12 - len(bad) and {f["seed"] for f in again.failed} == bad
+    assert set(int(x) for x in log.read_text().split()) == bad
+
+
+def test_calibration_lands_near_the_target(tmp_path):
+    toml = tmp_path / "study.toml"
+    toml.write_text("""
+name = "cal"
+seed = 2
+runs = 4
+resolution = [32, 32]
+[[scene]]
+name = "cornell"
+[[algorithm]]
+name = "pt"
+renderer = "mitsuba"
+max_depth = 4
+target_seconds = 0.5
+""")
+    summary = generate(toml, out=tmp_path / "out", workers=2, progress=False)
+    assert summary.ok
+    (cal,) = summary.calibrations
+    assert not cal["cached"] and len(cal["measurements"]) <= 10
+    m = Manifest(tmp_path / "out")
+    stored = m.calibration("cornell", "pt")
+    assert stored["spp"] == cal["spp"] and stored["workers"] == 2
+    seconds = [r["seconds"] for r in m.runs()]
+    assert all(r["spp"] == cal["spp"] for r in m.runs())
+    # the runs, rendered under the calibration's concurrency, take about the target
+    assert abs(np.median(seconds) - 0.5) <= 0.25 * 0.5, seconds
+    assert generate(toml, out=tmp_path / "out", progress=False).calibrations[0]["cached"]
+
+
+def test_runs_have_independent_errors(tiny_study):
+    """Residuals of disjoint run pairs are uncorrelated. Spearman's rank correlation (the errors at
+    4 spp are heavy-tailed: a few fireflies dominate Pearson's) of per-pixel luminance differences,
+    1024 pixels: for independent runs it is about N(0, 1/1023), sd 0.031, so the bound 0.15 is
+    4.8 sd: false failure about 2e-6 per pair, 1e-5 for the six pairs (and the seeds are fixed)."""
+    from scipy.stats import spearmanr
+
+    m = Manifest(tiny_study)
+    for alg in ("pt", "ptracer"):
+        imgs = [read_image(tiny_study / r["path"]).astype(np.float64).mean(axis=2).ravel()
+                for r in m.runs(algorithm=alg)]
+        assert len(imgs) == 8
+        for a, b, c, d in [(0, 1, 2, 3), (4, 5, 6, 7), (0, 2, 4, 6)]:
+            r = spearmanr(imgs[a] - imgs[b], imgs[c] - imgs[d])[0]
+            assert abs(r) < 0.15, (alg, r)
+        # and a run is correlated with itself: the statistic can fail
+        assert spearmanr(imgs[0] - imgs[1], imgs[0] - imgs[2])[0] > 0.3
