@@ -21,8 +21,8 @@ from lterror.report.mse_vs_n import (MseVsN, curves_from_runs, descriptor_curves
                                      mse_vs_n_figure, plot_mse_vs_n)
 from lterror.report.plots import ese_figure, plot_ese
 
-__all__ = ["OKABE_ITO", "PER_SECOND_CAVEAT", "MseVsN", "Row", "agreement_notes", "compare", "mean_disagreement", "covariance_figure",
-           "curves_from_runs", "descriptor_curves", "ese_figure", "integrand_curves", "mean_image_figure",
-           "mse_vs_n_figure", "outlier_figure", "palette", "plot_covariance", "plot_ese", "plot_mean_images",
-           "plot_mse_vs_n", "plot_outliers", "plot_sdpp", "ratio_interval", "report", "sdpp_figure",
-           "tonemap", "verdict"]
+__all__ = ["OKABE_ITO", "PER_SECOND_CAVEAT", "MseVsN", "Row", "agreement_notes", "compare", "covariance_figure",
+           "curves_from_runs", "descriptor_curves", "ese_figure", "integrand_curves", "mean_disagreement",
+           "mean_image_figure", "mse_vs_n_figure", "outlier_figure", "palette", "plot_covariance", "plot_ese",
+           "plot_mean_images", "plot_mse_vs_n", "plot_outliers", "plot_sdpp", "ratio_interval", "report",
+           "sdpp_figure", "tonemap", "verdict"]

@@ -68,6 +68,7 @@ def palette(names: Iterable[str]) -> dict[str, str]:
 
 
 def colour_for(name: str, colors: Mapping[str, str] | None, index: int) -> str:
+    """``colors[name]`` if given, else the palette colour of position ``index``."""
     if colors and name in colors:
         return colors[name]
     return OKABE_ITO[index % len(OKABE_ITO)]
@@ -75,11 +76,13 @@ def colour_for(name: str, colors: Mapping[str, str] | None, index: int) -> str:
 
 @contextlib.contextmanager
 def style() -> Iterator[None]:
+    """Context in which figures are drawn and saved with :data:`RC`."""
     with plt.rc_context(RC):
         yield
 
 
 def figure_format(out: str | os.PathLike) -> str:
+    """matplotlib format name for the suffix of ``out``; InputError for anything but .svg/.pdf/.png."""
     suffix = Path(out).suffix.lower()
     if suffix not in FIGURE_SUFFIXES:
         raise InputError(f"{out}: unsupported figure format {suffix or '(no suffix)'}; "

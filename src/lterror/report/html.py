@@ -235,7 +235,8 @@ def _table(rows: list[Row], descriptors: Sequence, colors: dict) -> str:
             f"<tr{cls}><td>{swatch}{esc(r.name)}</td><td><code>{esc(r.label)}</code></td><td>{r.n}</td>"
             f"<td>{_num(r.mse)} [{_interval(r.mse_ci95)}]</td>"
             f"<td>{_num(float(d.rmse))} &plusmn; {_num(float(d.rmse_std))}</td><td>{budget}</td>"
-            f"<td>{combined}</td><td>{_num(d.bias2)}</td><td>{ratio}</td><td class=\"verdict\">{esc(r.verdict)}</td></tr>")
+            f"<td>{combined}</td><td>{_num(d.bias2)}</td><td>{ratio}</td>"
+            f"<td class=\"verdict\">{esc(r.verdict)}</td></tr>")
     return f'<table class="comparison"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table>'
 
 
@@ -331,7 +332,8 @@ body { font: 14px/1.45 system-ui, -apple-system, "Segoe UI", Helvetica, Arial, s
        margin: 0 auto; padding: 1.5em 2em 4em; max-width: 1280px; background: #fff; }
 h1 { font-size: 1.6em; margin-bottom: 0.2em; } h2 { font-size: 1.3em; margin-top: 2em;
      border-bottom: 1px solid #ddd; padding-bottom: 0.2em; } h3 { font-size: 1.05em; margin: 1.4em 0 0.4em; }
-p.meta { color: #555; margin-top: 0.2em; } p.warning { border-left-color: #D55E00; } p.note, .caveat { color: #333; background: #f6f6f2;
+p.meta { color: #555; margin-top: 0.2em; } p.note.warning { border-left-color: #D55E00; }
+p.note, .caveat { color: #333; background: #f6f6f2;
      border-left: 3px solid #E69F00; padding: 0.5em 0.8em; }
 table { border-collapse: collapse; margin: 0.6em 0; font-size: 13px; }
 th, td { border-bottom: 1px solid #e3e3e3; padding: 0.35em 0.6em; text-align: left; vertical-align: top; }
