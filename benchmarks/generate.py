@@ -1,0 +1,113 @@
+"""Throughput of `lterror generate` against the two obvious alternatives, in one run.
+
+1. bare ``mi.render`` calls in one Python process (all threads, scene loaded once, no EXR, no
+   manifest): lterror's overhead, goal at most 3 %;
+2. one process per run (the ``mitsuba`` command, as the paper's authors' generator started
+   Mitsuba 0.5 once per run): goal lterror at least 2x faster.
+
+Same scene (built-in ``cornell``), resolution (128x128), budget (4 spp), integrator (path).
+Usage: ``python benchmarks/generate.py [--runs 64] [--cli-runs 12]``. Prints runs per second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+RES, SPP = (128, 128), 4
+
+STUDY = """
+name = "bench"
+seed = 1
+runs = {runs}
+resolution = [{w}, {h}]
+[[scene]]
+name = "cornell"
+[[algorithm]]
+name = "pt"
+renderer = "mitsuba"
+integrator = "path"
+spp = {spp}
+"""
+
+
+def bench_lterror(root: Path, runs: int) -> float:
+    from lterror.runner import generate
+
+    toml = root / "study.toml"
+    toml.write_text(STUDY.format(runs=runs, w=RES[0], h=RES[1], spp=SPP))
+    t0 = time.perf_counter()
+    summary = generate(toml, out=root / "study", progress=False)
+    wall = time.perf_counter() - t0
+    assert summary.ok, summary.format()
+    return runs / wall
+
+
+def bench_bare(runs: int) -> float:
+    """One process, the scene loaded once, mi.render in a loop with all of Dr.Jit's threads."""
+    import numpy as np
+
+    from lterror.render.mitsuba import _mitsuba, mitsuba_dict, select_variant
+    from lterror.scenes import builtin_scene
+
+    select_variant("auto")
+    mi, dr = _mitsuba()
+    scene = mi.load_dict(mitsuba_dict(builtin_scene("cornell"), spp=SPP, resolution=RES))
+    np.array(mi.render(scene, seed=0, spp=SPP))  # JIT warm-up, as lterror's workers do
+    t0 = time.perf_counter()
+    for seed in range(1, runs + 1):
+        np.array(mi.render(scene, seed=seed, spp=SPP))
+    return runs / (time.perf_counter() - t0)
+
+
+def bench_startup(root: Path) -> float:
+    """Wall time of a Python process that imports Mitsuba and loads the scene once."""
+    code = ("from lterror.render.mitsuba import _mitsuba, mitsuba_dict, select_variant;"
+            "from lterror.scenes import builtin_scene; select_variant('auto'); mi, dr = _mitsuba();"
+            f"mi.load_dict(mitsuba_dict(builtin_scene('cornell'), spp={SPP}, resolution={RES}))")
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+    return time.perf_counter() - t0
+
+
+def bench_process_per_run(root: Path, runs: int) -> float:
+    from lterror.render.mitsuba import write_mitsuba_xml
+    from lterror.scenes import builtin_scene
+
+    xml = write_mitsuba_xml(builtin_scene("cornell"), root / "cornell.xml", spp=SPP, resolution=RES)
+    exe = str(Path(sys.executable).with_name("mitsuba"))
+    t0 = time.perf_counter()
+    for seed in range(runs):
+        subprocess.run([exe, "-D", f"spp={SPP}", "-D", f"seed={seed}", "-o", str(root / f"r{seed}.exr"), str(xml)],
+                       check=True, capture_output=True)
+    return runs / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=64)
+    ap.add_argument("--cli-runs", type=int, default=12)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        lt = bench_lterror(root, args.runs)
+        bare = bench_bare(args.runs)
+        startup = bench_startup(root)
+        per_proc = bench_process_per_run(root, args.cli_runs)
+    print(f"cornell {RES[0]}x{RES[1]}, {SPP} spp, path tracer")
+    print(f"  lterror generate (incl. worker start-up): {lt:8.2f} runs/s")
+    print(f"  bare mi.render loop, one process:         {bare:8.2f} runs/s"
+          f"  (+ {startup:.2f} s once for import and scene load)")
+    bare_total = bare / (1 + bare * startup / args.runs)
+    print(f"    same with its start-up counted:         {bare_total:8.2f} runs/s")
+    print(f"  one mitsuba process per run:              {per_proc:8.2f} runs/s")
+    print(f"  overhead vs bare (start-up counted):      {100 * (1 - lt / bare_total):+.1f} %  (goal <= 3 %)")
+    print(f"  speed-up vs one process per run:          {lt / per_proc:.2f}x  (goal >= 2x)")
+
+
+if __name__ == "__main__":
+    main()
