@@ -47,6 +47,8 @@ def test_report_of_a_mitsuba_study(tmp_path):
     body = html.split('<table class="comparison">')[1].split("</table>")[0]
     assert body.count("<tr") == 1 + 2
     assert "pt &lt;i&gt;ld&lt;/i&gt;" in body and "<i>ld" not in html
+    # the best/median/worst runs were found through the paths the descriptors list
+    assert "single runs not shown" not in html and html.count("error images of single runs of") == 2
     # the settings come from the manifest: renderer and its version, runs, seeds, machine
     settings = html.split('id="settings"')[1]
     assert f"mitsuba {mitsuba.__version__}" in settings
