@@ -52,26 +52,15 @@ def analysis_region(height: int, width: int, mode: str = "center") -> dict:
 
 def bootstrap_mse_interval(m: np.ndarray, *, confidence: float = 0.95, resamples: int = 9999,
                            seed: int = 0) -> tuple[float, float]:
-    """BCa bootstrap interval for the mean of the per-run MSEs ``m_n``.
+    """BCa bootstrap interval (:func:`lterror.stats.bca_interval`) for the mean of the ``m_n``.
 
-    The bias-corrected and accelerated bootstrap (Efron 1987) corrects the percentile interval for
-    the skew of heavy-tailed ``m_n`` (MLT-type algorithms: most runs good, a few very bad), where
-    a normal-theory interval would be too short on the upper side. Resampling is over runs, with a
-    fixed seed, so the interval is reproducible.
+    Resampling is over runs with a fixed seed, so the interval is reproducible; BCa corrects for
+    the skew of heavy-tailed ``m_n``, where a normal-theory interval is too short on the upper side.
     """
-    from scipy.stats import bootstrap
+    from lterror.stats import bca_interval
 
-    m = np.asarray(m, dtype=np.float64)
-    if np.ptp(m) == 0:
-        return float(m[0]), float(m[0])
-    res = bootstrap((m,), np.mean, confidence_level=confidence, n_resamples=resamples,
-                    method="BCa", rng=np.random.default_rng(seed), vectorized=True)
-    lo, hi = res.confidence_interval
-    if not (math.isfinite(lo) and math.isfinite(hi)):  # degenerate samples: fall back to percentiles
-        res = bootstrap((m,), np.mean, confidence_level=confidence, n_resamples=resamples,
-                        method="percentile", rng=np.random.default_rng(seed), vectorized=True)
-        lo, hi = res.confidence_interval
-    return float(lo), float(hi)
+    _, low, high = bca_interval([m], lambda mean: mean, confidence=confidence, resamples=resamples, seed=seed)
+    return low, high
 
 
 @dataclass

@@ -106,42 +106,13 @@ def ratio_interval(m_a: np.ndarray, m_b: np.ndarray, *, confidence: float = 0.95
     -------
     (ratio, low, high) : tuple of float
     """
-    from scipy.special import ndtr, ndtri
+    from lterror.stats import bca_interval
 
     a = np.asarray(m_a, dtype=np.float64)
     b = np.asarray(m_b, dtype=np.float64)
     if a.size < 2 or b.size < 2:
         raise InputError(f"a ratio interval needs at least 2 runs per algorithm (got {a.size} and {b.size})")
-    ratio = float(a.mean() / b.mean())
-    rng = np.random.default_rng(seed)
-    boot = np.empty(resamples)
-    chunk = max(1, 2_000_000 // max(a.size, b.size))  # bounded memory for N in the thousands
-    for start in range(0, resamples, chunk):
-        k = min(chunk, resamples - start)
-        ma = a[rng.integers(0, a.size, (k, a.size))].mean(axis=1)
-        mb = b[rng.integers(0, b.size, (k, b.size))].mean(axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            boot[start:start + k] = ma / mb
-    boot = boot[np.isfinite(boot)]
-    alpha = (1.0 - confidence) / 2.0
-    if boot.size == 0 or not np.isfinite(ratio):
-        return ratio, float("nan"), float("nan")
-    # bias correction: where the observed ratio sits in the bootstrap distribution
-    frac = (np.count_nonzero(boot < ratio) + 0.5 * np.count_nonzero(boot == ratio)) / boot.size
-    z0 = float(ndtri(np.clip(frac, 1.0 / boot.size, 1.0 - 1.0 / boot.size)))
-    # acceleration: jackknife influence of every run of either ensemble on the ratio
-    jack_a = ((a.sum() - a) / (a.size - 1)) / b.mean()
-    jack_b = a.mean() / ((b.sum() - b) / (b.size - 1))
-    u = [(x.size - 1) * (j.mean() - j) / x.size for x, j in ((a, jack_a), (b, jack_b))]
-    num = sum(float(np.sum(v ** 3)) for v in u)
-    den = sum(float(np.sum(v ** 2)) for v in u)
-    acc = num / (6.0 * den ** 1.5) if den > 0 else 0.0
-    qs = []
-    for z in (ndtri(alpha), ndtri(1.0 - alpha)):
-        q = ndtr(z0 + (z0 + z) / (1.0 - acc * (z0 + z)))
-        qs.append(float(np.clip(q, 0.0, 1.0)))
-    lo, hi = np.quantile(boot, qs)
-    return ratio, float(lo), float(hi)
+    return bca_interval([a, b], np.divide, confidence=confidence, resamples=resamples, seed=seed)
 
 
 def verdict(name_a: str, name_b: str, ratio: float, low: float, high: float, *,
