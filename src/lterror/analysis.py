@@ -24,7 +24,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from lterror.descriptor import Descriptor
-from lterror.ensemble import ErrorAccumulator, ErrorContext, MeanAccumulator, plane
+from lterror.ensemble import LUMINANCE_WEIGHTS, ErrorAccumulator, ErrorContext, MeanAccumulator, plane
 from lterror.errors import InputError
 from lterror.io.images import read_image
 from lterror.io.runsets import Run, collect_run_paths, resolve_runs
@@ -65,11 +65,18 @@ def bootstrap_mse_interval(m: np.ndarray, *, confidence: float = 0.95, resamples
 
 @dataclass
 class _Partial:
-    """One thread's share of a pass."""
+    """One thread's share of a pass, with its reusable decoding buffers."""
 
     mean: MeanAccumulator
     errors: dict[str, ErrorAccumulator] = field(default_factory=dict)
     nonfinite: dict[int, int] = field(default_factory=dict)
+    _buffers: tuple | None = None
+
+    def buffers(self, shape: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """float64 pixels ``(H, W, C)`` and luminance ``(H, W)``, allocated once per thread."""
+        if self._buffers is None:
+            self._buffers = (np.empty(shape), np.empty(shape[:2]))
+        return self._buffers
 
 
 class _Cache:
@@ -272,16 +279,20 @@ def analyze(
                                      f"{run_list[0].path} is {width}x{height}x{n_channels}; all runs of an "
                                      "ensemble must have the same size and channels")
                 part = partials[k]
-                # luminance of the whole frame: any NaN or Inf pixel in any channel makes its sum
-                # non-finite (all weights are positive; float32 values cannot overflow float64)
-                lum = plane(img, "Y")
+                pixels, lum = part.buffers(img.shape)
+                np.copyto(pixels, img)  # float64 once, for the mean and the luminance
+                if n_channels == 3:
+                    np.matmul(pixels, LUMINANCE_WEIGHTS, out=lum)
+                else:
+                    lum[...] = pixels[..., 0]
+                # any NaN or Inf pixel in any channel makes the luminance sum non-finite (all
+                # weights are positive; float32 values cannot overflow float64)
                 if not math.isfinite(float(lum.sum())):
                     part.nonfinite[i] = int(np.count_nonzero(~np.isfinite(img).all(axis=2)))
                     advance()
                     return
-                part.mean.add(img)
-                crop = img[rows, cols]
-                region_planes = [lum[rows, cols]] + [plane(crop, ch) for ch in planes[1:]]
+                part.mean.add(pixels)
+                region_planes = [lum[rows, cols]] + [pixels[rows, cols, "RGB".index(ch)] for ch in planes[1:]]
                 if contexts is not None:
                     for ch, p in zip(planes, region_planes):
                         part.errors[ch].add(i, p, run.spp)

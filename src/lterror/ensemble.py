@@ -137,14 +137,28 @@ class ErrorAccumulator:
         self.sum_d = np.zeros(shape)
         self.sum_d2 = np.zeros(shape)
 
+    def _scratch(self) -> tuple[np.ndarray, np.ndarray]:
+        # reused between runs: fresh 2 MB temporaries per run cost page faults, not arithmetic
+        scratch = self.__dict__.get("_scratch_buffers")
+        if scratch is None:
+            shape = self.context.reference.shape
+            scratch = self.__dict__["_scratch_buffers"] = (np.empty(shape), np.empty(shape))
+        return scratch
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("_scratch_buffers", None)
+        return state
+
     def add(self, index: int, region: np.ndarray, spp: float) -> None:
         """Accumulate run ``index`` given its float64 region plane and its sample budget."""
         ctx = self.context
         if self.sum_e2 is None:
             self._allocate()
-        d = region - ctx.reference
+        d, e = self._scratch()
+        np.subtract(region, ctx.reference, out=d)
         self.sum_d += d
-        e = d * math.sqrt(spp)
+        np.multiply(d, math.sqrt(spp), out=e)
         if ctx.inverse is not None:
             e *= ctx.inverse
         self.run_spectrum[index] = ctx.operator.radial_average(e)
