@@ -139,6 +139,38 @@ def test_xml_export_matches_dict_render(tmp_path):
     assert wide.image.shape == (40, 40, 3) and wide.spp == 9
 
 
+# a scene file with its own 24x16 film and a Gaussian filter the backend must replace by the box
+OWN_SIZE_XML = """<scene version="3.0.0">
+  <default name="w" value="24"/>
+  <sensor type="perspective">
+    <float name="fov" value="40"/>
+    <transform name="to_world"><lookat origin="0,0,4" target="0,0,0" up="0,1,0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="$w"/><integer name="height" value="16"/>
+      <rfilter type="gaussian"/></film>
+  </sensor>
+  <shape type="sphere"><bsdf type="diffuse"/></shape>
+  <emitter type="constant"><rgb name="radiance" value="1"/></emitter>
+</scene>
+"""
+
+
+def test_xml_file_without_resolution_keeps_its_film_size(tmp_path):
+    xml = tmp_path / "own.xml"
+    xml.write_text(OWN_SIZE_XML)
+    b = MitsubaBackend()
+    b.prepare(xml, {"name": "t", "renderer": "mitsuba", "max_depth": 3}, resolution=None, threads=2)
+    r = b.render(seed=3, spp=2)
+    assert r.image.shape == (16, 24, 3) and r.extra["width"] == 24 and r.extra["height"] == 16
+    assert r.extra["pixel_filter"] == "box" and 0.05 < r.image.mean() < 1.5  # sphere under a white sky
+    # a study resolution still overrides the file's size
+    big = MitsubaBackend()
+    big.prepare(xml, {"name": "t", "renderer": "mitsuba"}, resolution=(20, 12), threads=2)
+    r2 = big.render(seed=3, spp=2)
+    assert r2.image.shape == (12, 20, 3) and (r2.extra["width"], r2.extra["height"]) == (20, 12)
+    # built-in scenes record their own size too
+    assert backend(res=16).render(seed=1, spp=1).extra["width"] == 16
+
+
 def test_bad_scene_files_raise_render_error(tmp_path):
     with pytest.raises(RenderError, match="no such Mitsuba scene file"):
         backend(tmp_path / "missing.xml")

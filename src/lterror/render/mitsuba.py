@@ -433,8 +433,11 @@ def write_mitsuba_xml(scene: Scene, path: str | os.PathLike, *, integrator: str 
 
 
 def _xml_with_settings(path: Path, *, integrator: str, sampler: str, spp: int, max_depth: int | None,
-                       resolution: tuple[int, int], pixel_filter: str, rr_depth: int | None) -> str:
-    """A Mitsuba XML scene file's text with the study's integrator, sampler, film size and filter."""
+                       resolution: tuple[int, int] | None, pixel_filter: str, rr_depth: int | None) -> str:
+    """A Mitsuba XML scene file's text with the study's integrator, sampler, film size and filter.
+
+    With ``resolution=None`` (the study sets none) the file's own film size is kept.
+    """
     try:
         root = ET.parse(path).getroot()
     except (OSError, ET.ParseError) as exc:
@@ -467,10 +470,11 @@ def _xml_with_settings(path: Path, *, integrator: str, sampler: str, spp: int, m
     if film is None:
         film = ET.SubElement(sensor, "film", type="hdrfilm")
     for el in list(film):
-        if el.tag == "rfilter" or el.get("name") in ("width", "height"):
+        if el.tag == "rfilter" or (resolution is not None and el.get("name") in ("width", "height")):
             film.remove(el)
-    ET.SubElement(film, "integer", name="width", value=str(int(resolution[0])))
-    ET.SubElement(film, "integer", name="height", value=str(int(resolution[1])))
+    if resolution is not None:
+        ET.SubElement(film, "integer", name="width", value=str(int(resolution[0])))
+        ET.SubElement(film, "integer", name="height", value=str(int(resolution[1])))
     ET.SubElement(film, "rfilter", type=pixel_filter)
     return ET.tostring(root, encoding="unicode")
 
@@ -541,8 +545,14 @@ class MitsubaBackend(RenderBackend):
         variant = mi.variant() or select_variant("auto")
         return f"mitsuba {mi.__version__} ({variant})"
 
-    def prepare(self, scene: Any, algorithm: dict[str, Any], *, resolution: tuple[int, int],
+    def prepare(self, scene: Any, algorithm: dict[str, Any], *, resolution: tuple[int, int] | None,
                 threads: int) -> None:
+        """Load the scene once with the algorithm's settings.
+
+        ``resolution`` ``(width, height)`` overrides the scene's film size; ``None`` keeps the
+        built-in scene's own or, for an XML file, the file's ``<film>`` size (the size rendered
+        is recorded in every run's ``extra`` as ``width`` and ``height``).
+        """
         self.validate(algorithm)
         if not (isinstance(threads, int) and threads >= 1):
             raise RenderError(f"threads = {threads!r}: need a positive integer")
@@ -554,7 +564,7 @@ class MitsubaBackend(RenderBackend):
         opts = dict(integrator=algorithm.get("integrator", "path"),
                     sampler=algorithm.get("sampler", "independent"),
                     spp=int(algorithm.get("spp", 1)), max_depth=algorithm.get("max_depth"),
-                    resolution=(int(resolution[0]), int(resolution[1])),
+                    resolution=None if resolution is None else (int(resolution[0]), int(resolution[1])),
                     pixel_filter=algorithm.get("pixel_filter", "box"), rr_depth=algorithm.get("rr_depth"))
         try:
             if isinstance(scene, Scene):
@@ -575,8 +585,9 @@ class MitsubaBackend(RenderBackend):
         except Exception as exc:  # Mitsuba reports scene errors as RuntimeError with its message
             raise RenderError(f"mitsuba could not load the scene {getattr(scene, 'name', scene)}: {exc}") from None
         self._warm_spp = opts["spp"]
+        width, height = (int(x) for x in self._scene.sensors()[0].film().crop_size())
         self._info = {"variant": self._variant, "integrator": opts["integrator"], "sampler": opts["sampler"],
-                      "pixel_filter": opts["pixel_filter"]}
+                      "pixel_filter": opts["pixel_filter"], "width": width, "height": height}
 
     def warmup(self, spp: int | None = None) -> None:
         """Render once, untimed, at the algorithm's budget (or ``spp``): Dr.Jit compiles a kernel
