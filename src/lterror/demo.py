@@ -1,13 +1,22 @@
 """``lterror demo``: a complete study in a few minutes, from nothing to a comparison.
 
 The built-in study renders the ``caustic`` scene (a glass sphere under a small light) at 128x128
-with Mitsuba 3's path tracer (``pt``) and its light tracer (``ptracer``), each calibrated to the
-same time per run (equal-time comparison), 48 runs each; then analyses both algorithms
+with Mitsuba 3's path tracer (``pt``) and LuxCore's primary-sample-space Metropolis light
+transport (``pssmlt``: LuxCore ``path`` with the ``metropolis`` sampler), each calibrated to the
+same time per run (equal-time comparison), the paper's own pairing; then analyses both algorithms
 (:func:`lterror.analysis.analyze_study`), writes the HTML report and prints the comparison. The
-light tracer connects light paths to the camera and so finds the caustic on the floor that the
-path tracer samples poorly: the per-second MSE, SDpp and ESE say by how much.
+path tracer's error is white (a flat ESE); PSSMLT's chains correlate neighbouring pixels (more
+error power at low frequencies) and some runs get stuck (a wide upper band).
 
-``quick=True`` makes a tiny version (32x32, 8 runs, fixed 4 spp) for tests.
+PSSMLT runs at a large-step rate of 0.5 with no burn-in. That rate is the one LuxCore's
+Metropolis sampler uses during its built-in cooldown (about a million samples, see
+docs/luxcore.md), so the requested rate is the one in effect from the first sample; a lower rate
+would need a burn-in of about 6 s per run on one core (more than the whole run budget here), and
+short low-rate runs are biased (their mean is above the reference), so the two algorithms would
+no longer converge to the same image and the equal-time MSE would not compare like with like.
+
+``quick=True`` makes a tiny version (32x32, 8 runs, fixed 4 spp: the metropolis minimum) for
+tests.
 """
 
 from __future__ import annotations
@@ -21,6 +30,9 @@ from typing import Any
 __all__ = ["DemoResult", "demo_study_text", "run_demo"]
 
 DEFAULT_OUT = "lterror-demo"
+#: runs per algorithm and seconds per run of the full demo (2 cores: about 2 minutes in all)
+RUNS = 48
+TARGET_SECONDS = 0.8
 
 
 def demo_study_text(*, quick: bool = False) -> str:
@@ -28,8 +40,8 @@ def demo_study_text(*, quick: bool = False) -> str:
     if quick:
         runs, res, budget = 8, (32, 32), "spp = 4"
     else:
-        runs, res, budget = 48, (128, 128), "target_seconds = 0.4"
-    return f"""# lterror demo: path tracing vs light tracing on a caustic, equal time per run
+        runs, res, budget = RUNS, (128, 128), f"target_seconds = {TARGET_SECONDS}"
+    return f"""# lterror demo: path tracing vs PSSMLT on a caustic, equal time per run
 name = "lterror demo{' (quick)' if quick else ''}"
 seed = 2019
 runs = {runs}
@@ -46,11 +58,15 @@ sampler = "independent"
 max_depth = 8
 {budget}
 
+# the rate LuxCore's sampler also uses during its cooldown: in effect from the first sample,
+# so no burn-in is needed (docs/luxcore.md)
 [[algorithm]]
-name = "ptracer"
-renderer = "mitsuba"
-integrator = "ptracer"
-sampler = "independent"
+name = "pssmlt"
+renderer = "luxcore"
+integrator = "path"
+sampler = "metropolis"
+large_step_rate = 0.5
+burnin_samples = 0
 max_depth = 8
 {budget}
 """

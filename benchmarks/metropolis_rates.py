@@ -1,0 +1,108 @@
+"""PSSMLT's large-step rate as the method sees it: the ESE's low-to-high-frequency ratio.
+
+Reproduces the setup of issue 4's acceptance item: LuxCore ``path`` + ``metropolis`` at
+``large_step_rate`` 0.5, 0.05 and 0.0 on a built-in scene (default ``caustic``), 128x128, 14 spp,
+N = 19 runs per rate, each run after a burn-in past LuxCore's cooldown (during which the sampler
+uses 0.5 whatever was asked). Everything goes through lterror itself: a study file, ``generate``
+(one thread per run, worker processes), ``analyze_study``; the ratio is the descriptor's
+``ese_mean`` averaged over r in [1, 8] divided by its mean over the upper half of the bins.
+
+The issue measured 1.9 (0.5), 4.6 (0.05), 12 (0.0). Usage::
+
+    python benchmarks/metropolis_rates.py [--scene caustic] [--size 128] [--spp 14] [--runs 19]
+                                          [--burnin 2000000] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+RATES = (0.5, 0.05, 0.0)
+
+STUDY = """
+name = "metropolis rates"
+seed = 4
+runs = {runs}
+resolution = [{size}, {size}]
+[[scene]]
+name = "{scene}"
+{algorithms}
+"""
+
+ALGORITHM = """
+[[algorithm]]
+name = "pssmlt {rate}"
+renderer = "luxcore"
+integrator = "path"
+sampler = "metropolis"
+large_step_rate = {rate}
+burnin_samples = {burnin}
+spp = {spp}
+"""
+
+
+def low_high_ratio(ese_mean) -> float:
+    """Mean of the ESE over r in [1, 8] over its mean over the upper half of the bins."""
+    ese = np.asarray(ese_mean, dtype=np.float64)
+    return float(ese[1:9].mean() / ese[len(ese) // 2:].mean())
+
+
+def run_study(out: Path, *, scene: str, size: int, spp: int, runs: int, burnin: int) -> dict[float, dict]:
+    """Generate and analyse the three-rate study in ``out``; returns per rate the ratio and more."""
+    from lterror.analysis import analyze_study
+    from lterror.manifest import Manifest
+    from lterror.runner import generate
+
+    algorithms = "".join(ALGORITHM.format(rate=r, burnin=burnin, spp=spp) for r in RATES)
+    toml = out / "study.toml"
+    toml.write_text(STUDY.format(runs=runs, size=size, scene=scene, algorithms=algorithms))
+    t0 = time.perf_counter()
+    summary = generate(toml, out=out / "study", progress=False)
+    gen_seconds = time.perf_counter() - t0
+    if not summary.ok:
+        sys.exit(summary.format())
+    descs = {d.algorithm: d for d in analyze_study(out / "study")}
+    manifest = Manifest(out / "study")
+    result = {}
+    for rate in RATES:
+        d = descs[f"pssmlt {rate}"]
+        rows = manifest.runs(algorithm=f"pssmlt {rate}")
+        result[rate] = {"ratio": low_high_ratio(d.ese_mean), "rmse": d.rmse, "n": d.n,
+                        "mean": float(d.mean_image.mean()), "seconds": float(np.mean([r["seconds"] for r in rows])),
+                        "spp": d.mean_spp}
+    manifest.close()
+    result["generate_seconds"] = gen_seconds
+    return result
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scene", default="caustic")
+    ap.add_argument("--size", type=int, default=128)
+    ap.add_argument("--spp", type=int, default=14)
+    ap.add_argument("--runs", type=int, default=19)
+    ap.add_argument("--burnin", type=int, default=2_000_000, help="burn-in samples per run")
+    ap.add_argument("--out", type=Path, default=None, help="keep the study here (default: a temp dir)")
+    args = ap.parse_args(argv)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = args.out or Path(tmp)
+        out.mkdir(parents=True, exist_ok=True)
+        res = run_study(out, scene=args.scene, size=args.size, spp=args.spp, runs=args.runs, burnin=args.burnin)
+    print(f"{args.scene} {args.size}x{args.size}, {args.spp} spp, N = {args.runs}, burn-in {args.burnin} "
+          f"samples; generate {res['generate_seconds']:.0f} s")
+    print(f"{'rate':>6} {'low/high':>9} {'rmse/s':>8} {'mean':>8} {'s/run':>6}")
+    for rate in RATES:
+        r = res[rate]
+        print(f"{rate:>6} {r['ratio']:>9.3g} {r['rmse']:>8.3g} {r['mean']:>8.4g} {r['seconds']:>6.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
