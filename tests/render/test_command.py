@@ -11,6 +11,7 @@ import pytest
 from lterror.errors import RenderError, StudyError
 from lterror.manifest import Manifest
 from lterror.render.command import CommandBackend, expand
+from lterror.render.mitsuba import configure_llvm, llvm_library_version
 from lterror.runner import generate
 
 MITSUBA = str(Path(sys.executable).with_name("mitsuba"))
@@ -78,16 +79,17 @@ def test_mitsuba_cli_renders_runs(scene_file):
 
 
 def test_broken_outputs_are_render_errors(scene_file, tmp_path):
+    # mitsuba alone takes about 0.5 s to start: only the sleeping command gets the short timeout
     cases = [
         ([MITSUBA, "-D", "spp={spp}", "-D", "seed={seed}", "-o", "{out}", str(tmp_path / "missing.xml")],
-         r"(?s)exited with status \d+.*missing\.xml"),
-        (["/bin/sh", "-c", ": $1 $2", "sh", "{seed}", "{spp}", "{out}"], "wrote no image"),
-        (["/bin/sh", "-c", "echo junk > \"$3\"", "sh", "{seed}", "{spp}", "{out}"], "unreadable image"),
-        (["/bin/sh", "-c", "sleep 5", "sh", "{seed}", "{spp}", "{out}"], "longer than timeout"),
+         r"(?s)exited with status \d+.*missing\.xml", 30),
+        (["/bin/sh", "-c", ": $1 $2", "sh", "{seed}", "{spp}", "{out}"], "wrote no image", 30),
+        (["/bin/sh", "-c", "echo junk > \"$3\"", "sh", "{seed}", "{spp}", "{out}"], "unreadable image", 30),
+        (["/bin/sh", "-c", "sleep 5", "sh", "{seed}", "{spp}", "{out}"], "longer than timeout", 0.5),
     ]
-    for cmd, msg in cases:
+    for cmd, msg, timeout in cases:
         b = CommandBackend()
-        b.prepare(scene_file, {"command": cmd, "timeout": 0.5}, resolution=(32, 32), threads=1)
+        b.prepare(scene_file, {"command": cmd, "timeout": timeout}, resolution=(32, 32), threads=1)
         with pytest.raises(RenderError, match=msg):
             b.render(seed=1, spp=1)
         b.close()
@@ -128,3 +130,69 @@ command = {broken!r}
         assert "exited with status" in r["error"] and "no-such-scene.xml" in r["error"]
         assert not (tmp_path / "out" / r["path"]).exists()
     assert "no-such-scene.xml" in summary.format()
+
+
+# a real child program that records the DRJIT_LIBLLVM_PATH it was started with and writes an image
+ENV_PROBE = """
+import os, sys
+import numpy as np
+from lterror.io import write_exr
+out, seed, spp, log = sys.argv[1:5]
+with open(log, "w") as fh:
+    fh.write(os.environ.get("DRJIT_LIBLLVM_PATH", "<unset>"))
+write_exr(out, np.full((4, 4, 3), 0.5, np.float32))
+"""
+
+
+def _probe(tmp_path, monkeypatch, **algo) -> tuple[str, dict]:
+    script, log = tmp_path / "probe.py", tmp_path / "env.txt"
+    script.write_text(ENV_PROBE)
+    (tmp_path / "s.xml").write_text("<scene/>")
+    monkeypatch.delenv("DRJIT_LIBLLVM_PATH", raising=False)  # what the child sees must come from lterror
+    b = CommandBackend()
+    b.prepare(tmp_path / "s.xml", {"command": [sys.executable, str(script), "{out}", "{seed}", "{spp}", str(log)],
+                                   **algo}, resolution=None, threads=1)
+    try:
+        r = b.render(seed=1, spp=1)
+    finally:
+        b.close()
+    return log.read_text(), r.extra
+
+
+def test_child_gets_the_detected_libllvm(tmp_path, monkeypatch):
+    status = configure_llvm()
+    if not status.usable:
+        pytest.skip(f"no usable libLLVM here ({status.reason}): nothing to pass on")
+    seen, extra = _probe(tmp_path, monkeypatch)
+    assert seen == status.path and llvm_library_version(seen) >= 17
+    assert extra["drjit_libllvm_path"] == status.path
+    # the study's env wins
+    seen, extra = _probe(tmp_path, monkeypatch, env={"DRJIT_LIBLLVM_PATH": "/opt/llvm/libLLVM.so.20"})
+    assert seen == "/opt/llvm/libLLVM.so.20" == extra["drjit_libllvm_path"]
+
+
+LLVM15 = "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"
+LLVM_TEMPLATE = [MITSUBA, "-m", "llvm_ad_rgb"] + TEMPLATE[1:]
+
+
+@pytest.mark.skipif(not Path(LLVM15).exists(), reason="needs Debian 12's libLLVM-15 to reproduce the abort")
+def test_mitsuba_cli_llvm_variant_with_old_and_detected_llvm(scene_file, monkeypatch):
+    if not configure_llvm().usable:
+        pytest.skip("no libLLVM >= 17 here")
+    monkeypatch.delenv("DRJIT_LIBLLVM_PATH", raising=False)
+    # LLVM 15 forced through the study's env: the CLI aborts, the error names the remedy
+    b = CommandBackend()
+    b.prepare(scene_file, {"command": LLVM_TEMPLATE, "timeout": 60, "env": {"DRJIT_LIBLLVM_PATH": LLVM15}},
+              resolution=(16, 16), threads=1)
+    with pytest.raises(RenderError, match=r"after 'LLVM ERROR: Cannot select.*libLLVM-15.*libllvm19"):
+        b.render(seed=1, spp=2)
+    b.close()
+    # without it the child gets the library lterror detected and renders with llvm_ad_rgb
+    b = CommandBackend()
+    b.prepare(scene_file, {"command": LLVM_TEMPLATE, "timeout": 60}, resolution=(16, 16), threads=1)
+    try:
+        r = b.render(seed=1, spp=2)
+    finally:
+        b.close()
+    assert r.image.shape == (16, 16, 3) and r.image.mean() > 0.01
+    assert llvm_library_version(r.extra["drjit_libllvm_path"]) >= 17

@@ -18,6 +18,14 @@ the runner records as a failed run.
 Optional keys: ``output`` (``"exr"``, default, or ``"pfm"``), ``timeout`` (seconds per run),
 ``env`` (a table of extra environment variables), ``cwd`` (working directory; default the scene
 file's folder). Templates for pbrt-v4 and Mitsuba 0.6 are in ``docs/generation.md``.
+
+libLLVM
+    Mitsuba 3's own ``mitsuba`` command picks a libLLVM by itself and, on a machine whose first
+    match is Debian 12's libLLVM 15, aborts at the first render (``LLVM ERROR: Cannot select ...
+    fminimum``). So every command's environment gets ``DRJIT_LIBLLVM_PATH`` set to the library
+    :func:`lterror.render.mitsuba.configure_llvm` chose for the in-process backend (libLLVM >= 17),
+    unless the study's ``env`` sets it or none was found; the variable means nothing to other
+    renderers. The value used is recorded in each run's ``extra``.
 """
 
 from __future__ import annotations
@@ -126,6 +134,10 @@ class CommandBackend(RenderBackend):
         self.output = algorithm.get("output", "exr")
         self.timeout = algorithm.get("timeout")
         self.env = {**os.environ, **algorithm.get("env", {})}
+        if "DRJIT_LIBLLVM_PATH" not in algorithm.get("env", {}):
+            llvm = _usable_llvm()
+            if llvm is not None:
+                self.env["DRJIT_LIBLLVM_PATH"] = llvm
         self.cwd = Path(algorithm.get("cwd") or self.scene.parent)
         self.resolution = resolution
         self.threads = int(threads)
@@ -160,6 +172,7 @@ class CommandBackend(RenderBackend):
         try:
             if proc.returncode != 0:
                 raise RenderError(f"{argv[0]} exited with status {proc.returncode} (seed {seed}, spp {spp})"
+                                  + _llvm_hint(proc.stderr, proc.stdout, self.env)
                                   + _tail(proc.stderr or proc.stdout))
             if not out.is_file():
                 raise RenderError(f"{argv[0]} exited normally but wrote no image at {{out}} (seed {seed}); "
@@ -181,14 +194,39 @@ class CommandBackend(RenderBackend):
         if not np.all(np.isfinite(image)):
             bad = int(np.count_nonzero(~np.isfinite(image)))
             raise RenderError(f"{argv[0]} wrote an image with {bad} NaN or infinite values (seed {seed})")
+        extra = {"program": self.program}
+        if self.env.get("DRJIT_LIBLLVM_PATH"):
+            extra["drjit_libllvm_path"] = self.env["DRJIT_LIBLLVM_PATH"]
         return RenderResult(image=image, seconds=seconds, cpu_seconds=cpu, threads=self.threads, spp=spp,
-                            extra={"program": self.program})
+                            extra=extra)
 
     def close(self) -> None:
         tmp = getattr(self, "_tmp", None)
         if tmp is not None:
             tmp.cleanup()
             self._tmp = None
+
+
+def _usable_llvm() -> str | None:
+    """The libLLVM (>= 17) the Mitsuba backend's detection chose, or None (none found, or the
+    parent's own ``DRJIT_LIBLLVM_PATH`` names an unusable one: the child then inherits it as is)."""
+    from lterror.render.mitsuba import configure_llvm  # does not import drjit
+
+    status = configure_llvm()
+    return status.path if status.usable else None
+
+
+def _llvm_hint(stderr: bytes | str | None, stdout: bytes | str | None, env: dict[str, str]) -> str:
+    """A remedy for Dr.Jit's abort on an old libLLVM, when the renderer's output shows it."""
+    text = "".join(d.decode("utf-8", "replace") if isinstance(d, bytes) else d for d in (stderr, stdout) if d)
+    if "LLVM ERROR" not in text:
+        return ""
+    # the line itself: the tail is usually LLVM's dump of the instruction DAG that follows it
+    line = next(ln for ln in text.splitlines() if "LLVM ERROR" in ln).strip()[:200]
+    return (f" after {line!r} (DRJIT_LIBLLVM_PATH={env.get('DRJIT_LIBLLVM_PATH', '')!r}): Mitsuba 3 "
+            "needs libLLVM >= 17; install it (Debian/Ubuntu: apt-get install libllvm19) and remove "
+            "DRJIT_LIBLLVM_PATH from the environment and the study's env, or set it to that library, or "
+            "pass -m scalar_rgb to the mitsuba command")
 
 
 def _tail(data: bytes | str | None) -> str:
