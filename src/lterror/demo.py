@@ -30,7 +30,8 @@ from typing import Any
 __all__ = ["DemoResult", "demo_study_text", "run_demo"]
 
 DEFAULT_OUT = "lterror-demo"
-#: runs per algorithm and seconds per run of the full demo (2 cores: about 2 minutes in all)
+#: runs per algorithm and seconds per run of the full demo (2 cores: about 1 minute in all,
+#: renderer start-up, calibration and report included)
 RUNS = 48
 TARGET_SECONDS = 0.8
 
