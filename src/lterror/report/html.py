@@ -7,6 +7,8 @@ PNG) and linked from the page.
 
 Per scene (and analysis region size): the equal-time comparison table (label values, intervals,
 E(MSE) of the combined render, ratio to the best and the verdict, :mod:`lterror.report.compare`),
+a note for each algorithm whose runs used a quasi-Monte Carlo or Metropolis sampler or a biased
+integrator, for which "per second" does not hold (METHOD.md section 4; from the manifest),
 the ESE plot, SDpp side by side, the covariance images, the mean image and the best, median and
 worst runs. Then the study's settings from its manifest. Every name shown is HTML-escaped.
 """
@@ -126,6 +128,100 @@ def _sections(descriptors: Sequence, order: list[tuple[str, str]]) -> list[_Sect
     return out
 
 
+# -- where "per second" does not hold (METHOD.md section 4) --------------------------------------
+
+#: samplers whose error does not fall as 1/time: stratified and low-discrepancy point sets
+#: (Mitsuba's stratified, multijitter, orthogonal, ldsampler; LuxCore's sobol)
+QMC_SAMPLERS = frozenset({"stratified", "multijitter", "orthogonal", "ldsampler", "sobol"})
+#: Markov chain samplers: every run holds the chain's start-up phase
+MARKOV_SAMPLERS = frozenset({"metropolis"})
+#: biased (consistent) algorithms: the bias does not shrink as 1/time (LuxCore's vertex merging)
+BIASED_INTEGRATORS = frozenset({"vcm"})
+#: what a backend renders when the study's [[algorithm]] table names no integrator or sampler
+_DEFAULTS = {"mitsuba": {"integrator": "path", "sampler": "independent"},
+             "luxcore": {"integrator": "path", "sampler": "random"}}
+
+
+def per_second_reasons(*, integrators: Sequence[str] = (), samplers: Sequence[str] = ()) -> list[str]:
+    """Why the per-second normalisation does not hold for an algorithm with these settings.
+
+    Parameters
+    ----------
+    integrators, samplers : sequence of str
+        The integrators and samplers its runs used (as the backends record them).
+
+    Returns
+    -------
+    list of str
+        One clause per reason (empty: independent Monte Carlo, per second holds).
+    """
+    reasons = []
+    for smp in sorted(set(samplers) & QMC_SAMPLERS):
+        reasons.append(f"its runs use the {smp} sampler (stratified or quasi-Monte Carlo samples), whose "
+                       "error does not fall as 1/time (usually faster)")
+    for smp in sorted(set(samplers) & MARKOV_SAMPLERS):
+        reasons.append(f"its runs use the {smp} sampler (a Markov chain): every run holds the chain's "
+                       "start-up phase, whose error does not fall as 1/time")
+    for integ in sorted(set(integrators) & BIASED_INTEGRATORS):
+        reasons.append(f"the {integ} integrator is biased (consistent): its bias does not shrink as 1/time "
+                       "(METHOD.md section 4: compare its ESE at budget T and 16T)")
+    return reasons
+
+
+def _algorithm_settings(manifests: Sequence[Path]) -> dict[str, dict[str, set]]:
+    """Integrators and samplers per algorithm label: what its runs recorded in the manifest's
+    ``extra`` or, where they recorded nothing, the study file's ``[[algorithm]]`` table with the
+    backend's defaults. Unreadable manifests or study files give nothing (the report still has
+    the general caveat)."""
+    from lterror.manifest import Manifest
+
+    out: dict[str, dict[str, set]] = {}
+    for path in manifests:
+        try:
+            with Manifest(path) as m:
+                rows = m.runs(status="done")
+                text = m.study_text()
+        except (LterrorError, OSError):
+            continue
+        for r in rows:
+            extra = r.get("extra") or {}
+            got = out.setdefault(r["algorithm"], {"integrators": set(), "samplers": set()})
+            for key in ("integrator", "sampler"):
+                if isinstance(extra.get(key), str):
+                    got[key + "s"].add(extra[key])
+        try:
+            from lterror.study import tomllib
+
+            tables = tomllib.loads(text or "").get("algorithm", [])
+        except (ValueError, ImportError):
+            tables = []
+        for table in tables if isinstance(tables, list) else []:
+            if not isinstance(table, dict) or not isinstance(table.get("name"), str):
+                continue
+            got = out.setdefault(table["name"], {"integrators": set(), "samplers": set()})
+            defaults = _DEFAULTS.get(table.get("renderer"), {})
+            for key in ("integrator", "sampler"):
+                value = table.get(key, defaults.get(key))
+                if not got[key + "s"] and isinstance(value, str):
+                    got[key + "s"].add(value)
+    return out
+
+
+def per_second_notes(descriptors: Sequence, settings: dict[str, dict[str, set]]) -> dict[str, str]:
+    """The report's note, per descriptor name, for algorithms where "per second" does not hold."""
+    notes = {}
+    for d in descriptors:
+        got = settings.get(getattr(d, "algorithm", None) or d.name) or settings.get(d.name)
+        reasons = per_second_reasons(**got) if got else []
+        if reasons:
+            spp = float(d.mean_spp)
+            notes[d.name] = (
+                f"Per second does not hold for {d.name}: {'; '.join(reasons)}. Its mse per second, its ratio "
+                f"and its verdict describe its runs' own budget ({spp:.3g} spp, "
+                f"{spp * float(d.time_per_sample):.3g} s per run) only, not what it reaches in other times.")
+    return notes
+
+
 # -- study settings -------------------------------------------------------------------------------
 
 def _range(values) -> str:
@@ -214,7 +310,7 @@ def _interval(ci) -> str:
     return f"{_num(ci[0])}&ndash;{_num(ci[1])}"
 
 
-def _table(rows: list[Row], descriptors: Sequence, colors: dict) -> str:
+def _table(rows: list[Row], descriptors: Sequence, colors: dict, caveats: dict | None = None) -> str:
     by_name = {d.name: d for d in descriptors}
     head = ("<tr><th>algorithm</th><th>label</th><th>N</th><th>mse per second<br>[95 % interval]</th>"
             "<th>RMSE &plusmn; s</th><th>spp &times; &tau;</th>"
@@ -231,8 +327,10 @@ def _table(rows: list[Row], descriptors: Sequence, colors: dict) -> str:
                     f"{_num(float(d.time_per_sample) * total)} s</small>")
         ratio = "1 (best)" if r.is_best else f"{_num(r.ratio)} [{_interval(r.ratio_ci95)}]"
         cls = ' class="best"' if r.is_best else (' class="worse"' if r.significant else "")
+        mark = ('<sup class="caveat-mark" title="per second does not hold: see the note below">&dagger;</sup>'
+                if r.name in (caveats or {}) else "")
         body.append(
-            f"<tr{cls}><td>{swatch}{esc(r.name)}</td><td><code>{esc(r.label)}</code></td><td>{r.n}</td>"
+            f"<tr{cls}><td>{swatch}{esc(r.name)}{mark}</td><td><code>{esc(r.label)}</code></td><td>{r.n}</td>"
             f"<td>{_num(r.mse)} [{_interval(r.mse_ci95)}]</td>"
             f"<td>{_num(float(d.rmse))} &plusmn; {_num(float(d.rmse_std))}</td><td>{budget}</td>"
             f"<td>{combined}</td><td>{_num(d.bias2)}</td><td>{ratio}</td>"
@@ -240,7 +338,8 @@ def _table(rows: list[Row], descriptors: Sequence, colors: dict) -> str:
     return f'<table class="comparison"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table>'
 
 
-def _section_html(sec: _Section, out: Path, colors: dict, idx: int) -> str:
+def _section_html(sec: _Section, out: Path, colors: dict, idx: int,
+                  settings: dict[str, dict[str, set]] | None = None) -> str:
     ds = sec.descriptors
     fig_dir = out / "figures" / f"{idx:02d}-{slugify(sec.scene)}" / ("" if sec.channel == "Y" else sec.channel)
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -252,7 +351,10 @@ def _section_html(sec: _Section, out: Path, colors: dict, idx: int) -> str:
                  f'reference: {esc(", ".join(refs))}; {esc(" and ".join(errs))} error; '
                  f'N = {esc(", ".join(sorted({str(d.n) for d in ds})))} runs.</p>')
     rows = compare(ds)
-    parts.append(_table(rows, ds, colors))
+    caveats = per_second_notes(ds, settings or {})
+    parts.append(_table(rows, ds, colors, caveats))
+    for name, note in caveats.items():
+        parts.append(f'<p class="note warning per-second">&dagger; {esc(note)}</p>')
     for note in agreement_notes(ds):
         parts.append(f'<p class="note warning">{esc(note)}</p>')
     if any(str(d.reference) == "mean" for d in ds):
@@ -395,8 +497,14 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
             "compare the algorithms at equal time; an interval is a 95 % bootstrap interval over runs, and "
             "&ldquo;no significant difference&rdquo; means the interval of the ratio contains 1.</p>",
             f"<nav><ul>{nav}<li><a href=\"#settings\">Study settings</a></li></ul></nav>"]
+    # the manifests that know the algorithms' samplers and integrators: the study's own, or those
+    # of the studies a folder of descriptors came from
+    manifests = [manifest_path] if manifest_path is not None else sorted(
+        {Path(d.source) / MANIFEST_NAME for d in descriptors
+         if getattr(d, "source", None) and (Path(d.source) / MANIFEST_NAME).is_file()})
+    settings = _algorithm_settings(manifests)
     for i, sec in enumerate(sections):
-        body.append(_section_html(sec, out_dir, colors, i))
+        body.append(_section_html(sec, out_dir, colors, i, settings))
     body.append(_settings_html(manifest_path, descriptors))
     page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"

@@ -1,0 +1,135 @@
+"""The report says where "per second" does not hold (METHOD.md section 4): quasi-Monte Carlo and
+Metropolis samplers, biased integrators, found in the manifest's run records or the study file."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+import lterror
+from lterror.analysis import analyze_study
+from lterror.manifest import Manifest
+from lterror.report import report
+from lterror.report.html import per_second_reasons
+from lterror.runner import generate
+
+MARK = '<sup class="caveat-mark"'
+
+
+@pytest.mark.parametrize("integrators,samplers,words", [
+    (["path"], ["independent"], []),
+    (["ptracer"], ["independent"], []),
+    (["bdpt"], ["random"], []),
+    (["path"], ["ldsampler"], ["ldsampler sampler (stratified or quasi-Monte Carlo"]),
+    (["path"], ["stratified"], ["stratified sampler"]),
+    (["path"], ["multijitter"], ["multijitter sampler"]),
+    (["path"], ["orthogonal"], ["orthogonal sampler"]),
+    (["path"], ["sobol"], ["sobol sampler"]),
+    (["bdpt"], ["metropolis"], ["Markov chain"]),
+    (["vcm"], ["random"], ["vcm integrator is biased"]),
+    (["vcm"], ["sobol"], ["sobol sampler", "vcm integrator is biased"]),
+])
+def test_reasons(integrators, samplers, words):
+    reasons = per_second_reasons(integrators=integrators, samplers=samplers)
+    assert len(reasons) == len(words)
+    for reason, word in zip(reasons, words):
+        assert word in reason
+
+
+def _study(report_data, root: Path, *, text: str, extras: dict) -> Path:
+    """A study directory holding the fixture's two ensembles, runs recorded with ``extras``."""
+    (root / "descriptors").mkdir(parents=True)
+    scene = report_data["pt"].scene
+    with Manifest(root, create=True) as m:
+        pairs = [{"scene": scene, "algorithm": report_data[k].name, "renderer": "example", "spp": 4,
+                  "folder": str(Path(report_data[k].runs[0]["path"]).parent)} for k in ("pt", "mlt")]
+        m.set_study(text=text, identity={"test": 1}, runs=24, source=None, pairs=pairs)
+        for key in ("pt", "mlt"):
+            d = report_data[key]
+            for i, r in enumerate(d.runs):
+                m.record_run(scene=scene, algorithm=d.name, idx=i, seed=r["seed"], path=r["path"], status="done",
+                             spp=int(r["spp"]), seconds=r["seconds"], renderer="luxcore",
+                             renderer_version=lterror.__version__, threads=1, extra=extras[key])
+    for p in report_data["descriptors_dir"].iterdir():
+        shutil.copy(p, root / "descriptors" / p.name)
+    return root
+
+
+def _notes(html: str) -> list[str]:
+    return [part.split("</p>")[0] for part in html.split('<p class="note warning per-second">')[1:]]
+
+
+def test_metropolis_runs_recorded_in_the_manifest(report_data, tmp_path):
+    study = _study(report_data, tmp_path / "s", text='name = "x"\n',
+                   extras={"pt": {"integrator": "path", "sampler": "random"},
+                           "mlt": {"integrator": "bdpt", "sampler": "metropolis", "burnin_spp": 1}})
+    html = report(study).read_text()
+    notes = _notes(html)
+    assert len(notes) == 1
+    assert notes[0].startswith("&dagger; Per second does not hold for mlt &lt;script&gt;")  # escaped name
+    assert "metropolis sampler (a Markov chain)" in notes[0] and "own budget (4 spp" in notes[0]
+    table = html.split('<table class="comparison">')[1].split("</table>")[0]
+    rows = table.split("<tr")[2:]
+    assert sum(MARK in r for r in rows) == 1 and all((MARK in r) == ("mlt &lt;" in r) for r in rows)
+
+
+def test_settings_from_the_study_file_when_runs_record_none(report_data, tmp_path):
+    mlt = report_data["mlt"].name
+    text = f"""name = "lux"
+[[algorithm]]
+name = "pt"
+renderer = "luxcore"
+integrator = "vcm"
+[[algorithm]]
+name = {mlt!r}
+renderer = "luxcore"
+sampler = "sobol"
+"""
+    study = _study(report_data, tmp_path / "s", text=text, extras={"pt": {}, "mlt": {}})
+    notes = _notes(report(study).read_text())
+    assert len(notes) == 2
+    assert any("for pt:" in n and "vcm integrator is biased" in n for n in notes)
+    assert any("for mlt &lt;" in n and "sobol sampler" in n and "vcm" not in n for n in notes)
+    # independent Monte Carlo everywhere: no note (the general caveat at the top remains)
+    plain = _study(report_data, tmp_path / "plain", text='name = "x"\n[[algorithm]]\nname = "pt"\n'
+                   'renderer = "luxcore"\n', extras={"pt": {}, "mlt": {"sampler": "random"}})
+    html = report(plain).read_text()
+    assert _notes(html) == [] and MARK not in html and "quasi-Monte Carlo samplers" in html
+
+
+STUDY = """
+name = "ld"
+seed = 5
+runs = 3
+resolution = [16, 16]
+[[scene]]
+name = "cornell"
+[[algorithm]]
+name = "pt"
+renderer = "mitsuba"
+max_depth = 3
+spp = 2
+[[algorithm]]
+name = "pt ld"
+renderer = "mitsuba"
+sampler = "ldsampler"
+max_depth = 3
+spp = 2
+"""
+
+
+def test_real_mitsuba_study_with_a_low_discrepancy_sampler(tmp_path):
+    toml = tmp_path / "study.toml"
+    toml.write_text(STUDY)
+    study = tmp_path / "study"
+    assert generate(toml, out=study, progress=False, workers=2).ok
+    analyze_study(study)
+    notes = _notes(report(study).read_text())
+    assert len(notes) == 1 and "for pt ld:" in notes[0] and "ldsampler sampler" in notes[0]
+    # a folder of the descriptors alone finds the study through the descriptors' source
+    folder = tmp_path / "copy"
+    shutil.copytree(study / "descriptors", folder)
+    notes = _notes(report(folder).read_text())
+    assert len(notes) == 1 and "for pt ld:" in notes[0]
