@@ -57,8 +57,10 @@ def make_data(folder: Path, runs: int, size: int) -> tuple[list[Path], Path]:
 
 BOUND = """
 import json, resource, sys, time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 import numpy as np, OpenEXR, scipy.fft
-paths, workers = json.loads(sys.argv[1]), int(sys.argv[2])
+paths, workers = sorted(str(p) for p in Path(sys.argv[1]).glob("*.exr")), int(sys.argv[2])
 w = np.array([0.212671, 0.715160, 0.072169])
 def one(p):
     scipy.fft.rfft2(OpenEXR.File(p).channels()["RGB"].pixels @ w, workers=1)
@@ -107,7 +109,7 @@ def main() -> None:
     # every contender in a fresh process, alternating, repeated; the minimum of each counts
     results = {"bound": [], "refless": [], "reference": []}
     for _ in range(args.repeat):
-        results["bound"].append(_child(BOUND, json.dumps([str(p) for p in paths]), str(args.workers)))
+        results["bound"].append(_child(BOUND, str(folder), str(args.workers)))
         results["refless"].append(_child(LTERROR, str(folder), str(args.workers), ""))
         results["reference"].append(_child(LTERROR, str(folder), str(args.workers), str(ref)))
     n = len(paths)
