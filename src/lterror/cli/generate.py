@@ -46,7 +46,7 @@ def generate(study_file, out, workers, no_progress):
 @click.option("--workers", type=int, default=None, help="Worker processes (default: fill the cores).")
 @click.option("--no-report", is_flag=True, help="Skip the HTML report.")
 def demo(out, quick, workers, no_report):
-    """Run a built-in study end to end: PT vs light tracing on a caustic, equal time per run.
+    """Run a built-in study end to end: Mitsuba 3 PT vs LuxCore PSSMLT on a caustic, equal time per run.
 
     Generates the runs with Mitsuba 3, analyses both algorithms, writes the report and prints the
     comparison table; about two minutes on two cores (seconds with --quick).
