@@ -48,8 +48,8 @@ def generate(study_file, out, workers, no_progress):
 def demo(out, quick, workers, no_report):
     """Run a built-in study end to end: Mitsuba 3 PT vs LuxCore PSSMLT on a caustic, equal time per run.
 
-    Generates the runs with Mitsuba 3, analyses both algorithms, writes the report and prints the
-    comparison table; about two minutes on two cores (seconds with --quick).
+    Generates the runs with Mitsuba 3 and LuxCoreRender, analyses both algorithms, writes the
+    report and prints the comparison table; about a minute on two cores (seconds with --quick).
     """
     from rich.console import Console
 
