@@ -28,7 +28,7 @@ def artifacts_dir() -> Path:
 
 
 TINY_STUDY = """
-name = "tiny"
+name = "tiny <b>study</b>"
 seed = 7
 runs = 8
 resolution = [32, 32]
@@ -42,10 +42,10 @@ sampler = "independent"
 max_depth = 4
 spp = 4
 [[algorithm]]
-name = "ptracer"
+name = "pt <i>ld</i>"
 renderer = "mitsuba"
-integrator = "ptracer"
-sampler = "independent"
+integrator = "path"
+sampler = "ldsampler"
 max_depth = 4
 spp = 4
 """
@@ -53,9 +53,10 @@ spp = 4
 
 @pytest.fixture(scope="session")
 def tiny_study(tmp_path_factory) -> Path:
-    """A real Mitsuba 3 study made once per session: cornell 32x32, `pt` and `ptracer` at 4 spp,
-    8 runs each. Returns the study directory (manifest.sqlite, runs/, study.toml beside it); tests
-    must not modify it (copy it first)."""
+    """The one real renderer study of the suite, made once per session: Mitsuba 3 on cornell
+    32x32, path tracing with the independent and with the low-discrepancy sampler (a name with
+    HTML in it), 4 spp, 8 runs each. Returns the study directory (manifest.sqlite, runs/, with
+    study.toml beside it). Tests must not modify it: use ``tiny_study_copy`` to write into one."""
     from lterror.runner import generate
 
     root = tmp_path_factory.mktemp("tiny-study")
@@ -65,3 +66,11 @@ def tiny_study(tmp_path_factory) -> Path:
     summary = generate(toml, out=out, progress=False)
     assert summary.ok, summary.format()
     return out
+
+
+@pytest.fixture
+def tiny_study_copy(tiny_study, tmp_path) -> Path:
+    """A private copy of ``tiny_study`` that a test may analyse and report into."""
+    import shutil
+
+    return Path(shutil.copytree(tiny_study, tmp_path / "study"))

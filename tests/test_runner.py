@@ -204,7 +204,7 @@ def test_runs_have_independent_errors(tiny_study):
     from scipy.stats import spearmanr
 
     m = Manifest(tiny_study)
-    for alg in ("pt", "ptracer"):
+    for _, alg in m.pairs():
         imgs = [read_image(tiny_study / r["path"]).astype(np.float64).mean(axis=2).ravel()
                 for r in m.runs(algorithm=alg)]
         assert len(imgs) == 8

@@ -53,7 +53,7 @@ def study_dir(report_data) -> Path:
             d = report_data[key]
             pairs.append({"scene": SCENE, "algorithm": d.name, "folder": str(Path(d.runs[0]["path"]).parent),
                           "renderer": "example", "spp": 4})
-        m.set_study(text=f'name = "report test"\n# synthetic example model\n', identity={"test": 1},
+        m.set_study(text='name = "report test"\n# synthetic example model\n', identity={"test": 1},
                     runs=24, source=None, pairs=pairs)
         for key in ("pt", "mlt"):
             d = report_data[key]

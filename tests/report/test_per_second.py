@@ -13,7 +13,6 @@ from lterror.analysis import analyze_study
 from lterror.manifest import Manifest
 from lterror.report import report
 from lterror.report.html import per_second_reasons
-from lterror.runner import generate
 
 MARK = '<sup class="caveat-mark"'
 
@@ -99,37 +98,13 @@ sampler = "sobol"
     assert _notes(html) == [] and MARK not in html and "quasi-Monte Carlo samplers" in html
 
 
-STUDY = """
-name = "ld"
-seed = 5
-runs = 3
-resolution = [16, 16]
-[[scene]]
-name = "cornell"
-[[algorithm]]
-name = "pt"
-renderer = "mitsuba"
-max_depth = 3
-spp = 2
-[[algorithm]]
-name = "pt ld"
-renderer = "mitsuba"
-sampler = "ldsampler"
-max_depth = 3
-spp = 2
-"""
-
-
-def test_real_mitsuba_study_with_a_low_discrepancy_sampler(tmp_path):
-    toml = tmp_path / "study.toml"
-    toml.write_text(STUDY)
-    study = tmp_path / "study"
-    assert generate(toml, out=study, progress=False, workers=2).ok
+def test_real_mitsuba_study_with_a_low_discrepancy_sampler(tiny_study_copy, tmp_path):
+    study = tiny_study_copy
     analyze_study(study)
     notes = _notes(report(study).read_text())
-    assert len(notes) == 1 and "for pt ld:" in notes[0] and "ldsampler sampler" in notes[0]
+    assert len(notes) == 1 and "for pt &lt;i&gt;ld&lt;/i&gt;:" in notes[0] and "ldsampler sampler" in notes[0]
     # a folder of the descriptors alone finds the study through the descriptors' source
     folder = tmp_path / "copy"
     shutil.copytree(study / "descriptors", folder)
     notes = _notes(report(folder).read_text())
-    assert len(notes) == 1 and "for pt ld:" in notes[0]
+    assert len(notes) == 1 and "for pt &lt;i&gt;ld&lt;/i&gt;:" in notes[0]

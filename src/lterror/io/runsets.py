@@ -172,27 +172,27 @@ def resolve_runs(paths: Sequence[Path], *, spp: float | None = None, seconds: fl
         if given:
             sources.append(("--spp/--seconds", given))
         values = {}
-        for field in ("spp", "seconds", "seed"):
-            found = [(src, rec[field]) for src, rec in sources if rec.get(field) is not None]
+        for key in ("spp", "seconds", "seed"):
+            found = [(src, rec[key]) for src, rec in sources if rec.get(key) is not None]
             if not found:
                 continue
             src0, v0 = found[0]
             for src, v in found[1:]:
-                same = v == v0 if field == "seed" else math.isclose(v, v0, rel_tol=1e-6)
+                same = v == v0 if key == "seed" else math.isclose(v, v0, rel_tol=1e-6)
                 if not same:
-                    raise InputError(f"{p}: {field} is {v0:g} according to {src0} but {v:g} according to "
+                    raise InputError(f"{p}: {key} is {v0:g} according to {src0} but {v:g} according to "
                                      f"{src}; remove or correct one of them")
-            values[field] = v0
-        for field in ("spp", "seconds"):
-            if field not in values:
-                missing[field].append(p)
-            elif not (values[field] > 0 and math.isfinite(values[field])):
-                raise InputError(f"{p}: {field} must be a positive number, got {values[field]:g}")
+            values[key] = v0
+        for key in ("spp", "seconds"):
+            if key not in values:
+                missing[key].append(p)
+            elif not (values[key] > 0 and math.isfinite(values[key])):
+                raise InputError(f"{p}: {key} must be a positive number, got {values[key]:g}")
         if "spp" in values and "seconds" in values:
             runs.append(Run(p, values["spp"], values["seconds"], values.get("seed")))
-    for field, what in (("spp", "sample budget (spp)"), ("seconds", "render time (seconds)")):
-        if missing[field]:
-            bad = missing[field]
+    for key, what in (("spp", "sample budget (spp)"), ("seconds", "render time (seconds)")):
+        if missing[key]:
+            bad = missing[key]
             raise InputError(f"{bad[0]}: no {what} for this run"
                              f"{f' and {len(bad) - 1} others' if len(bad) > 1 else ''}; {HOW_TO_SUPPLY}")
     return runs
