@@ -213,3 +213,31 @@ def test_runs_have_independent_errors(tiny_study):
             assert abs(r) < 0.15, (alg, r)
         # and a run is correlated with itself: the statistic can fail
         assert spearmanr(imgs[0] - imgs[1], imgs[0] - imgs[2])[0] > 0.3
+
+
+def test_calibration_searches_from_the_budget_really_rendered(tmp_path):
+    """LuxCore's metropolis sampler renders at least 4 spp: calibration measurements must be
+    recorded at what was rendered, never at the 1 or 2 spp that were asked for."""
+    toml = tmp_path / "study.toml"
+    toml.write_text("""
+name = "cal-min"
+seed = 4
+runs = 2
+resolution = [16, 16]
+[[scene]]
+name = "cornell"
+[[algorithm]]
+name = "mlt"
+renderer = "luxcore"
+sampler = "metropolis"
+large_step_rate = 0.5
+burnin_samples = 0
+max_depth = 4
+target_seconds = 0.3
+""")
+    summary = generate(toml, out=tmp_path / "out", workers=1, progress=False)
+    assert summary.ok, summary.format()
+    (cal,) = summary.calibrations
+    spps = [m["spp"] for m in cal["measurements"]]
+    assert min(spps) >= 4, spps
+    assert cal["spp"] >= 4

@@ -373,7 +373,12 @@ def calibrate(ex: Executor, job: str, target: float, *, label: str = "",
     measurements: list[dict[str, Any]] = []
     version = None
 
-    def measure(spp: int) -> float:
+    def measure(spp: int) -> tuple[int, float]:
+        """Render at ``spp`` on every worker; the budget really rendered and its median time.
+
+        A backend may render more than asked (a sampler's minimum, structured samplers rounding
+        up): the search goes on from what was rendered, not from what was asked.
+        """
         nonlocal version
         seed = (1 << 31) - 1 - len(measurements)  # not a run: its image is discarded
         outs: list[Outcome] = ex.broadcast(Task(job=job, seed=seed, spp=spp, out=None))
@@ -382,22 +387,21 @@ def calibrate(ex: Executor, job: str, target: float, *, label: str = "",
             raise RenderError(f"calibration of {label} failed at {spp} spp: {bad[0].error}")
         times = [float(o.seconds) for o in outs]
         version = outs[0].version
+        rendered = max([spp] + [int(o.spp) for o in outs if o.spp is not None])
         t = statistics.median(times)
-        measurements.append({"spp": spp, "seconds": t, "all": times})
-        return t
+        measurements.append({"spp": rendered, "seconds": t, "all": times})
+        return rendered, t
 
     def close_enough(t: float) -> bool:
         return abs(t - target) <= tolerance * target
 
-    spp = 1
-    t = measure(spp)
+    spp, t = measure(1)
     lo: tuple[int, float] | None = None
     while t < target and not close_enough(t) and len(measurements) < _MAX_CALIBRATION_MEASUREMENTS:
         lo = (spp, t)
         ratio = target / max(t, 1e-6)
         factor = 2 if ratio < 4 else min(16, 2 ** int(math.log2(ratio) - 1))  # coarse while far below
-        spp *= factor
-        t = measure(spp)
+        spp, t = measure(spp * factor)
     hi = (spp, t)
     if lo is not None and not close_enough(t):
         while hi[0] - lo[0] > 1 and len(measurements) < _MAX_CALIBRATION_MEASUREMENTS:
@@ -405,8 +409,8 @@ def calibrate(ex: Executor, job: str, target: float, *, label: str = "",
             guess = lo[0] + (target - lo[1]) / max(hi[1] - lo[1], 1e-9) * span
             mid = int(round(min(max(guess, lo[0] + span / 4), hi[0] - span / 4)))
             mid = min(max(mid, lo[0] + 1), hi[0] - 1)
-            tm = measure(mid)
-            if close_enough(tm):
+            mid, tm = measure(mid)
+            if close_enough(tm) or mid >= hi[0]:
                 break
             if tm < target:
                 lo = (mid, tm)
