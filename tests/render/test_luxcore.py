@@ -194,62 +194,85 @@ def test_vcm_bias_shrinks_with_passes(builtin):
 # metropolis: the large-step rate takes effect
 
 
-def _low_high_ratio(images, spp, seconds):
+def _low_high(ese) -> float:
     """ESE low-to-high-frequency ratio: mean over r in [1, 8] over mean over the upper half."""
-    try:
-        from lterror import analyze
-    except ImportError:  # pragma: no cover - analysis core not present
-        analyze = None
-    if analyze is not None:
-        d = analyze(list(images), spp=spp, seconds=seconds, name="mlt")
-        ese = np.asarray(d.ese_mean)
-    else:  # pragma: no cover
-        raise AssertionError("lterror.analyze is needed")
-    half = len(ese)
-    return ese[1:9].mean() / ese[half // 2:].mean()
+    ese = np.asarray(ese, dtype=np.float64)
+    return float(ese[1:9].mean() / ese[len(ese) // 2:].mean())
+
+
+def _per_run_ratios(images) -> np.ndarray:
+    """Each run's own low/high ratio: its radially averaged error spectrum (METHOD.md 3.9-3.10)
+    against the mean of the runs. A median over these is not set by one stuck chain, as the ESE
+    mean is (the previous version of this test asserted on the ESE mean: other seeds reversed it)."""
+    from lterror.ensemble import luminance
+    from lterror.spectrum import radial_operator
+
+    y = np.array([luminance(np.asarray(im, dtype=np.float64)) for im in images])
+    op = radial_operator(y.shape[1])
+    ref = y.mean(axis=0)
+    return np.array([_low_high(op.radial_average(yy - ref)) for yy in y])
+
+
+RATE_STUDY = """
+name = "rates"
+seed = 7
+runs = 2
+resolution = [64, 64]
+[[scene]]
+name = "caustic"
+"""
 
 
 @pytest.mark.slow
-def test_metropolis_large_step_rate_takes_effect():
-    """Large-step rates 0.5, 0.05 and 0: the fewer large steps, the more the chains stick and the
-    more error power sits at low frequencies. Rate 0.5 needs no burn-in (LuxCore's cooldown uses
-    0.5 whatever was asked, so 0.5 is in effect from the first sample); 0.05 and 0 render after a
-    1 M-sample burn-in, which is most of the cost. One thread per run: with two, each run averages
-    two chains and the effect at this size shrinks to noise (measured 1.1-1.6x).
-    Asserted at these fixed seeds (one thread nearly reproduces a seed): rate 0 has more than
-    twice the low-frequency share of rate 0.5 (8.4 against 1.3 here). This is a regression check,
-    not a robust statistical claim: with seeds 50-54 and 90-94 the same ensembles gave 2.0 against
-    4.2 and 2.6 against 4.0, i.e. 5 runs at 32x32 do not resolve the rate reliably (the ESE mean
-    is dominated by the worst run). Rate 0.05 is rendered once and its settings and burn-in
-    checked, its ratio not (5 runs at 32x32 gave 1.2, subsets of 4 runs at 64x64 3.7-20 against
-    6-9 at 0.5);
-    benchmarks/metropolis_rates.py measures all three at the issue's size (docs/luxcore.md)."""
-    scene = _small_caustic()
-    ratios = {}
-    for rate, burnin, n in ((0.5, 0, 5), (0.05, 1_000_000, 1), (0.0, 1_000_000, 5)):
-        b = _luxcore(scene, {"integrator": "path", "sampler": "metropolis", "large_step_rate": rate,
-                             "burnin_samples": burnin}, (32, 32))
-        res = [b.render(seed=10 + i, spp=48) for i in range(n)]
-        for r in res:
-            assert r.extra["large_step_rate"] == rate and r.extra["burnin_samples"] == burnin
-            assert r.extra["burnin_spp"] >= burnin / 1024 and r.seconds >= r.extra["burnin_seconds"]
-            assert (r.extra["burnin_seconds"] > 0) == (burnin > 0)
-            assert np.isfinite(r.image).all() and r.image.mean() > 0
-        if n > 1:
-            ratios[rate] = _low_high_ratio([r.image for r in res], [r.spp for r in res],
-                                           [r.seconds for r in res])
-    assert ratios[0.0] > 2.0 * ratios[0.5], ratios
-    assert all(np.isfinite(v) and v > 0 for v in ratios.values()), ratios
+def test_metropolis_large_step_rates_run_and_are_recorded(tmp_path):
+    """Large-step rates 0.5, 0.05 and 0 through the runner (a study, two worker processes, one
+    thread per run): all three run, the manifest records each run's rate and burn-in, the
+    burn-in is past LuxCore's cooldown (>= 1 M samples, during which the sampler uses 0.5 whatever
+    was asked) and is counted in the run's seconds; rate 0.5 runs without one (it is the
+    cooldown's own rate). Caustic at depth 5, 64x64, 14 spp, 2 runs per rate.
 
+    The ordering of the ESE low/high-frequency ratio over the rates is deliberately NOT asserted
+    here: no setup affordable in a unit test resolved it reliably. What drives the ratio is rare
+    stuck chains (a low-rate run that stays in a few percent of the image, mean 4.3 against 0.29,
+    96 % of its pixels black), and with the runs' mean as the reference one stuck run sets every
+    run's error, so the ratio of a small ensemble mostly says whether it drew a stuck chain. Seen
+    here (medians over runs of each run's own ratio): caustic depth 5, 128x128, 14 spp, 6 seeds:
+    14 / 68 / 376 at 0.5 / 0.05 / 0 (in order), but the same setup through the runner with 3
+    other seeds: 31 / 10 / 4.9 (reversed); 64x64, 8 seeds: 1.0 / 33 / 13; 32x32, 48 spp: the ESE
+    mean 1.6 / 1.5 / 2.9 and other 5-seed sets reversed 0.5 and 0. benchmarks/metropolis_rates.py
+    measures the ratios at the issue's size (docs/luxcore.md)."""
+    from lterror.io.images import read_image
+    from lterror.manifest import Manifest
+    from lterror.runner import generate
 
-def _small_caustic() -> Scene:
-    """A cheap caustic: a low-poly glass sphere over a floor under a small light, depth 5."""
-    from lterror.scenes import builtin_scene
-
-    s = builtin_scene("caustic")
-    from dataclasses import replace
-
-    return replace(s, max_depth=5)
+    algs = "".join(f"""
+[[algorithm]]
+name = "r{rate}"
+renderer = "luxcore"
+integrator = "path"
+sampler = "metropolis"
+large_step_rate = {rate}
+burnin_samples = {burnin}
+max_depth = 5
+spp = 14
+""" for rate, burnin in ((0.5, 0), (0.05, 1_000_000), (0.0, 1_000_000)))
+    toml = tmp_path / "study.toml"
+    toml.write_text(RATE_STUDY + algs)
+    summary = generate(toml, out=tmp_path / "study", workers=2, progress=False)
+    assert summary.ok, summary.format()
+    with Manifest(tmp_path / "study") as m:
+        for rate, burnin in ((0.5, 0), (0.05, 1_000_000), (0.0, 1_000_000)):
+            rows = m.runs(algorithm=f"r{rate}")
+            assert len(rows) == 2
+            for r in rows:
+                x = r["extra"]
+                assert x["large_step_rate"] == rate and x["burnin_samples"] == burnin, x
+                assert x["burnin_spp"] >= burnin / 64**2 and r["seconds"] >= x["burnin_seconds"]
+                assert (x["burnin_seconds"] > 0) == (burnin > 0)
+            images = [read_image(tmp_path / "study" / r["path"]) for r in rows]
+            assert all(np.isfinite(im).all() and im.mean() > 0 for im in images)
+            ratios = _per_run_ratios(images)
+            assert np.isfinite(ratios).all() and (ratios > 0).all(), (rate, ratios)
 
 
 # ------------------------------------------------------------------------------------------
