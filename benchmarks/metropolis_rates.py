@@ -7,7 +7,10 @@ uses 0.5 whatever was asked). Everything goes through lterror itself: a study fi
 (one thread per run, worker processes), ``analyze_study``; the ratio is the descriptor's
 ``ese_mean`` averaged over r in [1, 8] divided by its mean over the upper half of the bins.
 
-The issue measured 1.9 (0.5), 4.6 (0.05), 12 (0.0). Usage::
+The issue measured 1.9 (0.5), 4.6 (0.05), 12 (0.0). Measured here with the defaults (N = 19,
+generate 993 s on two cores): ESE mean 2.1 / 2.86 / 239, head band (G3 + G4) 2.75 / 3.08 / 361,
+median per-run ratio 4.37 / 2.78 / 618 (docs/luxcore.md). Rate 0.5 runs without a burn-in by
+default (``--burnin-05`` adds one). Usage::
 
     python benchmarks/metropolis_rates.py [--scene caustic] [--size 128] [--spp 14] [--runs 19]
                                           [--burnin 2000000] [--out DIR]
@@ -47,19 +50,48 @@ spp = {spp}
 """
 
 
-def low_high_ratio(ese_mean) -> float:
-    """Mean of the ESE over r in [1, 8] over its mean over the upper half of the bins."""
-    ese = np.asarray(ese_mean, dtype=np.float64)
+def low_high_ratio(ese) -> float:
+    """Mean of an ESE curve over r in [1, 8] over its mean over the upper half of the bins."""
+    ese = np.asarray(ese, dtype=np.float64)
     return float(ese[1:9].mean() / ese[len(ese) // 2:].mean())
 
 
-def run_study(out: Path, *, scene: str, size: int, spp: int, runs: int, burnin: int) -> dict[float, dict]:
+def run_images(study: Path, rows) -> np.ndarray:
+    """The runs' luminance images, in manifest order."""
+    from lterror.ensemble import luminance
+    from lterror.io.images import read_image
+
+    return np.array([luminance(read_image(study / r["path"]).astype(np.float64)) for r in rows])
+
+
+def per_run_ratios(y: np.ndarray) -> np.ndarray:
+    """Each run's own low/high ratio: its radially averaged error spectrum against the runs' mean.
+
+    The ESE mean is a mean over runs of the spectra, so one stuck chain (a bright blotch) can set
+    it; the median over runs of each run's own ratio is not set by that run's own spectrum. It is
+    still moved by it: the reference is the runs' mean, so a stuck run's blotch is in every run's
+    error (which is why the ``stuck`` count is printed too).
+    """
+    from lterror.spectrum import radial_operator
+
+    n, h, w = y.shape
+    s = 2 ** int(np.floor(np.log2(min(h, w))))
+    y = y[:, h // 2 - s // 2: h // 2 + s // 2, w // 2 - s // 2: w // 2 + s // 2]  # METHOD.md 3.3
+    op = radial_operator(s)
+    ref = y.mean(axis=0)
+    return np.array([low_high_ratio(op.radial_average(yy - ref)) for yy in y])
+
+
+def run_study(out: Path, *, scene: str, size: int, spp: int, runs: int, burnin: int,
+              burnin_05: bool = False) -> dict[float, dict]:
     """Generate and analyse the three-rate study in ``out``; returns per rate the ratio and more."""
     from lterror.analysis import analyze_study
     from lterror.manifest import Manifest
     from lterror.runner import generate
 
-    algorithms = "".join(ALGORITHM.format(rate=r, burnin=burnin, spp=spp) for r in RATES)
+    # rate 0.5 is LuxCore's cooldown rate: in effect from the first sample, so it may skip the burn-in
+    algorithms = "".join(ALGORITHM.format(rate=r, burnin=burnin if (r != 0.5 or burnin_05) else 0, spp=spp)
+                         for r in RATES)
     toml = out / "study.toml"
     toml.write_text(STUDY.format(runs=runs, size=size, scene=scene, algorithms=algorithms))
     t0 = time.perf_counter()
@@ -73,7 +105,12 @@ def run_study(out: Path, *, scene: str, size: int, spp: int, runs: int, burnin: 
     for rate in RATES:
         d = descs[f"pssmlt {rate}"]
         rows = manifest.runs(algorithm=f"pssmlt {rate}")
-        result[rate] = {"ratio": low_high_ratio(d.ese_mean), "rmse": d.rmse, "n": d.n,
+        head = np.nanmean(np.asarray(d.ese_bands)[2:4], axis=0)  # G3, G4: the 20-80 % runs
+        result[rate] = {"ratio": low_high_ratio(d.ese_mean), "head": low_high_ratio(head),
+                        "median": float(np.median(per_run_ratios(y := run_images(out / "study", rows)))),
+                        # a stuck chain: the run's image mean more than twice the median run's
+                        "stuck": int((y.mean(axis=(1, 2)) > 2 * np.median(y.mean(axis=(1, 2)))).sum()),
+                        "rmse": d.rmse, "n": d.n,
                         "mean": float(d.mean_image.mean()), "seconds": float(np.mean([r["seconds"] for r in rows])),
                         "spp": d.mean_spp}
     manifest.close()
@@ -88,19 +125,25 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, default=14)
     ap.add_argument("--runs", type=int, default=19)
     ap.add_argument("--burnin", type=int, default=2_000_000, help="burn-in samples per run")
+    ap.add_argument("--burnin-05", action="store_true", help="burn in the rate-0.5 runs too (same rate, "
+                    "other start state; costs a burn-in per run)")
     ap.add_argument("--out", type=Path, default=None, help="keep the study here (default: a temp dir)")
     args = ap.parse_args(argv)
 
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
-        res = run_study(out, scene=args.scene, size=args.size, spp=args.spp, runs=args.runs, burnin=args.burnin)
+        res = run_study(out, scene=args.scene, size=args.size, spp=args.spp, runs=args.runs, burnin=args.burnin,
+                      burnin_05=args.burnin_05)
     print(f"{args.scene} {args.size}x{args.size}, {args.spp} spp, N = {args.runs}, burn-in {args.burnin} "
           f"samples; generate {res['generate_seconds']:.0f} s")
-    print(f"{'rate':>6} {'low/high':>9} {'rmse/s':>8} {'mean':>8} {'s/run':>6}")
+    print("low/high: ESE mean, head band (G3+G4, 20-80 %), median over runs of each run's own ratio")
+    print("stuck: runs whose image mean is more than twice the median run's")
+    print(f"{'rate':>6} {'mean':>7} {'head':>7} {'median':>7} {'stuck':>5} {'rmse/s':>8} {'image':>8} {'s/run':>6}")
     for rate in RATES:
         r = res[rate]
-        print(f"{rate:>6} {r['ratio']:>9.3g} {r['rmse']:>8.3g} {r['mean']:>8.4g} {r['seconds']:>6.2f}")
+        print(f"{rate:>6} {r['ratio']:>7.3g} {r['head']:>7.3g} {r['median']:>7.3g} {r['stuck']:>5} {r['rmse']:>8.3g} "
+              f"{r['mean']:>8.4g} {r['seconds']:>6.2f}")
     return 0
 
 
