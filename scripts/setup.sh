@@ -14,8 +14,13 @@ if [ "${#need[@]}" -gt 0 ]; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
         echo "setup: installing system packages: ${need[*]}"
         export DEBIAN_FRONTEND=noninteractive
-        apt-get update -qq >/dev/null
-        apt-get install -y -qq "${need[@]}" >/dev/null
+        for attempt in 1 2 3; do  # a mirror's passing hiccup should not fail the whole set-up
+            if apt-get update -qq >/dev/null && apt-get install -y -qq "${need[@]}" >/dev/null; then
+                break
+            fi
+            [ "$attempt" = 3 ] && { echo "setup: apt-get could not install ${need[*]}" >&2; exit 1; }
+            sleep 5
+        done
     else
         echo "setup: optional system packages missing: ${need[*]} (install them with apt-get as root;" \
              "without libllvm19 Mitsuba falls back to its slower scalar variant, without chromium the" \
