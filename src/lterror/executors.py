@@ -193,7 +193,7 @@ class _WorkerState:
             if task.out is not None:
                 from lterror.io import write_exr
 
-                write_exr(task.out, res.image)
+                write_exr(task.out, res.image, compression="none")  # noise does not compress
         except Exception as exc:
             return Outcome(task, False, error=_format_error(exc), worker=worker,
                            version=self.versions.get(task.job))

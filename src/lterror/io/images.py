@@ -204,8 +204,13 @@ def _decode_rgbe_scanlines(data: np.ndarray, h: int, w: int, p: Path) -> np.ndar
     return out
 
 
-def write_exr(path: str | os.PathLike, image: np.ndarray, *, half: bool = False, tiled: bool = False) -> None:
-    """Write a linear image as a ZIP-compressed OpenEXR file, atomically.
+#: OpenEXR compressions write_exr offers (all lossless)
+EXR_COMPRESSIONS = ("zip", "none")
+
+
+def write_exr(path: str | os.PathLike, image: np.ndarray, *, half: bool = False, tiled: bool = False,
+              compression: str = "zip") -> None:
+    """Write a linear image as an OpenEXR file, atomically.
 
     Parameters
     ----------
@@ -218,6 +223,10 @@ def write_exr(path: str | os.PathLike, image: np.ndarray, *, half: bool = False,
         Store 16-bit half floats instead of 32-bit floats.
     tiled : bool, optional
         Write a tiled file (32x32 tiles) instead of scanlines.
+    compression : {"zip", "none"}, optional
+        Lossless compression. Monte Carlo noise barely compresses (ZIP saves about 2 % on a
+        short run) while ZIP costs about 2 ms per 128x128 image to write and more to read, so the
+        study runner writes its runs uncompressed.
     """
     import OpenEXR
 
@@ -229,7 +238,9 @@ def write_exr(path: str | os.PathLike, image: np.ndarray, *, half: bool = False,
     img = np.ascontiguousarray(img, dtype=np.float16 if half else np.float32)
     key = {1: "Y", 3: "RGB", 4: "RGBA"}[img.shape[2]]
     pixels = img[..., 0] if key == "Y" else img
-    header = {"compression": OpenEXR.ZIP_COMPRESSION,
+    if compression not in EXR_COMPRESSIONS:
+        raise ValueError(f"write_exr: compression={compression!r}; allowed: {', '.join(EXR_COMPRESSIONS)}")
+    header = {"compression": OpenEXR.ZIP_COMPRESSION if compression == "zip" else OpenEXR.NO_COMPRESSION,
               "type": OpenEXR.tiledimage if tiled else OpenEXR.scanlineimage}
     if tiled:
         td = OpenEXR.TileDescription()
