@@ -91,17 +91,23 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=64)
     ap.add_argument("--cli-runs", type=int, default=12)
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="alternate the contenders this many times and keep each one's best (damps the noise of a shared VM)")
     args = ap.parse_args()
+    lts, bares, startups = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        lt = bench_lterror(root, args.runs)
-        bare = bench_bare(args.runs)
-        startup = bench_startup(root)
+        for k in range(args.repeat):
+            (root / str(k)).mkdir()
+            lts.append(bench_lterror(root / str(k), args.runs))
+            bares.append(bench_bare(args.runs))
+            startups.append(bench_startup(root))
         per_proc = bench_process_per_run(root, args.cli_runs)
-    print(f"cornell {RES[0]}x{RES[1]}, {SPP} spp, path tracer")
-    print(f"  lterror generate (incl. worker start-up): {lt:8.2f} runs/s")
+    lt, bare, startup = max(lts), max(bares), min(startups)
+    print(f"cornell {RES[0]}x{RES[1]}, {SPP} spp, path tracer; {args.runs} runs; best of {args.repeat}")
+    print(f"  lterror generate (incl. worker start-up): {lt:8.2f} runs/s  (all: {', '.join(f'{x:.1f}' for x in lts)})")
     print(f"  bare mi.render loop, one process:         {bare:8.2f} runs/s"
-          f"  (+ {startup:.2f} s once for import and scene load)")
+          f"  (+ {startup:.2f} s once for import and scene load; all: {', '.join(f'{x:.1f}' for x in bares)})")
     bare_total = bare / (1 + bare * startup / args.runs)
     print(f"    same with its start-up counted:         {bare_total:8.2f} runs/s")
     print(f"  one mitsuba process per run:              {per_proc:8.2f} runs/s")

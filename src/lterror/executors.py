@@ -319,14 +319,21 @@ class LocalExecutor(Executor):
             self._replace(w)
         return out
 
+    def _dispatch(self) -> None:
+        for w in self._workers:
+            if w.task is None and self._queue:
+                self._send(w, self._queue.popleft())
+
     def as_completed(self) -> Iterator[Outcome]:
         while True:
-            for w in self._workers:
-                if w.task is None and self._queue:
-                    self._send(w, self._queue.popleft())
+            self._dispatch()
             if all(w.task is None for w in self._workers) and not self._queue:
                 return
-            yield from self._collect()
+            outcomes = self._collect()
+            # hand the freed workers their next task before the caller records these outcomes
+            # (a manifest commit), so that no worker waits for the main process
+            self._dispatch()
+            yield from outcomes
 
     def broadcast(self, task: Task) -> list[Outcome]:
         if any(w.task is not None for w in self._workers):
