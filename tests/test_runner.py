@@ -2,12 +2,7 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import sqlite3
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +12,8 @@ from lterror.errors import StudyError
 from lterror.io import read_image
 from lterror.manifest import Manifest
 from lterror.runner import derive_seed, generate
+from study_checks import check_complete, generate_and_kill
 
-LTERROR = str(Path(sys.executable).with_name("lterror"))
 
 STUDY = """
 name = "kill me"
@@ -50,43 +45,15 @@ def test_seeds_are_unique_stable_and_fit_int32():
         derive_seed(1, 0, 2**20)
 
 
-def _check_complete(out: Path, runs: int, study_seed: int = 11) -> list[dict]:
-    m = Manifest(out)
-    rows = m.runs()
-    for pos, alg in enumerate(("pt", "pt strat")):
-        mine = [r for r in rows if r["algorithm"] == alg]
-        assert sorted(r["idx"] for r in mine) == list(range(runs))
-        assert all(r["seed"] == derive_seed(study_seed, pos, r["idx"]) for r in mine)
-    assert len({r["seed"] for r in rows}) == len(rows)
-    files = sorted(p for p in (out / "runs").rglob("*") if p.is_file())
-    assert sorted(p.relative_to(out).as_posix() for p in files) == sorted(r["path"] for r in rows)
-    assert not list(out.rglob("*.partial"))
-    for p in files:
-        assert read_image(p).shape == (32, 32, 3)
-    m.close()
-    return rows
+def _check_complete(out: Path, runs: int) -> list[dict]:
+    return check_complete(out, algorithms=("pt", "pt strat"), runs=runs, study_seed=11, shape=(32, 32, 3))
 
 
 def test_sigkill_then_resume_then_extend(tmp_path):
     toml = tmp_path / "study.toml"
     toml.write_text(STUDY.format(runs=8, spp=256))
     out = tmp_path / "out"
-    proc = subprocess.Popen([LTERROR, "generate", str(toml), "--out", str(out), "--workers", "2",
-                             "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 90
-    done = 0
-    while time.monotonic() < deadline and proc.poll() is None:
-        time.sleep(0.05)
-        try:
-            with sqlite3.connect(out / "manifest.sqlite", timeout=1) as db:
-                done = db.execute("SELECT COUNT(*) FROM runs WHERE status = 'done'").fetchone()[0]
-        except sqlite3.Error:
-            continue
-        if done >= 3:
-            break
-    assert proc.poll() is None, proc.stderr.read().decode()
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    done = generate_and_kill(toml, out, after=3)
     assert 3 <= done < 16
     summary = generate(toml, out=out, progress=False, workers=2)
     assert summary.ok and summary.skipped >= done and summary.rendered == 16 - summary.skipped
