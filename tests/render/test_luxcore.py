@@ -132,28 +132,56 @@ def builtin():
 
 
 CROSS_RES = (24, 24)
+CROSS_ALGORITHMS = ({"integrator": "path"}, {"integrator": "bdpt"},
+                    {"integrator": "path", "sampler": "metropolis", "large_step_rate": 0.5, "burnin_samples": 0})
+
+
+def _luxcore_runs(scene_name, alg, seeds, spp):
+    """Render ``seeds`` of a built-in scene with LuxCore (one thread); a worker-process task."""
+    from lterror.scenes import builtin_scene
+
+    b = _luxcore(builtin_scene(scene_name), alg, CROSS_RES)
+    return [b.render(seed=s, spp=spp).image for s in seeds]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scene_name, runs, spp, power", [("cornell", 8, 128, 0.08), ("caustic", 8, 256, 0.15)])
-def test_cross_renderer_agreement(builtin, scene_name, runs, spp, power):
+@pytest.mark.parametrize("scene_name, runs, mit_spp, lux_spp, power", [
+    ("cornell", 8, 128, (128, 64, 128), 0.08),  # lux_spp: path, bdpt, path+metropolis
+    ("caustic", 16, 1024, (1024, 256, 512), 0.07),
+])
+def test_cross_renderer_agreement(builtin, scene_name, runs, mit_spp, lux_spp, power):
     """LuxCore path, bdpt and path+metropolis vs Mitsuba path at the scene's depth.
 
-    Compared: the image mean and 2 x 2 blocks, |difference| <= 4.5 standard errors (measured from
-    the runs of both renderers). Per comparison a false failure is about 1e-5 for Gaussian noise;
-    with 5 values x 3 algorithms x 2 scenes about 2e-4 (heavy-tailed caustic noise raises that a
-    little). The tolerance itself must stay tight: measured 2-6 % of the mean on cornell, up to
-    12 % on caustic, whose path-traced caustic is heavy-tailed at test budgets (bounds 8 %, 15 %).
+    Compared: the image mean and 2 x 2 blocks, |difference| <= k = 4.5 standard errors (measured
+    from the runs of both renderers). With the standard errors estimated from the runs the
+    statistic is Student-t rather than Gaussian (Welch, about 2 (runs - 1) degrees of freedom):
+    per comparison a false failure is about 5e-4 at 8 runs (cornell, 14 dof) and 1e-4 at 16
+    runs (caustic, 30 dof), about 1e-5 in the Gaussian limit; with 5 values x 3 algorithms per
+    scene about 5e-3 in total (heavy-tailed caustic noise raises that a little).
+
+    The tolerance itself must stay tight (asserted on the image mean): measured 2-6 % of the
+    mean on cornell (bound 8 %). Caustic, whose path-traced caustic is heavy-tailed, gets 16 runs
+    and 4x the spp of the old 8 x 256 (2x for bdpt and metropolis, which were less noisy): the
+    error of a mean falls with the total sample count; Mitsuba is about 7x cheaper per sample than
+    LuxCore path, and LuxCore's runs are split over two worker processes. Measured tolerance on
+    its image mean 3.6 / 3.0 / 4.8 % (path / bdpt / metropolis; it was up to 12 % at 8 x 256);
+    bound 7 %.
     """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
     scene = builtin(scene_name)
-    ref = _mitsuba(scene, CROSS_RES)
-    rm, rs = _block_stats([ref.render(seed=1000 + i, spp=spp).image for i in range(runs)], 2)
-    algorithms = [{"integrator": "path"}, {"integrator": "bdpt"},
-                  {"integrator": "path", "sampler": "metropolis", "large_step_rate": 0.5, "burnin_samples": 0}]
-    for alg in algorithms:
-        b = _luxcore(scene, alg, CROSS_RES)
-        lm, ls = _block_stats([b.render(seed=i, spp=spp // 2 if alg["integrator"] == "bdpt" else spp).image
-                               for i in range(runs)], 2)
+    # LuxCore in two spawned processes (one thread each: a seed reproduces only single-threaded;
+    # spawn, since this process already holds Mitsuba's thread pool) while Mitsuba renders here
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        jobs = [[pool.submit(_luxcore_runs, scene_name, alg, range(h, runs, 2), n) for h in (0, 1)]
+                for alg, n in zip(CROSS_ALGORITHMS, lux_spp)]
+        ref = _mitsuba(scene, CROSS_RES)
+        rm, rs = _block_stats([ref.render(seed=1000 + i, spp=mit_spp).image for i in range(runs)], 2)
+        images = [[im for f in fs for im in f.result()] for fs in jobs]
+    for alg, ims in zip(CROSS_ALGORITHMS, images):
+        assert len(ims) == runs
+        lm, ls = _block_stats(ims, 2)
         tol = 4.5 * np.sqrt(ls**2 + rs**2)
         assert tol[0] < power * rm[0], (alg, "noise too large for a meaningful test", tol[0] / rm[0])
         bad = np.abs(lm - rm) > tol
