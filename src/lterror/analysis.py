@@ -121,7 +121,7 @@ class _Cache:
             os.unlink(self.path)
 
 
-def _progress(enabled: bool, total: int):
+def _progress(enabled: bool):
     if not enabled:
         return contextlib.nullcontext(None)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -258,7 +258,7 @@ def analyze(
                                                          None if cache_dir is None else str(cache_dir))
     lock = threading.Lock()
     try:
-        with _progress(progress, n) as bar:
+        with _progress(progress) as bar:
             task = bar.add_task("decoding", total=n) if bar else None
 
             def advance():
