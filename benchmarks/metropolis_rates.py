@@ -2,18 +2,20 @@
 
 Reproduces the setup of issue 4's acceptance item: LuxCore ``path`` + ``metropolis`` at
 ``large_step_rate`` 0.5, 0.05 and 0.0 on a built-in scene (default ``caustic``), 128x128, 14 spp,
-N = 19 runs per rate, each run after a burn-in past LuxCore's cooldown (during which the sampler
-uses 0.5 whatever was asked). Everything goes through lterror itself: a study file, ``generate``
-(one thread per run, worker processes), ``analyze_study``; the ratio is the descriptor's
-``ese_mean`` averaged over r in [1, 8] divided by its mean over the upper half of the bins.
+N = 19 runs per rate; the runs at 0.05 and 0 after the backend's checked burn-in, which goes on
+until LuxCore's cooldown (during which the sampler uses 0.5 whatever was asked) is seen to be over.
+Everything goes through lterror itself: a study file, ``generate`` (one thread per run, worker
+processes), ``analyze_study``; the ratio is the descriptor's ``ese_mean`` averaged over r in
+[1, 8] divided by its mean over the upper half of the bins.
 
-The issue measured 1.9 (0.5), 4.6 (0.05), 12 (0.0). Measured here with the defaults (N = 19,
-generate 993 s on two cores): ESE mean 2.1 / 2.86 / 239, head band (G3 + G4) 2.75 / 3.08 / 361,
-median per-run ratio 4.37 / 2.78 / 618 (docs/luxcore.md). Rate 0.5 runs without a burn-in by
-default (``--burnin-05`` adds one). Usage::
+The issue measured 1.9 (0.5), 4.6 (0.05), 12 (0.0). Measured here with the defaults (study seed
+4, generate 442 s on two cores): ESE mean 2.1 / 10.8 / 218, head band (G3 + G4) 2.75 / 3.78 /
+199, median per-run ratio 4.37 / 5.51 / 617 (docs/luxcore.md, with other seeds and sizes). Rate
+0.5 runs without a burn-in by default (``--burnin-05`` adds one). Usage::
 
-    python benchmarks/metropolis_rates.py [--scene caustic] [--size 128] [--spp 14] [--runs 19]
-                                          [--burnin 2000000] [--out DIR]
+    python benchmarks/metropolis_rates.py [--scene caustic] [--size 128] [--depth D] [--spp 14]
+        [--runs 19] [--seed 4] [--rates 0.5 0.05 0] [--image-mutation-rate 0.1]
+        [--burnin SAMPLES] [--burnin-05] [--out DIR]
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ RATES = (0.5, 0.05, 0.0)
 
 STUDY = """
 name = "metropolis rates"
-seed = 4
+seed = {seed}
 runs = {runs}
 resolution = [{size}, {size}]
 [[scene]]
@@ -45,9 +47,9 @@ renderer = "luxcore"
 integrator = "path"
 sampler = "metropolis"
 large_step_rate = {rate}
-burnin_samples = {burnin}
-spp = {spp}
-"""
+image_mutation_rate = {imr}
+{burnin}spp = {spp}
+{depth}"""
 
 
 def low_high_ratio(ese) -> float:
@@ -82,18 +84,25 @@ def per_run_ratios(y: np.ndarray) -> np.ndarray:
     return np.array([low_high_ratio(op.radial_average(yy - ref)) for yy in y])
 
 
-def run_study(out: Path, *, scene: str, size: int, spp: int, runs: int, burnin: int,
-              burnin_05: bool = False) -> dict[float, dict]:
+def run_study(out: Path, *, scene: str, size: int, spp: int, runs: int, burnin: int | None,
+              burnin_05: bool = False, depth: int | None = None, seed: int = 4,
+              image_mutation_rate: float = 0.1, rates=RATES) -> dict[float, dict]:
     """Generate and analyse the three-rate study in ``out``; returns per rate the ratio and more."""
     from lterror.analysis import analyze_study
     from lterror.manifest import Manifest
     from lterror.runner import generate
 
     # rate 0.5 is LuxCore's cooldown rate: in effect from the first sample, so it may skip the burn-in
-    algorithms = "".join(ALGORITHM.format(rate=r, burnin=burnin if (r != 0.5 or burnin_05) else 0, spp=spp)
-                         for r in RATES)
+    def burnin_key(rate):
+        if rate == 0.5 and not burnin_05:
+            return "burnin_samples = 0\n"
+        return "" if burnin is None else f"burnin_samples = {burnin}\n"  # None: the backend's default
+
+    algorithms = "".join(ALGORITHM.format(rate=r, burnin=burnin_key(r), spp=spp, imr=image_mutation_rate,
+                                          depth="" if depth is None else f"max_depth = {depth}\n")
+                         for r in rates)
     toml = out / "study.toml"
-    toml.write_text(STUDY.format(runs=runs, size=size, scene=scene, algorithms=algorithms))
+    toml.write_text(STUDY.format(runs=runs, size=size, scene=scene, algorithms=algorithms, seed=seed))
     t0 = time.perf_counter()
     summary = generate(toml, out=out / "study", progress=False)
     gen_seconds = time.perf_counter() - t0
@@ -102,7 +111,7 @@ def run_study(out: Path, *, scene: str, size: int, spp: int, runs: int, burnin: 
     descs = {d.algorithm: d for d in analyze_study(out / "study")}
     manifest = Manifest(out / "study")
     result = {}
-    for rate in RATES:
+    for rate in rates:
         d = descs[f"pssmlt {rate}"]
         rows = manifest.runs(algorithm=f"pssmlt {rate}")
         head = np.nanmean(np.asarray(d.ese_bands)[2:4], axis=0)  # G3, G4: the 20-80 % runs
@@ -112,7 +121,8 @@ def run_study(out: Path, *, scene: str, size: int, spp: int, runs: int, burnin: 
                         "stuck": int((y.mean(axis=(1, 2)) > 2 * np.median(y.mean(axis=(1, 2)))).sum()),
                         "rmse": d.rmse, "n": d.n,
                         "mean": float(d.mean_image.mean()), "seconds": float(np.mean([r["seconds"] for r in rows])),
-                        "spp": d.mean_spp}
+                        "spp": d.mean_spp,
+                        "burnin": float(np.mean([r["extra"].get("burnin_spp", 0.0) for r in rows])) * size * size}
     manifest.close()
     result["generate_seconds"] = gen_seconds
     return result
@@ -124,7 +134,14 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=128)
     ap.add_argument("--spp", type=int, default=14)
     ap.add_argument("--runs", type=int, default=19)
-    ap.add_argument("--burnin", type=int, default=2_000_000, help="burn-in samples per run")
+    ap.add_argument("--burnin", type=int, default=None, help="minimum burn-in samples per run (default: the "
+                    "backend's, 1.05 M; its cooldown check extends it until the cooldown is over)")
+    ap.add_argument("--depth", type=int, default=None, help="max_depth (default: the scene's)")
+    ap.add_argument("--seed", type=int, default=4, help="the study's seed")
+    ap.add_argument("--rates", type=float, nargs="+", default=list(RATES), help="large-step rates (default 0.5 0.05 0)")
+    ap.add_argument("--image-mutation-rate", type=float, default=0.1,
+                    help="LuxCore's image_mutation_rate: the largest image-plane step of a small mutation, "
+                    "as a fraction of the image (default 0.1, LuxCore's)")
     ap.add_argument("--burnin-05", action="store_true", help="burn in the rate-0.5 runs too (same rate, "
                     "other start state; costs a burn-in per run)")
     ap.add_argument("--out", type=Path, default=None, help="keep the study here (default: a temp dir)")
@@ -134,16 +151,18 @@ def main(argv=None) -> int:
         out = args.out or Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
         res = run_study(out, scene=args.scene, size=args.size, spp=args.spp, runs=args.runs, burnin=args.burnin,
-                      burnin_05=args.burnin_05)
-    print(f"{args.scene} {args.size}x{args.size}, {args.spp} spp, N = {args.runs}, burn-in {args.burnin} "
-          f"samples; generate {res['generate_seconds']:.0f} s")
+                      burnin_05=args.burnin_05, depth=args.depth, seed=args.seed,
+                      image_mutation_rate=args.image_mutation_rate, rates=tuple(args.rates))
+    print(f"{args.scene} {args.size}x{args.size}, depth {args.depth or 'scene'}, {args.spp} spp, N = {args.runs}, "
+          f"image_mutation_rate {args.image_mutation_rate}, study seed {args.seed}, burn-in >= "
+          f"{args.burnin or 1_050_000} samples (checked); generate {res['generate_seconds']:.0f} s")
     print("low/high: ESE mean, head band (G3+G4, 20-80 %), median over runs of each run's own ratio")
     print("stuck: runs whose image mean is more than twice the median run's")
-    print(f"{'rate':>6} {'mean':>7} {'head':>7} {'median':>7} {'stuck':>5} {'rmse/s':>8} {'image':>8} {'s/run':>6}")
-    for rate in RATES:
+    print(f"{'rate':>6} {'mean':>7} {'head':>7} {'median':>7} {'stuck':>5} {'rmse/s':>8} {'image':>8} {'s/run':>6} {'burn-in':>8}")
+    for rate in args.rates:
         r = res[rate]
         print(f"{rate:>6} {r['ratio']:>7.3g} {r['head']:>7.3g} {r['median']:>7.3g} {r['stuck']:>5} {r['rmse']:>8.3g} "
-              f"{r['mean']:>8.4g} {r['seconds']:>6.2f}")
+              f"{r['mean']:>8.4g} {r['seconds']:>6.2f} {r['burnin'] / 1e6:>7.2f}M")
     return 0
 
 

@@ -9,9 +9,10 @@ path tracer's error is white (a flat ESE); PSSMLT's chains correlate neighbourin
 error power at low frequencies) and some runs get stuck (a wide upper band).
 
 PSSMLT runs at a large-step rate of 0.5 with no burn-in. That rate is the one LuxCore's
-Metropolis sampler uses during its built-in cooldown (about a million samples, see
+Metropolis sampler uses during its built-in cooldown (a million samples or more, see
 docs/luxcore.md), so the requested rate is the one in effect from the first sample; a lower rate
-would need a burn-in of about 6 s per run on one core (more than the whole run budget here), and
+would need a burn-in of 3-10 s per run on one core, and as long again for its cooldown check
+(more than the whole run budget here), and
 short low-rate runs are biased (their mean is above the reference), so the two algorithms would
 no longer converge to the same image and the equal-time MSE would not compare like with like.
 

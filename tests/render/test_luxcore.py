@@ -64,6 +64,9 @@ def _block_stats(images, k):
     ({"sampler": "metropolis", "spp": 2}, ["spp", ">= 4", "mis-normalised"]),
     ({"sampler": "metropolis", "large_step_rate": 0.05, "burnin_samples": 1000}, ["burnin_samples", "cooldown"]),
     ({"sampler": "metropolis", "large_step_rate": 1.5}, ["large_step_rate", "[0, 1]"]),
+    ({"sampler": "metropolis", "cooldown_check": 1}, ["cooldown_check", "true, false"]),
+    ({"sampler": "metropolis", "burnin_samples": 2_000_000, "burnin_max_samples": 1_000_000},
+     ["burnin_max_samples", ">= burnin_samples (2000000)"]),
     ({"sampler": "metropolis", "max_consecutive_reject": 0}, ["max_consecutive_reject", ">= 1"]),
     ({"large_step_rate": 0.1}, ["large_step_rate", "metropolis' only"]),
     ({"alpha": 0.5}, ["alpha", "vcm' only"]),
@@ -83,7 +86,10 @@ def test_validate_names_key_and_allowed_values(alg, words):
 def test_settings_fill_defaults_and_version():
     s = settings({"integrator": "path", "sampler": "metropolis", "large_step_rate": 0.05})
     assert s["engine"] == "PATHCPU" and s["large_step_rate"] == 0.05
-    assert s["burnin_samples"] == 2_000_000 and s["max_consecutive_reject"] == 512
+    assert s["burnin_samples"] == 1_050_000 and s["max_consecutive_reject"] == 512
+    assert s["cooldown_check"] is True and s["burnin_max_samples"] == 16_000_000
+    # 0.5 is the cooldown's own rate: a twin at 0.5 could never diverge, so there is no check
+    assert settings({"sampler": "metropolis", "large_step_rate": 0.5})["cooldown_check"] is False
     v = settings({"integrator": "vcm", "alpha": 0.5})
     assert v["engine"] == "BIDIRVMCPU" and v["alpha"] == 0.5 and v["light_paths"] == 16384
     assert LuxCoreBackend.version().startswith("luxcore 2.11")
@@ -188,6 +194,68 @@ def test_cross_renderer_agreement(builtin, scene_name, runs, mit_spp, lux_spp, p
         assert not bad.any(), (alg, (lm / rm).round(4), (tol / rm).round(4))
 
 
+def _lighttracer_runs(scene_name, seeds, spp):
+    from lterror.scenes import builtin_scene
+
+    b = _luxcore(builtin_scene(scene_name), {"integrator": "lighttracer", "max_depth": 3}, CROSS_RES)
+    return [b.render(seed=s, spp=spp).image for s in seeds]
+
+
+@pytest.mark.slow
+def test_lighttracer_agrees_with_mitsuba_without_visible_emitters(builtin):
+    """LuxCore LIGHTCPU (``integrator = "lighttracer"``) against Mitsuba ``path`` with
+    ``hide_emitters`` on cornell at ``max_depth = 3``: LIGHTCPU never renders emitters seen
+    directly and its ``light.maxdepth = max_depth - 1`` gives Mitsuba's path lengths. Depth 3,
+    not the scene's 8, so that the depth mapping is tested: measured LuxCore/Mitsuba 0.996-1.000
+    on the mean and blocks (tolerance 0.8-2.9 %), against Mitsuba at depth 2 1.30-1.63 and at
+    depth 4 0.86-0.87 (at the scene's depth 8, depth 7 is within 1 %). Image mean and 2 x 2
+    blocks within k = 4.5 measured standard errors, 8 runs each: false failure about 5e-4 per
+    value (Student-t, 14 dof), about 3e-3 over the 5 values."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    import mitsuba as mi
+
+    from lterror.render.mitsuba import mitsuba_dict
+
+    runs = 8
+    scene = builtin("cornell")
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        jobs = [pool.submit(_lighttracer_runs, "cornell", range(h, runs, 2), 64) for h in (0, 1)]
+        _mitsuba(scene, CROSS_RES)  # selects the variant
+        d = mitsuba_dict(scene, spp=128, resolution=CROSS_RES, max_depth=3)
+        d["integrator"]["hide_emitters"] = True
+        mscene = mi.load_dict(d)
+        ref = [np.array(mi.render(mscene, seed=2000 + i, spp=128)) for i in range(runs)]
+        ims = [im for f in jobs for im in f.result()]
+    rm, rs = _block_stats(ref, 2)
+    lm, ls = _block_stats(ims, 2)
+    tol = 4.5 * np.sqrt(ls**2 + rs**2)
+    assert tol[0] < 0.08 * rm[0], ("noise too large for a meaningful test", tol[0] / rm[0])
+    assert not (np.abs(lm - rm) > tol).any(), ((lm / rm).round(4), (tol / rm).round(4))
+
+
+@pytest.mark.slow
+def test_rough_conductor_close_to_mitsuba(builtin):
+    """The rough conductor (``torus`` with ``material = "glossy"``: GGX, alpha 0.15) in LuxCore
+    (``metal2``, ``uroughness = alpha``, a ``fresnelcolor`` texture) against Mitsuba's
+    ``roughconductor`` (``material = none``), LuxCore ``path`` vs Mitsuba ``path``, 8 runs x 256 spp
+    at 32x32 each. The translation is not exact: LuxCore's Fresnel term rises to 1 at grazing angles
+    where Mitsuba's tint stays constant, and its shadowing is Schlick's, so a bias of 1.0-1.6 % on
+    the mean and 2 x 2 blocks was measured (beyond the noise). Asserted: within that known bias
+    allowance (3 %) plus k = 4.5 measured standard errors (false failure about 5e-4 per value at
+    14 dof). A wrong roughness mapping fails by far: uroughness = alpha**2 measured 1.18-1.44,
+    alpha doubled 0.79-0.87."""
+    res = (32, 32)
+    scene = builtin("torus", material="glossy")
+    lux = _luxcore(scene, {"integrator": "path"}, res)
+    lm, ls = _block_stats([lux.render(seed=s, spp=256).image for s in range(8)], 2)
+    mit = _mitsuba(scene, res)
+    mm, ms = _block_stats([mit.render(seed=100 + s, spp=256).image for s in range(8)], 2)
+    allowed = 0.03 * mm + 4.5 * np.sqrt(ls**2 + ms**2)
+    assert not (np.abs(lm - mm) > allowed).any(), ((lm / mm).round(4), (allowed / mm).round(4))
+
+
 # ------------------------------------------------------------------------------------------
 # vcm: biased but consistent
 
@@ -254,25 +322,25 @@ name = "caustic"
 @pytest.mark.slow
 def test_metropolis_large_step_rates_run_and_are_recorded(tmp_path):
     """Large-step rates 0.5, 0.05 and 0 through the runner (a study, two worker processes, one
-    thread per run): all three run, the manifest records each run's rate and burn-in, the
-    burn-in is past LuxCore's cooldown (>= 1 M samples, during which the sampler uses 0.5 whatever
-    was asked) and is counted in the run's seconds; rate 0.5 runs without one (it is the
-    cooldown's own rate). Caustic at depth 5, 64x64, 14 spp, 2 runs per rate.
+    thread per run): all three run, the manifest records each run's rate and burn-in; for 0.05 and
+    0 the burn-in went on until the cooldown check saw the twin chain diverge (so the requested
+    rate is the one in effect for the whole run: test_cooldown_check_makes_the_large_step_rate_real)
+    and is counted in the run's seconds, the twin's time is not; rate 0.5 runs without one (it is
+    the cooldown's own rate). Caustic at depth 5, 64x64, 14 spp, 2 runs per rate.
 
     The ordering of the ESE low/high-frequency ratio over the rates is deliberately NOT asserted
-    here: no setup affordable in a unit test resolved it reliably. What drives the ratio is rare
-    stuck chains (a low-rate run that stays in a few percent of the image, mean 4.3 against 0.29,
-    96 % of its pixels black), and with the runs' mean as the reference one stuck run sets every
-    run's error, so the ratio of a small ensemble mostly says whether it drew a stuck chain. Seen
-    here (medians over runs of each run's own ratio): caustic depth 5, 128x128, 14 spp, 6 seeds:
-    14 / 68 / 376 at 0.5 / 0.05 / 0 (in order), but the same setup through the runner with 3
-    other seeds: 31 / 10 / 4.9 (reversed); 64x64, 8 seeds: 1.0 / 33 / 13; 32x32, 48 spp: the ESE
-    mean 1.6 / 1.5 / 2.9 and other 5-seed sets reversed 0.5 and 0. benchmarks/metropolis_rates.py
-    measures the ratios at the issue's size (docs/luxcore.md)."""
+    here: benchmarks/metropolis_rates.py shows it at the issue's setup (caustic, depth 10,
+    128x128, 14 spp, N = 19: ESE mean 2.1 / 10.8 / 218 at 0.5 / 0.05 / 0), but at sizes a unit
+    test affords it depends on whether the ensemble draws a rare stuck chain (docs/luxcore.md),
+    with the rates verified in effect: caustic, depth 10, 64x64, N = 8, three study seeds: 4.67 /
+    6.83 / 77.2, 13 / 10.6 / 2.18 (reversed), 3.24 / 9.92 / 16.6; at depth 5 rate 0 came out the
+    whitest (3.3 / 12.6 / 1.41); cornell, depth 3, 64x64, N = 6: 1.89 / 2.14 / 2.98."""
     from lterror.io.images import read_image
     from lterror.manifest import Manifest
+    from lterror.render.luxcore import DIVERGED
     from lterror.runner import generate
 
+    rates = (0.5, 0.05, 0.0)
     algs = "".join(f"""
 [[algorithm]]
 name = "r{rate}"
@@ -280,27 +348,84 @@ renderer = "luxcore"
 integrator = "path"
 sampler = "metropolis"
 large_step_rate = {rate}
-burnin_samples = {burnin}
+{"burnin_samples = 0" if rate == 0.5 else ""}
 max_depth = 5
 spp = 14
-""" for rate, burnin in ((0.5, 0), (0.05, 1_000_000), (0.0, 1_000_000)))
+""" for rate in rates)
     toml = tmp_path / "study.toml"
     toml.write_text(RATE_STUDY + algs)
     summary = generate(toml, out=tmp_path / "study", workers=2, progress=False)
     assert summary.ok, summary.format()
     with Manifest(tmp_path / "study") as m:
-        for rate, burnin in ((0.5, 0), (0.05, 1_000_000), (0.0, 1_000_000)):
+        for rate in rates:
             rows = m.runs(algorithm=f"r{rate}")
             assert len(rows) == 2
             for r in rows:
                 x = r["extra"]
-                assert x["large_step_rate"] == rate and x["burnin_samples"] == burnin, x
-                assert x["burnin_spp"] >= burnin / 64**2 and r["seconds"] >= x["burnin_seconds"]
-                assert (x["burnin_seconds"] > 0) == (burnin > 0)
+                assert x["large_step_rate"] == rate, x
+                if rate == 0.5:
+                    assert x["burnin_samples"] == 0 and x["burnin_seconds"] == 0 and not x["cooldown_check"]
+                    continue
+                div = x["cooldown_divergence"]
+                assert x["burnin_samples"] == 1_050_000 and x["burnin_spp"] * 64**2 >= 1_050_000, x
+                assert x["cooldown_checks"] == len(div) and div[-1] > DIVERGED, x
+                assert all(d < DIVERGED for d in div[:-1]), x
+                assert r["seconds"] >= x["burnin_seconds"] > 0 and x["cooldown_check_seconds"] > 0
             images = [read_image(tmp_path / "study" / r["path"]) for r in rows]
             assert all(np.isfinite(im).all() and im.mean() > 0 for im in images)
             ratios = _per_run_ratios(images)
             assert np.isfinite(ratios).all() and (ratios > 0).all(), (rate, ratios)
+
+
+@pytest.mark.slow
+def test_cooldown_check_makes_the_large_step_rate_real(builtin):
+    """The burn-in's cooldown check, against the failure it exists for. Cornell at depth 3, 32x32, seed 5, whose cooldown measured here
+    ends near 1.5 M samples, at LuxCore's third test (one thread: the chain, and so its end, is
+    deterministic; most seeds end at the second test, near 1 M).
+    32x32 at 64 spp: the run (65 k samples) is long against the pause overshoot (the two sessions
+    start their runs a few hundred samples apart in the same random stream).
+
+    - Unchecked 1.05 M-sample burn-in: the run at rate 0.05 is the run at rate 0.5 (same seed, same
+      burn-in), pixel for pixel to the halt's overshoot, because the cooldown is not over: the
+      requested rate has not taken effect.
+    - Checked: the burn-in goes on to 1.55 M, every test before the last saw the twin chain still
+      equal (difference < DIVERGED), the last saw it diverge; the run now differs from the rate-0.5
+      run; the twin's time is recorded and kept out of the run's seconds.
+    - A cooldown that outlasts ``burnin_max_samples`` is an error that says what to do.
+    """
+    from lterror.render.luxcore import DIVERGED
+
+    scene = builtin("cornell")
+    res = (32, 32)
+
+    def backend(rate, **extra):
+        return _luxcore(scene, {"integrator": "path", "sampler": "metropolis", "large_step_rate": rate,
+                                "max_depth": 3, **extra}, res)
+
+    def rel_diff(a, b):
+        return float(np.abs(a - b).mean() / np.abs(a).mean())
+
+    at_05 = backend(0.5, burnin_samples=1_050_000).render(seed=5, spp=64).image
+    unchecked = backend(0.05, burnin_samples=1_050_000, cooldown_check=False).render(seed=5, spp=64)
+    assert "cooldown_checks" not in unchecked.extra
+    assert rel_diff(unchecked.image, at_05) < 0.02, rel_diff(unchecked.image, at_05)
+
+    t = __import__("time").perf_counter()
+    checked = backend(0.05).render(seed=5, spp=64)
+    wall = __import__("time").perf_counter() - t
+    x = checked.extra
+    div = x["cooldown_divergence"]
+    assert x["cooldown_checks"] == len(div) >= 2, x
+    assert all(d < DIVERGED for d in div[:-1]) and div[-1] > DIVERGED, div
+    samples = x["burnin_spp"] * 32 * 32
+    assert 1_050_000 + 500_000 * (len(div) - 1) <= samples < 1_050_000 + 500_000 * (len(div) - 1) + 20_000
+    assert rel_diff(checked.image, at_05) > 0.1, rel_diff(checked.image, at_05)
+    assert x["cooldown_check_seconds"] > 0 and x["burnin_seconds"] <= checked.seconds
+    assert checked.seconds <= wall - x["cooldown_check_seconds"] + 0.05
+
+    with pytest.raises(RenderError) as exc:
+        backend(0.05, burnin_max_samples=1_050_000).render(seed=5, spp=64)
+    assert "cooldown was not over" in str(exc.value) and "burnin_max_samples" in str(exc.value)
 
 
 # ------------------------------------------------------------------------------------------
@@ -333,3 +458,13 @@ def test_runs_with_different_seeds_are_independent():
     # one thread: the same seed nearly reproduces; the halt is polled, so a loaded machine adds a
     # few samples past the budget (measured 0.80-0.95 here), far from independent runs' ~0
     assert spearmanr((a1 - mean)[mask], (again - mean)[mask])[0] > 0.5
+
+
+def test_cooldown_check_needs_one_thread(builtin):
+    """The twin chain only reproduces the run's chain with one thread: more is refused, with the way out."""
+    with pytest.raises(StudyError) as exc:
+        _luxcore(builtin("cornell"), {"integrator": "path", "sampler": "metropolis", "large_step_rate": 0.05},
+                 (8, 8), threads=2)
+    assert "threads = 1" in str(exc.value) and "cooldown_check = false" in str(exc.value)
+    _luxcore(builtin("cornell"), {"integrator": "path", "sampler": "metropolis", "large_step_rate": 0.05,
+                                  "cooldown_check": False}, (8, 8), threads=2)

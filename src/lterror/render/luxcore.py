@@ -28,8 +28,9 @@ Facts about pyluxcore 2.11.2 this module handles (measured; see ``docs/luxcore.m
 - BIDIRVMCPU with the metropolis sampler is 24-40 % too bright: refused. BIDIRVMCPU leaves
   rows black at low spp unless the sampler's bucket size is 1.
 - The metropolis sampler is mis-normalised below 4 spp, and keeps its large-step rate at 0.5
-  during a built-in cooldown (about 1 M samples): a burn-in (render, ``Pause``, ``Film.Clear``,
-  ``Resume``) makes the requested rate real. See :class:`LuxCoreBackend`.
+  during a built-in cooldown (at least about 1 M samples, often more): a burn-in (render,
+  ``Pause``, ``Film.Clear``, ``Resume``), extended until a same-seed twin chain at rate 0.5 has
+  diverged, makes the requested rate real. See :class:`LuxCoreBackend`.
 """
 
 from __future__ import annotations
@@ -58,20 +59,31 @@ SAMPLERS = ("random", "sobol", "metropolis")
 METROPOLIS_MIN_SPP = 4
 #: LuxCore keeps the large-step rate at 0.5 for at least 500 k large steps (about 1 M samples)
 METROPOLIS_COOLDOWN_SAMPLES = 1_000_000
-#: default burn-in: twice the cooldown's minimum, since it also waits for its luminance estimate
-DEFAULT_BURNIN_SAMPLES = 2_000_000
+#: LuxCore tests its luminance estimate every 250 k cooldown large steps, about 500 k samples
+COOLDOWN_CHECK_STEP = 500_000
+#: default (minimum) burn-in; with the cooldown check it grows by COOLDOWN_CHECK_STEP until the
+#: cooldown is seen to be over. LuxCore's k-th test falls near k * 500 k samples (+- 1.4 k * sqrt(k):
+#: large steps are a coin flip), so ours come 50 k samples after each of its tests
+DEFAULT_BURNIN_SAMPLES = 1_050_000
+#: the check gives up here (the cooldown's 1 % criterion can take long on heavy-tailed scenes)
+DEFAULT_BURNIN_MAX_SAMPLES = 16_000_000
+#: relative mean absolute difference of the two chains' films above which they have diverged:
+#: while they are one chain the films differ by the pause overshoot only (1e-7 to 2e-5 measured),
+#: 50 k samples after the cooldown's end by 7e-3 to 2e-2 (cornell, 32x32, at 1-1.5 M samples)
+DIVERGED = 1e-3
 #: LuxCore's renderengine.seed is an unsigned 32-bit integer clamped to >= 1
 SEED_SPACE = 2**32 - 1
 #: LuxCore's depth for max_depth = -1 (unlimited): long enough that nothing measurable is cut
 UNLIMITED_DEPTH = 1024
 
 METROPOLIS_KEYS = ("large_step_rate", "max_consecutive_reject", "image_mutation_rate", "burnin_samples",
-                   "burnin_in_seconds")
+                   "burnin_in_seconds", "cooldown_check", "burnin_max_samples")
 VCM_KEYS = ("start_radius", "alpha", "light_paths")
 DEFAULTS: dict[str, Any] = {
     # LuxCore's own defaults, except the burn-in, which is lterror's
     "large_step_rate": 0.4, "max_consecutive_reject": 512, "image_mutation_rate": 0.1,
-    "burnin_samples": DEFAULT_BURNIN_SAMPLES, "burnin_in_seconds": True,
+    "burnin_samples": DEFAULT_BURNIN_SAMPLES, "burnin_in_seconds": True, "cooldown_check": True,
+    "burnin_max_samples": DEFAULT_BURNIN_MAX_SAMPLES,
     "start_radius": 0.003, "alpha": 0.95, "light_paths": 16384,
     "rr_depth": 3,
 }
@@ -225,6 +237,14 @@ def settings(algorithm: dict[str, Any]) -> dict[str, Any]:
                        f"large_step_rate = {p['large_step_rate']} cannot take effect: LuxCore's metropolis "
                        "sampler uses 0.5 during a cooldown of about 1 M samples whatever was asked; only "
                        "large_step_rate = 0.5 may run without a burn-in")
+        if not isinstance(p["cooldown_check"], bool):
+            raise _bad("cooldown_check", p["cooldown_check"], "true, false")
+        if not (_is_int(p["burnin_max_samples"]) and p["burnin_max_samples"] >= p["burnin_samples"]):
+            raise _bad("burnin_max_samples", p["burnin_max_samples"],
+                       f"an integer >= burnin_samples ({p['burnin_samples']})")
+        if p["large_step_rate"] == 0.5 or p["burnin_samples"] == 0:
+            # 0.5 is the cooldown's own rate: a twin at 0.5 never diverges, nothing to check
+            p["cooldown_check"] = False
         out.update(p)
 
     if integrator == "vcm":
@@ -367,6 +387,23 @@ def map_seed(seed: int, threads: int) -> int:
     return mapped
 
 
+def chain_divergence(lux, a, b) -> float:
+    """Relative mean absolute difference of two paused sessions' RGB films.
+
+    Used by the cooldown check: two single-thread sessions with the same seed, one at the
+    requested large-step rate and one at LuxCore's cooldown rate 0.5, run the same chain (same
+    random numbers, same decisions) until the cooldown ends, and different chains after it.
+    """
+    images = []
+    for session in (a, b):
+        film = session.GetFilm()
+        raw = np.zeros((film.GetHeight(), film.GetWidth(), 3), dtype=np.float32)
+        film.GetOutputFloat(lux.FilmOutputType.RGB, raw)
+        images.append(raw.astype(np.float64))
+    scale = 0.5 * (np.abs(images[0]).mean() + np.abs(images[1]).mean())
+    return float(np.abs(images[0] - images[1]).mean() / scale) if scale > 0 else 0.0
+
+
 # ------------------------------------------------------------------------------------------
 # the backend
 
@@ -381,14 +418,31 @@ class LuxCoreBackend(RenderBackend):
 
     Options: ``rr_depth`` (path only; LuxCore's Russian-roulette start depth, default 3).
     Metropolis: ``large_step_rate`` (PSSMLT's large-mutation probability, default 0.4),
-    ``max_consecutive_reject`` (512), ``image_mutation_rate`` (0.1), ``burnin_samples`` (samples
-    rendered and discarded before each run so that LuxCore's cooldown is over and the requested
-    rate is real, default 2 000 000; at least 1 000 000 unless the rate is 0.5) and
-    ``burnin_in_seconds`` (whether the run's ``seconds`` include the burn-in, default true: it
-    is part of the algorithm's cost). VCM: ``start_radius`` (LuxCore's
-    ``bidirvm.startradius.scale``, a fraction of the scene's size, default 0.003), ``alpha``
-    (radius reduction per pass, default 0.95) and ``light_paths`` (light paths per pass, default
-    16384).
+    ``max_consecutive_reject`` (512), ``image_mutation_rate`` (0.1), ``burnin_samples`` (the minimum
+    number of samples rendered and discarded before each run so that LuxCore's cooldown is over and
+    the requested rate is real, default 1 050 000, 50 000 after LuxCore's own test near 1 M; at
+    least 1 000 000 unless the rate is 0.5), ``cooldown_check`` (default true: the burn-in goes on,
+    500 000 samples at a time, until the cooldown is seen to be over, see below),
+    ``burnin_max_samples`` (where the check gives up with an error, default 16 000 000) and
+    ``burnin_in_seconds`` (whether the run's ``seconds`` include the burn-in, default true: it is
+    part of the algorithm's cost).
+
+    The cooldown check: LuxCore's sampler uses the large-step rate 0.5 until its estimate of the
+    image's mean luminance changes by less than 1 % between two tests 250 k large steps apart, which
+    on a scene with heavy-tailed paths can take several million samples. Its state is not visible
+    from Python, so the backend renders a twin: the same seed at rate 0.5, paused at the same sample
+    count. With one thread both sessions draw the same random numbers and make the same decisions as
+    long as both use 0.5, so their films agree to the pause overshoot (relative difference 1e-7 to
+    2e-5 measured); once the cooldown is over they are different chains (7e-3 to 2e-2 only 50 k
+    samples later). The burn-in ends at the first test where the films differ by more than
+    :data:`DIVERGED`; a divergence too recent to show is caught one test later. The twin's time is
+    not part of the run's ``seconds``; it is recorded as ``cooldown_check_seconds``, with the number
+    of tests as ``cooldown_checks`` and the films' difference at each test as
+    ``cooldown_divergence``.
+
+    VCM: ``start_radius`` (LuxCore's ``bidirvm.startradius.scale``, a fraction of the scene's size,
+    default 0.003), ``alpha`` (radius reduction per pass, default 0.95) and ``light_paths`` (light
+    paths per pass, default 16384).
 
     Depth: for ``path`` LuxCore's depth equals Mitsuba's ``max_depth``. For ``bdpt`` and ``vcm``
     ``max_depth`` limits both the eye and the light sub-path; LuxCore's bidirectional MIS weights
@@ -425,6 +479,10 @@ class LuxCoreBackend(RenderBackend):
             raise RenderError(f"scene {scene!r}: the luxcore renderer takes built-in scenes only "
                               "(scene files: use renderer = 'command' with luxcoreconsole)")
         lux = _pyluxcore()
+        if threads > 1 and self._settings.get("cooldown_check"):
+            raise StudyError(f"threads = {threads} with the metropolis cooldown check: the check compares the run's "
+                             "chain with a same-seed twin, which only reproduces with one thread per run; set "
+                             "threads = 1 (workers fill the cores) or cooldown_check = false")
         self._resolution = (int(resolution[0]), int(resolution[1]))
         self._threads = threads
         self._scene_name = scene.name
@@ -440,8 +498,9 @@ class LuxCoreBackend(RenderBackend):
 
     # -- configuration ------------------------------------------------------------------
 
-    def config(self, *, seed: int, halt_spp: int) -> dict[str, Any]:
-        """The render configuration properties for one run (everything but the scene)."""
+    def config(self, *, seed: int, halt_spp: int, large_step_rate: float | None = None) -> dict[str, Any]:
+        """The render configuration properties for one run (everything but the scene);
+        ``large_step_rate`` overrides the algorithm's (the cooldown check's twin chain)."""
         s = self._settings
         w, h = self._resolution
         d = self._depth
@@ -467,7 +526,8 @@ class LuxCoreBackend(RenderBackend):
         smp = s["sampler"]
         cfg["sampler.type"] = smp.upper()
         if smp == "metropolis":
-            cfg.update({"sampler.metropolis.largesteprate": float(s["large_step_rate"]),
+            rate = s["large_step_rate"] if large_step_rate is None else large_step_rate
+            cfg.update({"sampler.metropolis.largesteprate": float(rate),
                         "sampler.metropolis.maxconsecutivereject": int(s["max_consecutive_reject"]),
                         "sampler.metropolis.imagemutationrate": float(s["image_mutation_rate"])})
         elif s["engine"] == "BIDIRVMCPU":
@@ -498,33 +558,73 @@ class LuxCoreBackend(RenderBackend):
         burnin = self._settings.get("burnin_samples", 0) if self._settings["sampler"] == "metropolis" else 0
         return self._render(seed=seed, spp=max(spp, self._min_spp()), burnin=burnin)
 
+    def _session(self, lux, cfg: dict[str, Any]):
+        try:
+            return lux.RenderSession(lux.RenderConfig(_to_properties(lux, cfg), self._scene))
+        except RuntimeError as exc:
+            raise RenderError(f"LuxCore rejected the configuration ({exc}); log: {_recent_log()}") from None
+
     def _render(self, *, seed: int, spp: int, burnin: int) -> RenderResult:
         lux = _pyluxcore()
         w, h = self._resolution
         pixels = w * h
+        s = self._settings
+        check = bool(burnin) and bool(s.get("cooldown_check", False))
         cfg = self.config(seed=seed, halt_spp=0 if burnin else spp)
         wall0, cpu0 = time.perf_counter(), time.process_time()
-        try:
-            session = lux.RenderSession(lux.RenderConfig(_to_properties(lux, cfg), self._scene))
-        except RuntimeError as exc:
-            raise RenderError(f"LuxCore rejected the configuration ({exc}); log: {_recent_log()}") from None
-        burnin_seconds = 0.0
-        burnin_spp = 0.0
+        session = self._session(lux, cfg)
+        twin = None
+        # the twin chain is a measurement, not part of the algorithm: its time is kept aside
+        aside_wall = aside_cpu = 0.0
+        burnin_seconds = burnin_spp = 0.0
+        divergence: list[float] = []
         try:
             session.Start()
             start = time.perf_counter()
             setup_seconds = start - wall0
             if burnin:
-                self._poll(session, target=burnin)
-                session.Pause()
+                target = burnin
+                while True:
+                    t = time.perf_counter()
+                    self._poll(session, target=target)
+                    session.Pause()
+                    burnin_seconds += time.perf_counter() - t
+                    if not check:
+                        break
+                    t, c = time.perf_counter(), time.process_time()
+                    if twin is None:
+                        twin = self._session(lux, self.config(seed=seed, halt_spp=0, large_step_rate=0.5))
+                        twin.Start()
+                    else:
+                        twin.Resume()
+                    self._poll(twin, target=self._samples(session))
+                    twin.Pause()
+                    divergence.append(chain_divergence(lux, session, twin))
+                    diverged = divergence[-1] > DIVERGED
+                    aside_wall += time.perf_counter() - t
+                    aside_cpu += time.process_time() - c
+                    if diverged:
+                        break
+                    if target >= s["burnin_max_samples"]:
+                        raise RenderError(
+                            f"LuxCore's metropolis cooldown was not over after {self._samples(session):.0f} "
+                            f"burn-in samples (seed {seed}, scene {self._scene_name!r}): large_step_rate = "
+                            f"{s['large_step_rate']} would not take effect. Raise burnin_max_samples (LuxCore "
+                            "ends the cooldown once its luminance estimate changes by < 1 % between checks, "
+                            "which takes long on heavy-tailed scenes), or set cooldown_check = false to run "
+                            "unverified with burnin_samples")
+                    target = min(target + COOLDOWN_CHECK_STEP, s["burnin_max_samples"])
+                    session.Resume()
+                if twin is not None:
+                    twin.Stop()
+                    twin = None
                 burnin_spp = self._samples(session) / pixels
-                burnin_seconds = time.perf_counter() - start
                 session.GetFilm().Clear()
                 session.Resume()
-                self._poll(session, target=spp * pixels)
-            else:
-                self._poll(session, target=spp * pixels)
+            t = time.perf_counter()
+            self._poll(session, target=spp * pixels)
             wall = time.perf_counter()
+            render_seconds = wall - t
             samples = self._samples(session)
             stats = session.GetStats()
             engine_seconds = float(stats.Get("stats.renderengine.time").GetFloat())
@@ -534,15 +634,16 @@ class LuxCoreBackend(RenderBackend):
         except RuntimeError as exc:
             raise RenderError(f"LuxCore render failed (seed {seed}, spp {spp}): {exc}; log: {_recent_log()}") from None
         finally:
-            try:
-                session.Stop()
-            except RuntimeError:
-                pass
-        cpu = time.process_time() - cpu0
-        render_seconds = wall - start - burnin_seconds
-        s = self._settings
+            for sess in (twin, session):
+                if sess is not None:
+                    try:
+                        sess.Stop()
+                    except RuntimeError:
+                        pass
+        cpu = time.process_time() - cpu0 - aside_cpu
+        elapsed = wall - wall0 - aside_wall
         count_burnin = bool(s.get("burnin_in_seconds", True))
-        seconds = (wall - wall0) if (count_burnin or not burnin) else (wall - wall0 - burnin_seconds)
+        seconds = elapsed if (count_burnin or not burnin) else elapsed - burnin_seconds
         real_spp = samples / pixels
         image = np.ascontiguousarray(raw[::-1])  # LuxCore's rows are bottom-up
         extra = dict(s)
@@ -551,6 +652,10 @@ class LuxCoreBackend(RenderBackend):
                       "engine_seconds": engine_seconds})
         if s["sampler"] == "metropolis":
             extra.update({"burnin_spp": burnin_spp, "burnin_seconds": burnin_seconds})
+            if check:
+                # the films' difference at each test: ~1e-4 while one chain, then the jump
+                extra.update({"cooldown_checks": len(divergence), "cooldown_divergence": divergence,
+                              "cooldown_check_seconds": aside_wall})
         return RenderResult(image=image, seconds=seconds, cpu_seconds=cpu, threads=self._threads,
                             spp=max(1, int(round(real_spp))), extra=extra)
 
