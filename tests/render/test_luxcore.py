@@ -152,7 +152,7 @@ def _luxcore_runs(scene_name, alg, seeds, spp):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("scene_name, runs, mit_spp, lux_spp, power", [
-    ("cornell", 8, 128, (128, 64, 128), 0.08),  # lux_spp: path, bdpt, path+metropolis
+    ("cornell", 8, 512, (512, 256, 512), 0.04),  # lux_spp: path, bdpt, path+metropolis
     ("caustic", 16, 1024, (1024, 256, 512), 0.07),
 ])
 def test_cross_renderer_agreement(builtin, scene_name, runs, mit_spp, lux_spp, power):
@@ -165,13 +165,17 @@ def test_cross_renderer_agreement(builtin, scene_name, runs, mit_spp, lux_spp, p
     runs (caustic, 30 dof), about 1e-5 in the Gaussian limit; with 5 values x 3 algorithms per
     scene about 5e-3 in total (heavy-tailed caustic noise raises that a little).
 
-    The tolerance itself must stay tight (asserted on the image mean): measured 2-6 % of the
-    mean on cornell (bound 8 %). Caustic, whose path-traced caustic is heavy-tailed, gets 16 runs
+    The tolerance itself must stay tight (asserted on the image mean): measured 1.9 / 1.8 / 3.2 %
+    of the mean on cornell (path / bdpt / metropolis; 0.6-5.7 % on the blocks), bound 4 %; it was
+    3.8 / 4.3 / 6.1 % at a quarter of the budget. Caustic, whose path-traced caustic is heavy-tailed, gets 16 runs
     and 4x the spp of the old 8 x 256 (2x for bdpt and metropolis, which were less noisy): the
     error of a mean falls with the total sample count; Mitsuba is about 7x cheaper per sample than
     LuxCore path, and LuxCore's runs are split over two worker processes. Measured tolerance on
     its image mean 3.6 / 3.0 / 4.8 % (path / bdpt / metropolis; it was up to 12 % at 8 x 256);
-    bound 7 %.
+    bound 7 %. Twice the caustic budget (2.5 / 2.1 / 4.5 %, 54 s) shows a small systematic
+    deviation of the metropolis sampler (its top-left block 3-4 % darker than Mitsuba's, z = -3 to
+    -4.4 in three ensembles, with or without a burn-in; the image mean agrees): a LuxCore effect,
+    documented in docs/luxcore.md, inside this test's 4.5-sigma tolerance at this budget.
     """
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
@@ -329,9 +333,10 @@ def test_metropolis_large_step_rates_run_and_are_recorded(tmp_path):
     the cooldown's own rate). Caustic at depth 5, 64x64, 14 spp, 2 runs per rate.
 
     The ordering of the ESE low/high-frequency ratio over the rates is deliberately NOT asserted
-    here: benchmarks/metropolis_rates.py shows it at the issue's setup (caustic, depth 10,
-    128x128, 14 spp, N = 19: ESE mean 2.1 / 10.8 / 218 at 0.5 / 0.05 / 0), but at sizes a unit
-    test affords it depends on whether the ensemble draws a rare stuck chain (docs/luxcore.md),
+    here. benchmarks/metropolis_rates.py measures it at the issue's setup (caustic, depth 10,
+    128x128, 14 spp, N = 19): ESE mean 2.1 / 10.8 / 218 at 0.5 / 0.05 / 0 with study seed 4, but
+    13.7 / 7.09 / 192 with seed 11; at sizes a unit test affords it depends on whether the
+    ensemble draws a rare stuck chain (docs/luxcore.md),
     with the rates verified in effect: caustic, depth 10, 64x64, N = 8, three study seeds: 4.67 /
     6.83 / 77.2, 13 / 10.6 / 2.18 (reversed), 3.24 / 9.92 / 16.6; at depth 5 rate 0 came out the
     whitest (3.3 / 12.6 / 1.41); cornell, depth 3, 64x64, N = 6: 1.89 / 2.14 / 2.98."""
