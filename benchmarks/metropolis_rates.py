@@ -11,7 +11,7 @@ processes), ``analyze_study``; the ratio is the descriptor's ``ese_mean`` averag
 The issue measured 1.9 (0.5), 4.6 (0.05), 12 (0.0). Measured here with the defaults (study seed
 4, generate 442 s on two cores): ESE mean 2.1 / 10.8 / 218, head band (G3 + G4) 2.75 / 3.78 /
 199, median per-run ratio 4.37 / 5.51 / 617; with ``--seed 11`` (601 s) 13.7 / 7.09 / 192, 0.5
-and 0.05 swapped (docs/luxcore.md, with other sizes). Rate
+and 0.05 swapped; ``--seed 23`` 5.12 / 9.52 / 161 (docs/luxcore.md, with other sizes). Rate
 0.5 runs without a burn-in by default (``--burnin-05`` adds one). Usage::
 
     python benchmarks/metropolis_rates.py [--scene caustic] [--size 128] [--depth D] [--spp 14]

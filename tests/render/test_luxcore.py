@@ -335,7 +335,7 @@ def test_metropolis_large_step_rates_run_and_are_recorded(tmp_path):
     The ordering of the ESE low/high-frequency ratio over the rates is deliberately NOT asserted
     here. benchmarks/metropolis_rates.py measures it at the issue's setup (caustic, depth 10,
     128x128, 14 spp, N = 19): ESE mean 2.1 / 10.8 / 218 at 0.5 / 0.05 / 0 with study seed 4, but
-    13.7 / 7.09 / 192 with seed 11; at sizes a unit test affords it depends on whether the
+    13.7 / 7.09 / 192 with seed 11, 5.12 / 9.52 / 161 with seed 23; at sizes a unit test affords it depends on whether the
     ensemble draws a rare stuck chain (docs/luxcore.md),
     with the rates verified in effect: caustic, depth 10, 64x64, N = 8, three study seeds: 4.67 /
     6.83 / 77.2, 13 / 10.6 / 2.18 (reversed), 3.24 / 9.92 / 16.6; at depth 5 rate 0 came out the
