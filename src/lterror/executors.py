@@ -185,8 +185,7 @@ class _WorkerState:
             return Outcome(task, False, error=f"loading the scene failed: {_format_error(exc)}",
                            worker=worker)
         try:
-            if task.spp not in self.warm[task.job] and getattr(backend, "warm_per_budget", True):
-                # Dr.Jit-based renderers may compile a kernel per budget: keep that out of the timing
+            if backend.warm_per_budget and task.spp not in self.warm[task.job]:
                 backend.render(seed=task.seed, spp=task.spp)
                 self.warm[task.job].add(task.spp)
             res = backend.render(seed=task.seed, spp=task.spp)

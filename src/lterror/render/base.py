@@ -49,6 +49,9 @@ class RenderBackend(abc.ABC):
     name: ClassVar[str]
     #: keys of an ``[[algorithm]]`` table this backend understands (beyond the common ones)
     option_keys: ClassVar[frozenset[str]] = frozenset()
+    #: whether the worker renders each new budget once, untimed, before timing it (Dr.Jit may
+    #: compile a kernel per budget); off for backends whose every run starts from scratch
+    warm_per_budget: ClassVar[bool] = True
 
     @classmethod
     @abc.abstractmethod

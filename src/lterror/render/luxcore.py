@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import atexit
 import collections
+import dataclasses
 import glob
 import importlib.machinery
 import importlib.util
@@ -387,6 +388,14 @@ def map_seed(seed: int, threads: int) -> int:
     return mapped
 
 
+def film_rgb(lux, session) -> np.ndarray:
+    """A session's RGB film as float32 linear radiance, in LuxCore's (bottom-up) row order."""
+    film = session.GetFilm()
+    raw = np.zeros((film.GetHeight(), film.GetWidth(), 3), dtype=np.float32)
+    film.GetOutputFloat(lux.FilmOutputType.RGB, raw)
+    return raw
+
+
 def chain_divergence(lux, a, b) -> float:
     """Relative mean absolute difference of two paused sessions' RGB films.
 
@@ -394,14 +403,17 @@ def chain_divergence(lux, a, b) -> float:
     requested large-step rate and one at LuxCore's cooldown rate 0.5, run the same chain (same
     random numbers, same decisions) until the cooldown ends, and different chains after it.
     """
-    images = []
-    for session in (a, b):
-        film = session.GetFilm()
-        raw = np.zeros((film.GetHeight(), film.GetWidth(), 3), dtype=np.float32)
-        film.GetOutputFloat(lux.FilmOutputType.RGB, raw)
-        images.append(raw.astype(np.float64))
-    scale = 0.5 * (np.abs(images[0]).mean() + np.abs(images[1]).mean())
-    return float(np.abs(images[0] - images[1]).mean() / scale) if scale > 0 else 0.0
+    x, y = (film_rgb(lux, session).astype(np.float64) for session in (a, b))
+    scale = 0.5 * (np.abs(x).mean() + np.abs(y).mean())
+    return float(np.abs(x - y).mean() / scale) if scale > 0 else 0.0
+
+
+@dataclasses.dataclass
+class _CooldownCheck:
+    divergence: list[float] = dataclasses.field(default_factory=list)
+    burnin_seconds: float = 0.0  # the run's session, extended past the first burn-in target
+    wall: float = 0.0  # the twin's
+    cpu: float = 0.0
 
 
 # ------------------------------------------------------------------------------------------
@@ -453,6 +465,9 @@ class LuxCoreBackend(RenderBackend):
 
     name = "luxcore"
     option_keys = frozenset({"rr_depth", *METROPOLIS_KEYS, *VCM_KEYS})
+    #: every run is a new render session: an untimed repeat per budget would warm nothing (and
+    #: for metropolis would redo the burn-in and its cooldown check)
+    warm_per_budget = False
 
     def __init__(self) -> None:
         self._scene = None
@@ -555,8 +570,8 @@ class LuxCoreBackend(RenderBackend):
             raise RenderError("LuxCoreBackend.render() called before prepare()")
         if not (_is_int(spp) and spp >= 1):
             raise RenderError(f"spp = {spp!r}: need a positive integer")
-        burnin = self._settings.get("burnin_samples", 0) if self._settings["sampler"] == "metropolis" else 0
-        return self._render(seed=seed, spp=max(spp, self._min_spp()), burnin=burnin)
+        # burnin_samples is a metropolis setting only
+        return self._render(seed=seed, spp=max(spp, self._min_spp()), burnin=self._settings.get("burnin_samples", 0))
 
     def _session(self, lux, cfg: dict[str, Any]):
         try:
@@ -569,55 +584,23 @@ class LuxCoreBackend(RenderBackend):
         w, h = self._resolution
         pixels = w * h
         s = self._settings
-        check = bool(burnin) and bool(s.get("cooldown_check", False))
         cfg = self.config(seed=seed, halt_spp=0 if burnin else spp)
         wall0, cpu0 = time.perf_counter(), time.process_time()
         session = self._session(lux, cfg)
-        twin = None
-        # the twin chain is a measurement, not part of the algorithm: its time is kept aside
-        aside_wall = aside_cpu = 0.0
         burnin_seconds = burnin_spp = 0.0
-        divergence: list[float] = []
+        check = None
         try:
             session.Start()
             start = time.perf_counter()
             setup_seconds = start - wall0
             if burnin:
-                target = burnin
-                while True:
-                    t = time.perf_counter()
-                    self._poll(session, target=target)
-                    session.Pause()
-                    burnin_seconds += time.perf_counter() - t
-                    if not check:
-                        break
-                    t, c = time.perf_counter(), time.process_time()
-                    if twin is None:
-                        twin = self._session(lux, self.config(seed=seed, halt_spp=0, large_step_rate=0.5))
-                        twin.Start()
-                    else:
-                        twin.Resume()
-                    self._poll(twin, target=self._samples(session))
-                    twin.Pause()
-                    divergence.append(chain_divergence(lux, session, twin))
-                    diverged = divergence[-1] > DIVERGED
-                    aside_wall += time.perf_counter() - t
-                    aside_cpu += time.process_time() - c
-                    if diverged:
-                        break
-                    if target >= s["burnin_max_samples"]:
-                        raise RenderError(
-                            f"LuxCore's metropolis cooldown was not over after {self._samples(session):.0f} "
-                            f"burn-in samples (seed {seed}, scene {self._scene_name!r}): large_step_rate = "
-                            f"{s['large_step_rate']} would not take effect. Raise burnin_max_samples (LuxCore "
-                            "ends the cooldown once its luminance estimate changes by < 1 % between checks, "
-                            "which takes long on heavy-tailed scenes), or set cooldown_check = false to run "
-                            "unverified with burnin_samples")
-                    target = min(target + COOLDOWN_CHECK_STEP, s["burnin_max_samples"])
-                    session.Resume()
-                if twin is not None:
-                    twin.Stop()
-                    twin = None
+                t = time.perf_counter()
+                self._poll(session, target=burnin)
+                session.Pause()
+                burnin_seconds = time.perf_counter() - t
+                if s.get("cooldown_check"):
+                    check = self._cooldown_check(lux, session, seed=seed, target=burnin)
+                    burnin_seconds += check.burnin_seconds
                 burnin_spp = self._samples(session) / pixels
                 session.GetFilm().Clear()
                 session.Resume()
@@ -626,24 +609,21 @@ class LuxCoreBackend(RenderBackend):
             wall = time.perf_counter()
             render_seconds = wall - t
             samples = self._samples(session)
-            stats = session.GetStats()
-            engine_seconds = float(stats.Get("stats.renderengine.time").GetFloat())
-            film = session.GetFilm()
-            raw = np.zeros((film.GetHeight(), film.GetWidth(), 3), dtype=np.float32)
-            film.GetOutputFloat(lux.FilmOutputType.RGB, raw)
+            engine_seconds = float(session.GetStats().Get("stats.renderengine.time").GetFloat())
+            raw = film_rgb(lux, session)
         except RuntimeError as exc:
             raise RenderError(f"LuxCore render failed (seed {seed}, spp {spp}): {exc}; log: {_recent_log()}") from None
         finally:
-            for sess in (twin, session):
-                if sess is not None:
-                    try:
-                        sess.Stop()
-                    except RuntimeError:
-                        pass
+            try:
+                session.Stop()
+            except RuntimeError:
+                pass
+        # the twin chain is a measurement, not part of the algorithm: its time is kept aside
+        aside_wall, aside_cpu = (check.wall, check.cpu) if check else (0.0, 0.0)
         cpu = time.process_time() - cpu0 - aside_cpu
-        elapsed = wall - wall0 - aside_wall
-        count_burnin = bool(s.get("burnin_in_seconds", True))
-        seconds = elapsed if (count_burnin or not burnin) else elapsed - burnin_seconds
+        seconds = wall - wall0 - aside_wall
+        if not s.get("burnin_in_seconds", True):
+            seconds -= burnin_seconds
         real_spp = samples / pixels
         image = np.ascontiguousarray(raw[::-1])  # LuxCore's rows are bottom-up
         extra = dict(s)
@@ -652,12 +632,60 @@ class LuxCoreBackend(RenderBackend):
                       "engine_seconds": engine_seconds})
         if s["sampler"] == "metropolis":
             extra.update({"burnin_spp": burnin_spp, "burnin_seconds": burnin_seconds})
-            if check:
-                # the films' difference at each test: ~1e-4 while one chain, then the jump
-                extra.update({"cooldown_checks": len(divergence), "cooldown_divergence": divergence,
-                              "cooldown_check_seconds": aside_wall})
+        if check:
+            # the films' difference at each test: ~1e-5 while one chain, then the jump
+            extra.update({"cooldown_checks": len(check.divergence), "cooldown_divergence": check.divergence,
+                          "cooldown_check_seconds": check.wall})
         return RenderResult(image=image, seconds=seconds, cpu_seconds=cpu, threads=self._threads,
                             spp=max(1, int(round(real_spp))), extra=extra)
+
+    def _cooldown_check(self, lux, session, *, seed: int, target: int) -> _CooldownCheck:
+        """Extend the paused ``session``'s burn-in until a same-seed twin at rate 0.5 diverges.
+
+        Leaves ``session`` paused past the cooldown. Returns the films' difference at each test,
+        the session's extra burn-in time, and the wall and CPU time spent on the twin.
+        """
+        s = self._settings
+        out = _CooldownCheck()
+        t, c = time.perf_counter(), time.process_time()
+        twin = self._session(lux, self.config(seed=seed, halt_spp=0, large_step_rate=0.5))
+        out.wall, out.cpu = time.perf_counter() - t, time.process_time() - c
+        try:
+            while True:
+                t, c = time.perf_counter(), time.process_time()
+                if out.divergence:
+                    twin.Resume()
+                else:
+                    twin.Start()
+                self._poll(twin, target=self._samples(session))
+                twin.Pause()
+                out.divergence.append(chain_divergence(lux, session, twin))
+                out.wall += time.perf_counter() - t
+                out.cpu += time.process_time() - c
+                if out.divergence[-1] > DIVERGED:
+                    return out
+                if target >= s["burnin_max_samples"]:
+                    raise RenderError(
+                        f"LuxCore's metropolis cooldown was not over after {self._samples(session):.0f} "
+                        f"burn-in samples (seed {seed}, scene {self._scene_name!r}): large_step_rate = "
+                        f"{s['large_step_rate']} would not take effect. Raise burnin_max_samples (LuxCore "
+                        "ends the cooldown once its luminance estimate changes by < 1 % between checks, "
+                        "which takes long on heavy-tailed scenes), or set cooldown_check = false to run "
+                        "unverified with burnin_samples")
+                target = min(target + COOLDOWN_CHECK_STEP, s["burnin_max_samples"])
+                t = time.perf_counter()
+                session.Resume()
+                self._poll(session, target=target)
+                session.Pause()
+                out.burnin_seconds += time.perf_counter() - t
+        finally:
+            t, c = time.perf_counter(), time.process_time()
+            try:
+                twin.Stop()
+            except RuntimeError:
+                pass
+            out.wall += time.perf_counter() - t
+            out.cpu += time.process_time() - c
 
     @staticmethod
     def _samples(session) -> float:
@@ -667,16 +695,17 @@ class LuxCoreBackend(RenderBackend):
         """Wait until the session has rendered ``target`` samples (or has halted).
 
         LuxCore only checks ``batch.haltspp`` inside ``UpdateStats()``, so this polls it, sleeping
-        half the predicted remaining time (from the measured sample rate) so that the overshoot
+        0.3x the predicted remaining time (from the measured sample rate) so that the overshoot
         stays a small fraction of the budget; the caller records the real sample count.
         """
         sleep = 1e-4
         while True:
             session.UpdateStats()
-            done = self._samples(session)
+            stats = session.GetStats()
+            done = float(stats.Get("stats.renderengine.total.samplecount").GetFloat())
             if done >= target or session.HasDone():
                 return
-            rate = float(session.GetStats().Get("stats.renderengine.total.samplesec").GetFloat())
+            rate = float(stats.Get("stats.renderengine.total.samplesec").GetFloat())
             if rate > 0:
                 sleep = (target - done) / rate * 0.3
             time.sleep(min(max(sleep, 5e-5), 0.002))
