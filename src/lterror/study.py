@@ -229,8 +229,10 @@ def parse_study(text: str, *, source: str | Path | None = None) -> Study:
 
 
 def _uses_size(options: dict[str, Any]) -> bool:
+    from lterror.render.command import _fields  # the template's own parser: "{{width}}" is literal
+
     cmd = options.get("command") or []
-    return any(isinstance(a, str) and re.search(r"\{(width|height)\}", a) for a in cmd)
+    return any(isinstance(a, str) and {"width", "height"} & set(_fields(a)) for a in cmd)
 
 
 def _parse_scene(v: "_Validator", t: dict[str, Any], i: int, base: Path) -> SceneSpec:
@@ -265,27 +267,16 @@ def _parse_scene(v: "_Validator", t: dict[str, Any], i: int, base: Path) -> Scen
 
 def builtin_scene_names() -> list[str]:
     """Names of lterror's built-in scenes."""
-    from lterror import scenes
+    from lterror.scenes import BUILTIN_SCENES
 
-    for attr in ("builtin_scene_names", "builtin_names", "list_scenes"):
-        fn = getattr(scenes, attr, None)
-        if callable(fn):
-            return sorted(fn())
-    for attr in ("BUILTIN_SCENES", "SCENES", "BUILTINS"):
-        reg = getattr(scenes, attr, None)
-        if reg is not None:
-            return sorted(reg)
-    return []
+    return sorted(BUILTIN_SCENES)
 
 
 def _check_builtin(v: "_Validator", at: str, name: str, params: dict[str, Any], key: str) -> None:
     from lterror import scenes
 
     names = builtin_scene_names()
-    if not hasattr(scenes, "builtin_scene"):
-        raise StudyError(f"{v.where}: {at}.{key} = {name!r}: this lterror has no built-in scenes; "
-                         "give the scene a `file` instead")
-    if names and name not in names:
+    if name not in names:
         raise StudyError(f"{v.where}: {at}.{key} = {name!r} is not a built-in scene; allowed values: "
                          f"{', '.join(names)} (or give a `file`, or `builtin` when `name` is a label)")
     try:

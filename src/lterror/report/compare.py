@@ -132,13 +132,7 @@ def verdict(name_a: str, name_b: str, ratio: float, low: float, high: float, *,
 
 
 def _mse_ci(desc) -> tuple[float, float]:
-    ci = getattr(desc, "mse_ci95", None)
-    if ci is not None and len(ci) == 2 and all(v is not None for v in ci):
-        return float(ci[0]), float(ci[1])
-    m = np.asarray(desc.mse_per_run, dtype=np.float64)
-    rng = np.random.default_rng(0)
-    boot = m[rng.integers(0, m.size, (4000, m.size))].mean(axis=1)
-    lo, hi = np.quantile(boot, [0.025, 0.975])
+    lo, hi = desc.mse_ci95  # the analysis's BCa interval (a required descriptor field)
     return float(lo), float(hi)
 
 

@@ -30,13 +30,12 @@ import numpy as np
 
 from lterror.errors import InputError, LterrorError, StudyError
 from lterror.io.atomic import atomic_write_text
+from lterror.manifest import MANIFEST_NAME
 from lterror.naming import slugify
 from lterror.report import images as _images
 from lterror.report._style import palette, save_formats
 from lterror.report.compare import PER_SECOND_CAVEAT, Row, agreement_notes, compare
 from lterror.report.plots import ese_figure, region_size
-
-MANIFEST_NAME = "manifest.sqlite"
 
 
 def esc(value) -> str:
