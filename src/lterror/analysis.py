@@ -24,7 +24,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from lterror.descriptor import Descriptor
-from lterror.ensemble import LUMINANCE_WEIGHTS, ErrorAccumulator, ErrorContext, MeanAccumulator, plane
+from lterror.ensemble import ErrorAccumulator, ErrorContext, MeanAccumulator, luminance, plane
 from lterror.errors import InputError
 from lterror.io.images import read_image
 from lterror.io.runsets import Run, collect_run_paths, resolve_runs
@@ -284,10 +284,7 @@ def analyze(
                 part = partials[k]
                 pixels, lum = part.buffers(img.shape)
                 np.copyto(pixels, img)  # float64 once, for the mean and the luminance
-                if n_channels == 3:
-                    np.matmul(pixels, LUMINANCE_WEIGHTS, out=lum)
-                else:
-                    lum[...] = pixels[..., 0]
+                luminance(pixels, out=lum)
                 # any NaN or Inf pixel in any channel makes the luminance sum non-finite (all
                 # weights are positive; float32 values cannot overflow float64)
                 if not math.isfinite(float(lum.sum())):

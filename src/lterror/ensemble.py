@@ -33,17 +33,20 @@ BAND_EDGES = (0.1, 0.2, 0.5, 0.8, 0.9)
 BAND_NAMES = ("0-10%", "10-20%", "20-50%", "50-80%", "80-90%", "90-100%")
 
 
-def luminance(image: np.ndarray) -> np.ndarray:
+def luminance(image: np.ndarray, *, out: np.ndarray | None = None) -> np.ndarray:
     """Luminance ``Y = 0.212671 R + 0.715160 G + 0.072169 B`` in float64.
 
-    A one-channel image (``(H, W)`` or ``(H, W, 1)``) is its own luminance.
+    A one-channel image (``(H, W)`` or ``(H, W, 1)``) is its own luminance. ``out`` (float64,
+    ``(H, W)``) receives the result instead of a new array (the analysis reuses one per thread).
     """
     img = np.asarray(image)
-    if img.ndim == 2:
-        return img.astype(np.float64)
-    if img.shape[-1] == 1:
-        return img[..., 0].astype(np.float64)
-    return img[..., :3] @ LUMINANCE_WEIGHTS
+    if img.ndim == 2 or img.shape[-1] == 1:
+        y = img if img.ndim == 2 else img[..., 0]
+        if out is None:
+            return y.astype(np.float64)
+        out[...] = y
+        return out
+    return np.matmul(img[..., :3], LUMINANCE_WEIGHTS, out=out)
 
 
 def plane(image: np.ndarray, channel: str) -> np.ndarray:

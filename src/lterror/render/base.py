@@ -13,6 +13,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from lterror.errors import RenderError
+
 
 @dataclass
 class RenderResult:
@@ -84,3 +86,11 @@ class RenderBackend(abc.ABC):
 
     def __exit__(self, *exc):
         self.close()
+
+
+def check_scene(scene: Any) -> None:
+    """Refuse a neutral scene whose meshes name a material it does not define."""
+    for m in scene.meshes:
+        if m.material not in scene.materials:
+            raise RenderError(f"scene {scene.name!r}: mesh {m.name!r} uses material {m.material!r}, "
+                              f"which is not in the scene's materials ({', '.join(scene.materials)})")

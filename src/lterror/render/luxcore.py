@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from lterror.errors import RenderError, StudyError
-from lterror.render.base import RenderBackend, RenderResult
+from lterror.render.base import RenderBackend, RenderResult, check_scene
 from lterror.scenes.model import Material, Scene
 
 ENGINES = {"path": "PATHCPU", "bdpt": "BIDIRCPU", "vcm": "BIDIRVMCPU", "lighttracer": "LIGHTCPU"}
@@ -336,10 +336,7 @@ def _to_properties(lux, mapping: dict[str, Any]):
 
 def build_scene(lux, scene: Scene, resolution: tuple[int, int]):
     """A ``pyluxcore.Scene`` for a neutral scene."""
-    for m in scene.meshes:
-        if m.material not in scene.materials:
-            raise RenderError(f"scene {scene.name!r}: mesh {m.name!r} uses material {m.material!r}, "
-                              f"which is not in the scene's materials ({', '.join(scene.materials)})")
+    check_scene(scene)
     lx = lux.Scene()
     props = dict(camera_props(scene, resolution))
     for name, mat in scene.materials.items():

@@ -35,7 +35,7 @@ import numpy as np
 
 from lterror.errors import RenderError, StudyError
 from lterror.io.atomic import atomic_path
-from lterror.render.base import RenderBackend, RenderResult
+from lterror.render.base import RenderBackend, RenderResult, check_scene
 from lterror.scenes.model import Material, Mesh, Scene
 
 INTEGRATORS = ("path", "volpath", "ptracer")
@@ -234,13 +234,6 @@ def sampler_spec(sampler: str, spp: int) -> dict:
     return {"type": sampler, "sample_count": int(spp)}
 
 
-def _check_scene(scene: Scene) -> None:
-    for m in scene.meshes:
-        if m.material not in scene.materials:
-            raise RenderError(f"scene {scene.name!r}: mesh {m.name!r} uses material {m.material!r}, "
-                              f"which is not in the scene's materials ({', '.join(scene.materials)})")
-
-
 def _mi_mesh(mi, m: Mesh, bsdf, emitter):
     props = mi.Properties()
     props["bsdf"] = bsdf
@@ -271,7 +264,7 @@ def mitsuba_dict(scene: Scene, *, integrator: str = "path", sampler: str = "inde
     objects filled in memory.
     """
     mi, _ = _mitsuba()
-    _check_scene(scene)
+    check_scene(scene)
     width, height = resolution or scene.resolution
     cam = scene.camera
     d: dict[str, Any] = {
@@ -381,7 +374,7 @@ def write_mitsuba_xml(scene: Scene, path: str | os.PathLike, *, integrator: str 
         The XML file's path.
     """
     _check_options(integrator=integrator, sampler=sampler, pixel_filter=pixel_filter)
-    _check_scene(scene)
+    check_scene(scene)
     path = Path(path)
     mesh_dir = path.parent / f"{path.stem}_meshes"
     mesh_dir.mkdir(parents=True, exist_ok=True)
