@@ -266,13 +266,21 @@ def analyze(
                     with lock:
                         bar.advance(task)
 
-            contexts = None
-            if ref_planes is not None:
-                contexts = {ch: ErrorContext(ref_planes[ch], relative, operator) for ch in planes}
             partials = [_Partial(MeanAccumulator((height, width, n_channels))) for _ in range(workers)]
-            if contexts is not None:
+
+            def start_errors(refs) -> dict:
+                """Error contexts from the reference planes, one accumulator set per partial."""
+                ctx = {ch: ErrorContext(refs[ch], relative, operator) for ch in planes}
                 for part in partials:
-                    part.errors = {ch: ErrorAccumulator(contexts[ch]) for ch in planes}
+                    part.errors = {ch: ErrorAccumulator(ctx[ch]) for ch in planes}
+                return ctx
+
+            def merge_errors() -> None:
+                for part in partials[1:]:
+                    for ch, acc in partials[0].errors.items():
+                        acc.merge(part.errors[ch])
+
+            contexts = None if ref_planes is None else start_errors(ref_planes)
 
             def pass1(k: int, i: int):
                 run = run_list[i]
@@ -305,8 +313,7 @@ def analyze(
             for part in partials[1:]:
                 total.mean.merge(part.mean)
                 total.nonfinite.update(part.nonfinite)
-                for ch in total.errors:
-                    total.errors[ch].merge(part.errors[ch])
+            merge_errors()
 
             dropped = sorted(total.nonfinite)
             if dropped and not drop_nonfinite_runs:
@@ -322,9 +329,7 @@ def analyze(
 
             if contexts is None:
                 crop = mean_image[rows, cols]
-                contexts = {ch: ErrorContext(plane(crop, ch), relative, operator) for ch in planes}
-                for part in partials:
-                    part.errors = {ch: ErrorAccumulator(contexts[ch]) for ch in planes}
+                contexts = start_errors({ch: plane(crop, ch) for ch in planes})
                 if bar is not None:
                     bar.update(task, description="errors", completed=0, total=len(kept))
 
@@ -337,10 +342,7 @@ def analyze(
                     advance()
 
                 _run_striped(len(kept), workers, pass2)
-                total = partials[0]
-                for part in partials[1:]:
-                    for ch in planes:
-                        total.errors[ch].merge(part.errors[ch])
+                merge_errors()
     finally:
         if cache is not None:
             cache.close()
