@@ -33,7 +33,8 @@ that are not runs (their images are discarded): every worker renders at once (th
 the runs) and a measurement is the median of their times. The spp grows by doubling (by up to 16x
 while far below the target) until a render takes at least the target, then the bracket is bisected
 (the midpoint pulled towards the linear interpolation of the two times) until a measurement is
-within 10 % of the target; the measured spp closest to the target (in log time) wins. The result
+within 10 % of the target, or the bracket is narrower than 10 % of its spp (finer steps would
+only measure timing noise); the measured spp closest to the target (in log time) wins. The result
 is cached in the manifest's ``calibration`` table and reused on resume.
 """
 
@@ -404,7 +405,11 @@ def calibrate(ex: Executor, job: str, target: float, *, label: str = "",
         spp, t = measure(spp * factor)
     hi = (spp, t)
     if lo is not None and not close_enough(t):
-        while hi[0] - lo[0] > 1 and len(measurements) < _MAX_CALIBRATION_MEASUREMENTS:
+        # stop once the bracket is narrower than the tolerance: the target's time lies between its
+        # ends, so one of them is close enough, and finer steps would measure the machine's timing
+        # noise (on a loaded machine that kept measurements outside 10 % for 12 renders)
+        while (hi[0] - lo[0] > max(1.0, lo[0] * tolerance)
+               and len(measurements) < _MAX_CALIBRATION_MEASUREMENTS):
             span = hi[0] - lo[0]
             guess = lo[0] + (target - lo[1]) / max(hi[1] - lo[1], 1e-9) * span
             mid = int(round(min(max(guess, lo[0] + span / 4), hi[0] - span / 4)))
