@@ -208,7 +208,7 @@ def parse_study(text: str, *, source: str | Path | None = None) -> Study:
     scene_tables = v.tables(data, "scene")
     algo_tables = v.tables(data, "algorithm")
     scenes = tuple(_parse_scene(v, t, i, base) for i, t in enumerate(scene_tables))
-    algorithms = tuple(_parse_algorithm(v, t, i) for i, t in enumerate(algo_tables))
+    algorithms = tuple(_parse_algorithm(v, t, i, threads) for i, t in enumerate(algo_tables))
     v.unique_slugs("scene", [s.name for s in scenes])
     v.unique_slugs("algorithm", [a.name for a in algorithms])
     if len(scenes) * len(algorithms) > MAX_PAIRS:
@@ -288,7 +288,7 @@ def _check_builtin(v: "_Validator", at: str, name: str, params: dict[str, Any], 
                          f"({', '.join(sorted(params)) or 'none'}): {exc}") from None
 
 
-def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int) -> AlgorithmSpec:
+def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int, threads: int) -> AlgorithmSpec:
     from lterror.render import BACKENDS, get_backend
 
     at = f"algorithm[{i}]"
@@ -323,7 +323,7 @@ def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int) -> AlgorithmSpe
         if key in t:
             v.string(t, key, at)
     try:
-        backend.validate(dict(t))
+        backend.validate(dict(t), threads=threads)
     except StudyError as exc:
         msg = str(exc)
         m = re.match(r"(\w+)\s*(=|:|\s)", msg)

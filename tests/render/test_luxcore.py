@@ -473,3 +473,12 @@ def test_cooldown_check_needs_one_thread(builtin):
     assert "threads = 1" in str(exc.value) and "cooldown_check = false" in str(exc.value)
     _luxcore(builtin("cornell"), {"integrator": "path", "sampler": "metropolis", "large_step_rate": 0.05,
                                   "cooldown_check": False}, (8, 8), threads=2)
+    # a study file says so when it is read, not run by run in the workers
+    from lterror.study import parse_study
+
+    text = ('name = "t"\nseed = 1\nruns = 2\nthreads = 2\n[[scene]]\nname = "cornell"\n[[algorithm]]\n'
+            'name = "mlt"\nrenderer = "luxcore"\nsampler = "metropolis"\nlarge_step_rate = 0.05\nspp = 4\n')
+    with pytest.raises(StudyError, match=r"algorithm\[0\]: threads = 2 .*cooldown_check = false"):
+        parse_study(text)
+    parse_study(text.replace("threads = 2", "threads = 1"))
+    parse_study(text + "cooldown_check = false\n")

@@ -57,8 +57,11 @@ class RenderBackend(abc.ABC):
 
     @classmethod
     @abc.abstractmethod
-    def validate(cls, algorithm: dict[str, Any]) -> None:
-        """Raise :class:`lterror.errors.StudyError` naming the key and the allowed values."""
+    def validate(cls, algorithm: dict[str, Any], *, threads: int = 1) -> None:
+        """Raise :class:`lterror.errors.StudyError` naming the key and the allowed values.
+
+        ``threads`` is the study's threads per run, for options that only work with some counts.
+        """
 
     @classmethod
     @abc.abstractmethod

@@ -82,7 +82,7 @@ class CommandBackend(RenderBackend):
     warm_per_budget = False
 
     @classmethod
-    def validate(cls, algorithm: dict[str, Any]) -> None:
+    def validate(cls, algorithm: dict[str, Any], *, threads: int = 1) -> None:
         cmd = algorithm.get("command")
         if cmd is None:
             raise StudyError('command is missing; give the renderer\'s argument list, e.g. command = '

@@ -365,6 +365,13 @@ def _luxcore_depth(max_depth: int | None, scene_depth: int) -> int:
     return UNLIMITED_DEPTH if d == -1 else int(d)
 
 
+def _check_threads(s: dict[str, Any], threads: int) -> None:
+    if threads > 1 and s.get("cooldown_check"):
+        raise StudyError(f"threads = {threads} with the metropolis cooldown check: the check compares the run's "
+                         "chain with a same-seed twin, which only reproduces with one thread per run; set "
+                         "threads = 1 (workers fill the cores) or cooldown_check = false")
+
+
 def map_seed(seed: int, threads: int) -> int:
     """LuxCore's ``renderengine.seed`` for run seed ``seed``: ``1 + seed * threads``.
 
@@ -475,8 +482,8 @@ class LuxCoreBackend(RenderBackend):
         self._depth = 0
 
     @classmethod
-    def validate(cls, algorithm: dict[str, Any]) -> None:
-        settings(algorithm)
+    def validate(cls, algorithm: dict[str, Any], *, threads: int = 1) -> None:
+        _check_threads(settings(algorithm), threads)
 
     @classmethod
     def version(cls) -> str:
@@ -491,10 +498,7 @@ class LuxCoreBackend(RenderBackend):
             raise RenderError(f"scene {scene!r}: the luxcore renderer takes built-in scenes only "
                               "(scene files: use renderer = 'command' with luxcoreconsole)")
         lux = _pyluxcore()
-        if threads > 1 and self._settings.get("cooldown_check"):
-            raise StudyError(f"threads = {threads} with the metropolis cooldown check: the check compares the run's "
-                             "chain with a same-seed twin, which only reproduces with one thread per run; set "
-                             "threads = 1 (workers fill the cores) or cooldown_check = false")
+        _check_threads(self._settings, threads)
         self._resolution = (int(resolution[0]), int(resolution[1]))
         self._threads = threads
         self._scene_name = scene.name

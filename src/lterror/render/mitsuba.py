@@ -523,7 +523,7 @@ class MitsubaBackend(RenderBackend):
         self._info: dict[str, Any] = {}
 
     @classmethod
-    def validate(cls, algorithm: dict[str, Any]) -> None:
+    def validate(cls, algorithm: dict[str, Any], *, threads: int = 1) -> None:
         _check_options(integrator=algorithm.get("integrator", "path"),
                        sampler=algorithm.get("sampler", "independent"),
                        pixel_filter=algorithm.get("pixel_filter", "box"),
