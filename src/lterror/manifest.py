@@ -194,9 +194,14 @@ class Manifest:
         """The ``pairs`` table as dicts: labels, slugs, ``folder`` (relative), budget, reference."""
         return [dict(r) for r in self._db.execute("SELECT * FROM pairs ORDER BY position")]
 
+    @staticmethod
+    def relative_folder(scene: str, algorithm: str) -> str:
+        """A pair's EXR folder relative to the study folder (POSIX form, as stored)."""
+        return f"runs/{slugify(scene)}/{slugify(algorithm)}"
+
     def folder(self, scene: str, algorithm: str) -> Path:
         """Absolute folder of a pair's EXRs."""
-        return self.root / "runs" / slugify(scene) / slugify(algorithm)
+        return self.root / self.relative_folder(scene, algorithm)
 
     def study_value(self, key: str) -> str | None:
         row = self._db.execute("SELECT value FROM study WHERE key = ?", (key,)).fetchone()
@@ -214,17 +219,6 @@ class Manifest:
         d = dict(row)
         d["measurements"] = json.loads(d["measurements"])
         return d
-
-    def seeds(self) -> set[int]:
-        return {r[0] for r in self._db.execute("SELECT seed FROM runs")}
-
-    def counts(self) -> dict[tuple[str, str], dict[str, int]]:
-        """Per pair: number of ``done`` and ``failed`` rows."""
-        out: dict[tuple[str, str], dict[str, int]] = {}
-        for r in self._db.execute("SELECT scene, algorithm, status, COUNT(*) FROM runs "
-                                  "GROUP BY scene, algorithm, status"):
-            out.setdefault((r[0], r[1]), {"done": 0, "failed": 0})[r[2]] = r[3]
-        return out
 
     # -- writing (the runner) -------------------------------------------------------------------
 

@@ -246,7 +246,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
     resolutions = {s.name: study.resolution_for(s) for s in study.scenes}
     man.set_study(text=study.text, identity=study.identity(), runs=study.runs,
                   source=str(study.path) if study.path else None,
-                  pairs=[{"scene": s.name, "algorithm": a.name, "folder": f"runs/{s.slug}/{a.slug}",
+                  pairs=[{"scene": s.name, "algorithm": a.name, "folder": man.relative_folder(s.name, a.name),
                           "renderer": a.renderer, "spp": a.spp, "target_seconds": a.target_seconds,
                           "reference": str(s.reference) if s.reference else None} for s, a in pairs])
     swept = sweep_partials(out / "runs") if (out / "runs").is_dir() else []
@@ -317,7 +317,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
         attempts: dict[tuple[int, int], int] = {}
         for pos, left in todo.items():
             s, a = pairs[pos]
-            folder = out / "runs" / s.slug / a.slug
+            folder = out / man.relative_folder(s.name, a.name)
             folder.mkdir(parents=True, exist_ok=True)
             for idx, seed in left:
                 ex.submit(Task(job=_pair_key(pos), seed=seed, spp=budgets[pos],
