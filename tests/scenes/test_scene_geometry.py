@@ -90,14 +90,15 @@ def test_merge_and_mesh():
 
 def test_preview_tonemap_is_exposure_then_srgb(tmp_path):
     from lterror.io.images import read_image
-    from lterror.scenes.preview import tonemap, write_png
+    from lterror.report.images import tonemap
+    from lterror.scenes.preview import write_png
 
     x = np.array([[[0.0, 0.0031308, 0.5]], [[1.0, 2.0, -1.0]]], dtype=np.float32)
-    t = tonemap(x, 0.0)
+    t, _ = tonemap(x, exposure=0.0)
     assert t.dtype == np.uint8 and t[0, 0, 0] == 0 and t[1, 0, 0] == 255 and t[1, 0, 1] == 255
     assert t[1, 0, 2] == 0 and t[0, 0, 1] == round(0.0031308 * 12.92 * 255)
     assert t[0, 0, 2] == round((1.055 * 0.5 ** (1 / 2.4) - 0.055) * 255)  # 188
-    assert tonemap(x, 1.0)[0, 0, 2] == 255  # one stop up: 0.5 -> 1
+    assert tonemap(x, exposure=1.0)[0][0, 0, 2] == 255  # one stop up: 0.5 -> 1
     write_png(tmp_path / "p.png", x, 0.0)
     assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG" and len(list(tmp_path.iterdir())) == 1
     with pytest.raises(Exception, match="8-bit"):

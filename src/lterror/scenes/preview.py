@@ -3,7 +3,7 @@
 ``python -m lterror.scenes.preview [--out docs/img] [--size 192] [--spp 256]`` renders every
 built-in scene with Mitsuba 3 (``path``, box filter) and writes ``scene-<name>.png``: the linear
 image times ``2**exposure`` (the per-scene exposure in :data:`EXPOSURE`, in stops), clipped, then
-encoded with the sRGB transfer curve. The PNGs are for looking at only; never analyse them.
+encoded with the sRGB transfer curve (the report's :func:`lterror.report.images.tonemap`). The PNGs are for looking at only; never analyse them.
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from lterror.io.atomic import atomic_path
+from lterror.report._style import plt
+from lterror.report.images import tonemap
 
 #: exposure in stops per preview (``ajar`` is dark by design: its camera room is lit through the gap)
 EXPOSURE = {"cornell": 0.0, "caustic": 0.0, "torus": 0.0, "ajar": 1.0, "box": 0.0}
@@ -23,21 +25,9 @@ VARIANTS = (("glossy", "torus", {"material": "glossy"}), ("light4", "box", {"lig
             ("light025", "box", {"light_size": 0.25, "glass_roughness": 1 / 2048}))
 
 
-def tonemap(image: np.ndarray, exposure: float) -> np.ndarray:
-    """Linear RGB -> 8-bit sRGB: scale by ``2**exposure``, clip to [0, 1], sRGB curve."""
-    x = np.clip(np.asarray(image, dtype=np.float64) * 2.0**exposure, 0.0, 1.0)
-    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
-    return np.round(srgb * 255).astype(np.uint8)
-
-
 def write_png(path: Path, image: np.ndarray, exposure: float) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     with atomic_path(path) as tmp:
-        plt.imsave(tmp, tonemap(image, exposure), format="png")
+        plt.imsave(tmp, tonemap(image, exposure=exposure)[0], format="png")
 
 
 def main(argv: list[str] | None = None) -> int:
