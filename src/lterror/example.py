@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import asdict, dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,22 @@ class ExampleModel:
 
     def mean_image(self) -> np.ndarray:
         """The true mean image, float64 ``(H, W, 3)``, all values positive."""
+        return self._mean.copy()
+
+    @cached_property
+    def _mean(self) -> np.ndarray:
+        # fixed per model and read by every sample(): built once (a quarter of sample's time at 512^2)
+        mean = self._build_mean()
+        mean.setflags(write=False)
+        return mean
+
+    @cached_property
+    def _mean_luminance(self) -> np.ndarray:
+        y = luminance(self._mean)
+        y.setflags(write=False)
+        return y
+
+    def _build_mean(self) -> np.ndarray:
         y, x = np.mgrid[0:self.height, 0:self.width]
         u, v = (x + 0.5) / self.width, (y + 0.5) / self.height
         blob = np.exp(-((u - 0.35) ** 2 + (v - 0.4) ** 2) / 0.02)
@@ -64,7 +81,7 @@ class ExampleModel:
 
     def luminance_variance(self, spp: float = 1.0) -> np.ndarray:
         """Exact per-pixel variance of one run's luminance at ``spp``, ``(H, W)``."""
-        ybase = luminance(self.mean_image())
+        ybase = self._mean_luminance
         white = self.white ** 2 * ybase * float(np.sum(LUMINANCE_WEIGHTS ** 2))
         fire = self.outlier_amplitude ** 2 * self.outlier_rate / (self.width * self.height)
         return (white + self.lowfreq ** 2 + fire) / spp
@@ -76,10 +93,10 @@ class ExampleModel:
     def sample(self, seed: int, spp: float = 4.0) -> np.ndarray:
         """One run, float32 ``(H, W, 3)``."""
         rng = np.random.default_rng(seed)
-        mean = self.mean_image()
+        mean = self._mean
         h, w = self.height, self.width
         scale = 1.0 / np.sqrt(spp)
-        ybase = luminance(mean)
+        ybase = self._mean_luminance
         img = mean + (self.white * scale) * np.sqrt(ybase)[..., None] * rng.standard_normal((h, w, 3))
         if self.lowfreq:
             modes = self._modes()
