@@ -67,6 +67,31 @@ def run_images(study: Path, rows) -> np.ndarray:
     return np.array([luminance(read_image(study / r["path"]).astype(np.float64)) for r in rows])
 
 
+def per_run_spectra(y: np.ndarray) -> np.ndarray:
+    """Each run's radially averaged error power spectrum against the runs' mean (METHOD.md 3.3 crop)."""
+    from lterror.spectrum import radial_operator
+
+    n, h, w = y.shape
+    s = 2 ** int(np.floor(np.log2(min(h, w))))
+    y = y[:, h // 2 - s // 2: h // 2 + s // 2, w // 2 - s // 2: w // 2 + s // 2]
+    op = radial_operator(s)
+    ref = y.mean(axis=0)
+    return np.array([op.radial_average(yy - ref) for yy in y])
+
+
+def bootstrap_log_ratio(spectra: np.ndarray, *, resamples: int = 20000, seed: int = 0) -> np.ndarray:
+    """Bootstrap replicates (runs resampled with replacement) of log(low/high) of the spectra's mean.
+
+    The ESE mean's ratio is a ratio of two means over runs, mean(low_i) / mean(high_i), so a
+    resample of the runs gives a replicate of it; the reference stays the full ensemble's mean,
+    which is a second-order effect at N >= 50.
+    """
+    bins = spectra.shape[1]
+    low, high = spectra[:, 1:9].mean(axis=1), spectra[:, bins // 2:].mean(axis=1)
+    idx = np.random.default_rng(seed).integers(0, len(low), size=(resamples, len(low)))
+    return np.log(low[idx].mean(axis=1) / high[idx].mean(axis=1))
+
+
 def per_run_ratios(y: np.ndarray) -> np.ndarray:
     """Each run's own low/high ratio: its radially averaged error spectrum against the runs' mean.
 
@@ -75,14 +100,7 @@ def per_run_ratios(y: np.ndarray) -> np.ndarray:
     still moved by it: the reference is the runs' mean, so a stuck run's blotch is in every run's
     error (which is why the ``stuck`` count is printed too).
     """
-    from lterror.spectrum import radial_operator
-
-    n, h, w = y.shape
-    s = 2 ** int(np.floor(np.log2(min(h, w))))
-    y = y[:, h // 2 - s // 2: h // 2 + s // 2, w // 2 - s // 2: w // 2 + s // 2]  # METHOD.md 3.3
-    op = radial_operator(s)
-    ref = y.mean(axis=0)
-    return np.array([low_high_ratio(op.radial_average(yy - ref)) for yy in y])
+    return np.array([low_high_ratio(a) for a in per_run_spectra(y)])
 
 
 def run_study(out: Path, *, scene: str, size: int, spp: int, runs: int, burnin: int | None,
@@ -116,8 +134,12 @@ def run_study(out: Path, *, scene: str, size: int, spp: int, runs: int, burnin: 
         d = descs[f"pssmlt {rate}"]
         rows = manifest.runs(algorithm=f"pssmlt {rate}")
         head = np.nanmean(np.asarray(d.ese_bands)[2:4], axis=0)  # G3, G4: the 20-80 % runs
+        y = run_images(out / "study", rows)
+        spectra = per_run_spectra(y)
+        boot = bootstrap_log_ratio(spectra, seed=int(rate * 1000))
         result[rate] = {"ratio": low_high_ratio(d.ese_mean), "head": low_high_ratio(head),
-                        "median": float(np.median(per_run_ratios(y := run_images(out / "study", rows)))),
+                        "median": float(np.median(per_run_ratios(y))),
+                        "boot": boot, "ci": tuple(np.exp(np.percentile(boot, [2.5, 97.5]))),
                         # a stuck chain: the run's image mean more than twice the median run's
                         "stuck": int((y.mean(axis=(1, 2)) > 2 * np.median(y.mean(axis=(1, 2)))).sum()),
                         "rmse": d.rmse, "n": d.n,
@@ -164,6 +186,17 @@ def main(argv=None) -> int:
         r = res[rate]
         print(f"{rate:>6} {r['ratio']:>7.3g} {r['head']:>7.3g} {r['median']:>7.3g} {r['stuck']:>5} {r['rmse']:>8.3g} "
               f"{r['mean']:>8.4g} {r['seconds']:>6.2f} {r['burnin'] / 1e6:>7.2f}M")
+    print("ESE-mean ratio, 95 % bootstrap interval over runs (20000 resamples):")
+    for rate in args.rates:
+        lo, hi = res[rate]["ci"]
+        print(f"{rate:>6} {res[rate]['ratio']:>7.3g}  [{lo:.3g}, {hi:.3g}]")
+    # pairwise: the fraction of replicate pairs in which the lower rate's ratio is the higher one
+    rates = sorted(args.rates, reverse=True)
+    for a, b in zip(rates, rates[1:]):
+        diff = res[b]["boot"] - res[a]["boot"]
+        lo, hi = np.exp(np.percentile(diff, [2.5, 97.5]))
+        print(f"ratio({b}) / ratio({a}): {np.exp(np.median(diff)):.3g}, 95 % interval [{lo:.3g}, {hi:.3g}], "
+              f"share of replicates with ratio({b}) <= ratio({a}): {np.mean(diff <= 0):.4f}")
     return 0
 
 
