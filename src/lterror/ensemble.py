@@ -100,17 +100,31 @@ class ErrorContext:
 
     reference : float64 region plane of ``Y_ref``.
     relative : whether errors are divided by ``Y_ref + 0.001``.
-    operator : the region's radial-average operator.
+    operator : the region's radial-average operator (not needed for :meth:`error` alone).
     """
 
     reference: np.ndarray
     relative: bool
-    operator: SpectrumOperator
+    operator: SpectrumOperator | None = None
     inverse: np.ndarray | None = field(init=False, default=None)
 
     def __post_init__(self):
         if self.relative:
             self.inverse = 1.0 / (self.reference + RELATIVE_EPSILON)
+
+    def error(self, region: np.ndarray, spp: float, *, out: np.ndarray | None = None,
+              difference: np.ndarray | None = None) -> np.ndarray:
+        """``E_n / sqrt(tau)`` of METHOD.md 3.4 for one run's float64 region plane.
+
+        ``(Y_n - Y_ref) sqrt(spp)``, divided by ``Y_ref + 0.001`` for relative errors; the caller
+        multiplies by ``sqrt(tau)`` (or, as the accumulator does, its squares by ``tau``). ``out``
+        and ``difference`` are optional buffers for the result and for ``Y_n - Y_ref``.
+        """
+        d = np.subtract(region, self.reference, out=difference)
+        e = np.multiply(d, math.sqrt(spp), out=out)
+        if self.inverse is not None:
+            e *= self.inverse
+        return e
 
 
 @dataclass
@@ -159,11 +173,8 @@ class ErrorAccumulator:
         if self.sum_e2 is None:
             self._allocate()
         d, e = self._scratch()
-        np.subtract(region, ctx.reference, out=d)
+        ctx.error(region, spp, out=e, difference=d)
         self.sum_d += d
-        np.multiply(d, math.sqrt(spp), out=e)
-        if ctx.inverse is not None:
-            e *= ctx.inverse
         self.run_spectrum[index] = ctx.operator.radial_average(e)
         np.multiply(d, d, out=d)
         self.sum_d2 += d
@@ -199,8 +210,9 @@ class ErrorAccumulator:
 
         Returns a dict with ``n``, ``mse``, ``mse_variance``, ``rmse``, ``rmse_std``,
         ``mse_per_run`` (input order), ``sdpp``, ``covariance``, ``ese_mean``, ``ese_bands``,
-        ``expected_mse_combined`` and ``bias2_raw`` (the squared-bias estimate, meaningful only
-        when the reference is not the mean of these runs).
+        ``variance_combined`` (the variance part of the combined render's expected MSE, METHOD.md 4)
+        and ``bias2_raw`` (the squared-bias estimate, meaningful only when the reference is not the
+        mean of these runs).
         """
         order = sorted(self.run_mse)
         n = len(order)

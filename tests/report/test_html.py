@@ -53,8 +53,8 @@ def test_report_in_chromium(written, browser, artifacts_dir, report_data):
     # nothing but the page itself and its inline data: no network, no files beside it are needed
     assert [u for u in requests if not u.startswith("data:")] == [written.resolve().as_uri()]
     widths = page.evaluate("Array.from(document.images).map(i => i.complete ? i.naturalWidth : 0)")
-    # per scene: ESE, SDpp, covariance, mean image, one outlier figure per algorithm
-    assert len(widths) == 6 and all(w > 0 for w in widths), widths
+    # per scene: ESE, SDpp, covariance, mean image, per algorithm MSE versus N and an outlier figure
+    assert len(widths) == 8 and all(w > 0 for w in widths), widths
     rows = page.evaluate("Array.from(document.querySelectorAll('table.comparison tbody tr'))"
                          ".map(r => r.cells[0].innerText.trim())")
     assert sorted(rows) == sorted(["pt", report_data["mlt"].name])
@@ -77,6 +77,10 @@ def test_report_content(written, study_dir):
     assert ("pt has lower error than mlt" in html) or ("no significant difference between pt and mlt" in html)
     figures = written.parent / "figures"
     assert {p.name for p in figures.rglob("ese.*")} == {"ese.svg", "ese.pdf", "ese.png"}
+    # MSE versus N of both algorithms, against the descriptors' reference (the model's truth)
+    assert len(list(figures.rglob("mse-vs-n-*.png"))) == 2 and len(list(figures.rglob("mse-vs-n-*.svg"))) == 2
+    section = html.split("<h3>MSE versus N</h3>")[1].split("<h3>")[0]
+    assert section.count("against the reference") == 2 and "not shown" not in section
     assert not list(written.parent.rglob(".*.partial"))
 
 

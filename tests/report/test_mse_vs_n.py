@@ -13,7 +13,7 @@ from lterror.ensemble import luminance
 from lterror.example import ExampleModel
 from lterror.io.images import read_image
 from lterror.report import curves_from_runs, descriptor_curves, integrand_curves, plot_mse_vs_n
-from lterror.report.mse_vs_n import INTEGRAND_VALUE, INTEGRAND_VARIANCE
+from lterror.report.mse_vs_n import INTEGRAND_VALUE, INTEGRAND_VARIANCE, mse_vs_n_figure
 
 
 def test_integrand_constants_match_quadrature():
@@ -73,3 +73,38 @@ def test_descriptor_without_reference_is_refused(report_data, monkeypatch):
     monkeypatch.setattr(d, "reference", "mean")
     with pytest.raises(InputError, match="without a reference.*--reference"):
         descriptor_curves(d)
+
+
+def test_missing_run_file_names_the_run_and_what_needs_it(report_data, tmp_path):
+    import copy
+
+    from lterror.report._runs import error_image, reference_plane
+
+    d = copy.deepcopy(report_data["pt"])
+    d.runs[3]["path"] = str(tmp_path / "gone.exr")
+    with pytest.raises(InputError, match=r"gone\.exr: run 3 of 'pt' not found; MSE versus N needs the run files"):
+        descriptor_curves(d)
+    with pytest.raises(InputError, match=r"gone\.exr: run 3 .*the error image of a single run needs"):
+        error_image(d, 3, reference_plane(d))
+    # the runs that are there give E_n = (Y_n - Y_ref) sqrt(tau spp), as the analysis defines it
+    y_ref = reference_plane(d)
+    e = error_image(d, 0, y_ref)
+    y0 = luminance(read_image(d.runs[0]["path"]).astype(np.float64))
+    np.testing.assert_allclose(e, (y0 - y_ref) * np.sqrt(d.time_per_sample * d.runs[0]["spp"]), rtol=1e-12)
+    assert np.mean(e * e) == pytest.approx(d.mse_per_run[0], rel=1e-9)
+
+
+def test_proxy_only_without_a_reference_matches_the_curves_with_one(report_data, monkeypatch):
+    """The proxy curve needs no reference: reference-less it is the same numbers, without the naive one."""
+    d = report_data["pt"]
+    with_ref = descriptor_curves(d)
+    monkeypatch.setattr(d, "reference", "mean")
+    alone = descriptor_curves(d, proxy_only=True)
+    assert alone.naive is None and "proxy only" in alone.title
+    np.testing.assert_allclose(alone.proxy, with_ref.proxy, rtol=1e-12)
+    fig = mse_vs_n_figure(alone)
+    gids = {line.get_gid() for line in fig.axes[0].get_lines()}
+    assert "mse-naive" not in gids and {"mse-proxy", "mse-line"} <= gids
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)

@@ -21,6 +21,9 @@ def test_report_of_a_mitsuba_study(tiny_study_copy):
     assert "pt &lt;i&gt;ld&lt;/i&gt;" in body and "<i>ld" not in html
     # the best/median/worst runs were found through the paths the descriptors list
     assert "single runs not shown" not in html and html.count("error images of single runs of") == 2
+    # MSE versus N per algorithm, read from the same runs; reference-less: the proxy curve alone
+    assert "MSE versus N not shown" not in html and html.count('alt="MSE versus N of') == 2
+    assert "against the reference" not in html.split("<h3>MSE versus N</h3>")[1].split("<h3>")[0]
     # the settings come from the manifest: renderer and its version, runs, seeds, machine
     settings = html.split('id="settings"')[1]
     assert f"mitsuba {mitsuba.__version__}" in settings

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lterror.ensemble import RELATIVE_EPSILON, plane
+from lterror.ensemble import ErrorContext, plane
 from lterror.errors import InputError
 from lterror.io.images import read_image
 
@@ -52,15 +52,17 @@ def reference_plane(desc, reference: str | os.PathLike | None = None) -> np.ndar
     return region_plane(desc, read_image(ref), what=str(ref))
 
 
-def error_image(desc, index: int, y_ref: np.ndarray) -> np.ndarray:
-    """E_n of METHOD.md 3.4 for run ``index``: time normalised, relative where the descriptor is."""
+def run_plane(desc, index: int, *, needed_for: str) -> np.ndarray:
+    """The region plane of run ``index``; a missing file names the run and what needs it."""
     path = run_path(desc, index)
     if not path.is_file():
-        raise InputError(f"{path}: run {index} of {desc.name!r} not found; the error images of single "
-                         "runs need the run files the descriptor was computed from")
-    y = region_plane(desc, read_image(path), what=str(path))
-    spp = float(desc.runs[index]["spp"])
-    e = (y - y_ref) * np.sqrt(float(desc.time_per_sample) * spp)
-    if getattr(desc, "error", "absolute") == "relative":
-        e = e / (y_ref + RELATIVE_EPSILON)
-    return e
+        raise InputError(f"{path}: run {index} of {desc.name!r} not found; {needed_for} needs the run files "
+                         "the descriptor was computed from")
+    return region_plane(desc, read_image(path), what=str(path))
+
+
+def error_image(desc, index: int, y_ref: np.ndarray) -> np.ndarray:
+    """E_n of METHOD.md 3.4 for run ``index``: time normalised, relative where the descriptor is."""
+    y = run_plane(desc, index, needed_for="the error image of a single run")
+    ctx = ErrorContext(reference=y_ref, relative=getattr(desc, "error", "absolute") == "relative")
+    return ctx.error(y, float(desc.runs[index]["spp"])) * np.sqrt(float(desc.time_per_sample))

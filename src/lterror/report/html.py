@@ -35,6 +35,7 @@ from lterror.naming import slugify
 from lterror.report import images as _images
 from lterror.report._style import palette, save_formats
 from lterror.report.compare import PER_SECOND_CAVEAT, Row, agreement_notes, compare
+from lterror.report.mse_vs_n import descriptor_curves, mse_vs_n_figure
 from lterror.report.plots import ese_figure, region_size
 
 
@@ -394,6 +395,24 @@ def _section_html(sec: _Section, out: Path, colors: dict, idx: int,
                          "Mean of the runs for orientation, tone-mapped: exposure as stated (2<sup>EV</sup>), "
                          "sRGB transfer function, clipped at white; the dashed frame is the analysis region."))
 
+    parts.append("<h3>MSE versus N</h3><div class=\"row mse\">")
+    for i, d in enumerate(ds):
+        try:
+            curves = descriptor_curves(d, proxy_only=True)
+            paths = save_formats(mse_vs_n_figure(curves), fig_dir / f"mse-vs-n-{i:02d}-{slugify(d.name)}",
+                                 (".png", ".svg"))
+        except (LterrorError, OSError) as exc:
+            parts.append(f'<p class="note">{esc(d.name)}: MSE versus N not shown ({esc(exc)}).</p>')
+            continue
+        truth = ("; the thin line is the MSE of that mean against the reference, which depends on the "
+                 "particular runs" if curves.naive is not None else "")
+        parts.append(_figure(paths[0], out, f"MSE versus N of {d.name}",
+                             f"{esc(d.name)}: the proxy estimate of the expected MSE of the mean of the "
+                             f"first k runs (image units, from those k runs alone){truth}. Independent runs "
+                             "follow the dashed 1/k line; a step up is an outlier run entering the mean.",
+                             paths[1:]))
+    parts.append("</div>")
+
     parts.append("<h3>Best, median and worst run</h3>")
     for i, d in enumerate(ds):
         try:
@@ -447,6 +466,7 @@ figure img[src^="data:image/svg"] { width: 720px; }
 figcaption { color: #444; font-size: 12.5px; max-width: 820px; margin-top: 0.3em; }
 .links a { margin-left: 0.3em; font-size: 11.5px; }
 .row { display: flex; flex-wrap: wrap; gap: 1.5em; align-items: flex-start; } .row figure { flex: 0 1 auto; }
+.row.mse figure { width: 520px; }
 nav ul { padding-left: 1.2em; } pre { background: #f6f6f6; padding: 0.8em; overflow-x: auto; }
 """
 

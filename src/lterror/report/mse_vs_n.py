@@ -25,9 +25,8 @@ from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from lterror.ensemble import RELATIVE_EPSILON
 from lterror.errors import InputError
-from lterror.report._runs import reference_plane, region_plane, run_path
-from lterror.report._style import OKABE_ITO, figure_format, plt, save_figure, style
-from lterror.io.images import read_image
+from lterror.report._runs import reference_plane, run_plane
+from lterror.report._style import OKABE_ITO, figure_format, plain, plt, save_figure, style
 
 #: the test integrand of METHOD.md section 5: f(u) = 1 / (u + EPS), u uniform on [0, 1)
 INTEGRAND_EPS = 1e-4
@@ -44,8 +43,9 @@ class MseVsN:
     ----------
     k : numpy.ndarray
         Number of runs averaged.
-    naive : numpy.ndarray
-        MSE of the mean of the first k runs against the reference.
+    naive : numpy.ndarray or None
+        MSE of the mean of the first k runs against the reference; None without one (against the
+        mean of all N runs it would only fall to 0 at k = N).
     proxy : numpy.ndarray
         Proxy estimate Vhat_k of the expected MSE of that mean, from the same k runs.
     line : numpy.ndarray
@@ -57,7 +57,7 @@ class MseVsN:
     """
 
     k: np.ndarray
-    naive: np.ndarray
+    naive: np.ndarray | None
     proxy: np.ndarray
     line: np.ndarray
     closed_form: np.ndarray | None
@@ -68,44 +68,48 @@ class MseVsN:
         return int(self.k[-1])
 
 
-def curves_from_runs(runs: Iterable[np.ndarray], reference: np.ndarray, *, title: str = "",
+def curves_from_runs(runs: Iterable[np.ndarray], reference: np.ndarray | None, *, title: str = "",
                      closed_form_variance: float | None = None) -> MseVsN:
-    """Compute the curves from runs given one at a time (streamed: memory is two images).
+    """Compute the curves from runs given one at a time (streamed: memory is three images).
 
     Parameters
     ----------
     runs : iterable of array_like
-        The runs' analysis planes (any shape, all equal to ``reference``'s), in order.
-    reference : array_like
-        The true value of each pixel.
+        The runs' analysis planes (any shape, all the same), in order.
+    reference : array_like or None
+        The true value of each pixel; None: the proxy curve only (it needs no reference).
     title : str, optional
         Stored in the result (plot title).
     closed_form_variance : float, optional
         Known per-run variance (per pixel, averaged): adds ``sigma^2 / k``.
     """
-    ref = np.asarray(reference, dtype=np.float64)
-    mean = np.zeros_like(ref)
-    m2 = np.zeros_like(ref)
+    ref = None if reference is None else np.asarray(reference, dtype=np.float64)
+    mean = m2 = None
     naive, proxy = [], []
     k = 0
     for run in runs:
         x = np.asarray(run, dtype=np.float64)
-        if x.shape != ref.shape:
-            raise InputError(f"run {k} has shape {x.shape}, the reference {ref.shape}")
+        if mean is None:
+            mean, m2 = np.zeros_like(x), np.zeros_like(x)
+        expected = mean.shape if ref is None else ref.shape
+        if x.shape != expected:
+            raise InputError(f"run {k} has shape {x.shape}, " + (f"run 0 {expected}" if ref is None else
+                                                                 f"the reference {expected}"))
         k += 1
         delta = x - mean  # Welford: stable running mean and sum of squared deviations
         mean += delta / k
         m2 += delta * (x - mean)
         if k >= 2:
-            naive.append(float(np.mean((mean - ref) ** 2)))
+            if ref is not None:
+                naive.append(float(np.mean((mean - ref) ** 2)))
             proxy.append(float(np.mean(m2) / ((k - 1) * k)))
     if k < 2:
         raise InputError(f"MSE versus N needs at least 2 runs, got {k}")
     ks = np.arange(2, k + 1, dtype=np.float64)
     proxy_a = np.array(proxy)
     closed = None if closed_form_variance is None else closed_form_variance / ks
-    return MseVsN(k=ks, naive=np.array(naive), proxy=proxy_a, line=proxy_a[-1] * k / ks,
-                  closed_form=closed, title=title)
+    return MseVsN(k=ks, naive=None if ref is None else np.array(naive), proxy=proxy_a,
+                  line=proxy_a[-1] * k / ks, closed_form=closed, title=title)
 
 
 def integrand_curves(*, runs: int = 1000, samples: int = 1000, seed: int = 1) -> MseVsN:
@@ -134,32 +138,40 @@ def integrand_curves(*, runs: int = 1000, samples: int = 1000, seed: int = 1) ->
                             closed_form_variance=INTEGRAND_VARIANCE / samples)
 
 
-def descriptor_curves(desc, *, reference: str | os.PathLike | None = None) -> MseVsN:
+def descriptor_curves(desc, *, reference: str | os.PathLike | None = None,
+                      proxy_only: bool = False) -> MseVsN:
     """Curves for the runs a descriptor lists, against its reference (or ``reference``).
+
+    Parameters
+    ----------
+    desc : Descriptor
+        Its runs are read again, one at a time, in the descriptor's order.
+    reference : path-like, optional
+        The truth; default the descriptor's own reference.
+    proxy_only : bool, optional
+        Without a reference, give the proxy curve alone (``naive`` None) instead of refusing;
+        relative errors are then relative to the mean image, as in the descriptor.
 
     Raises
     ------
     InputError
-        Neither the descriptor nor the caller gives a reference (the naive MSE needs the truth),
-        or a run file is missing.
+        Neither the descriptor nor the caller gives a reference (the naive MSE needs the truth)
+        and ``proxy_only`` is false, or a run file is missing.
     """
     ref_path = reference if reference is not None else getattr(desc, "reference", "mean")
-    if ref_path is None or str(ref_path) == "mean":
+    refless = ref_path is None or str(ref_path) == "mean"
+    if refless and not proxy_only:
         raise InputError(f"descriptor {desc.name!r} was computed without a reference; MSE versus N "
                          "compares with the truth: pass --reference REF.exr (for the example "
                          "ensemble, its known truth image)")
-    y_ref = reference_plane(desc, ref_path)
+    y_ref = reference_plane(desc, None if refless else ref_path)
     relative = getattr(desc, "error", "absolute") == "relative"
     scale = 1.0 / (y_ref + RELATIVE_EPSILON) if relative else 1.0
 
-    def planes():
-        for i in range(len(desc.runs)):
-            p = run_path(desc, i)
-            if not p.is_file():
-                raise InputError(f"{p}: run {i} of {desc.name!r} not found; MSE versus N reads every run")
-            yield region_plane(desc, read_image(p), what=str(p)) * scale
-
-    return curves_from_runs(planes(), y_ref * scale, title=f"{desc.name}, reference {Path(ref_path).name}")
+    planes = (run_plane(desc, i, needed_for="MSE versus N") * scale for i in range(len(desc.runs)))
+    if refless:
+        return curves_from_runs(planes, None, title=f"{desc.name}, no reference: proxy only")
+    return curves_from_runs(planes, y_ref * scale, title=f"{desc.name}, reference {Path(ref_path).name}")
 
 
 def mse_vs_n_figure(curves: MseVsN, *, width: float = 5.0, height: float = 3.4):
@@ -169,8 +181,9 @@ def mse_vs_n_figure(curves: MseVsN, *, width: float = 5.0, height: float = 3.4):
         # the naive curve on top (thin), so that it stays visible where the two coincide
         ax.loglog(curves.k, curves.proxy, color=OKABE_ITO[0], linewidth=2.0, zorder=2,
                   label="proxy estimate of E(MSE) from the first k runs", gid="mse-proxy")
-        ax.loglog(curves.k, curves.naive, color=OKABE_ITO[1], linewidth=0.9, zorder=3,
-                  label="MSE of the mean of the first k runs (vs. truth)", gid="mse-naive")
+        if curves.naive is not None:
+            ax.loglog(curves.k, curves.naive, color=OKABE_ITO[1], linewidth=0.9, zorder=3,
+                      label="MSE of the mean of the first k runs (vs. truth)", gid="mse-naive")
         ax.loglog(curves.k, curves.line, color="0.2", linewidth=1.0, linestyle="--",
                   label=f"1/k line from the estimate at N = {curves.n}", gid="mse-line")
         if curves.closed_form is not None:
@@ -187,7 +200,7 @@ def mse_vs_n_figure(curves: MseVsN, *, width: float = 5.0, height: float = 3.4):
         ax.set_axisbelow(True)
         ax.legend(loc="lower left", frameon=False)
         if curves.title:
-            ax.set_title(f"{curves.title}; N = {curves.n}", fontsize=8)
+            ax.set_title(plain(f"{curves.title}; N = {curves.n}"), fontsize=8)
     return fig
 
 
