@@ -100,3 +100,20 @@ def test_mean_images_that_disagree_are_flagged(report_data, tmp_path):
     notes = agreement_notes([unbiased, biased])
     assert len(notes) == 1 and "do not converge to the same image" in notes[0]
     assert agreement_notes([pt, report_data["mlt"]]) == []
+
+
+def test_more_than_two_algorithms_get_bonferroni_intervals(report_data):
+    """K = 3: both comparisons with the best at 1 - 0.05/2, wider than the pair's 95 % interval."""
+    import copy
+
+    pt, mlt = report_data["pt"], report_data["mlt"]
+    twin = copy.deepcopy(mlt)
+    object.__setattr__(twin, "name", "mlt twin")
+    pair = {r.name: r for r in compare([pt, mlt])}
+    three = {r.name: r for r in compare([pt, mlt, twin])}
+    assert pair[mlt.name].ratio_confidence == 0.95 and three[mlt.name].ratio_confidence == pytest.approx(0.975)
+    assert "97.5 % interval" in three[mlt.name].verdict and "95 % interval" in pair[mlt.name].verdict
+    (lo2, hi2), (lo3, hi3) = pair[mlt.name].ratio_ci95, three[mlt.name].ratio_ci95
+    assert lo3 < lo2 < pair[mlt.name].ratio < hi2 < hi3
+    assert three[mlt.name].ratio == pytest.approx(pair[mlt.name].ratio)
+    assert three["mlt twin"].ratio_ci95 == three[mlt.name].ratio_ci95  # same runs, same seed

@@ -5,7 +5,10 @@ algorithms with different budgets are compared at equal time by their ``mse``. T
 comes from the N per-run values ``mse_per_run`` (m_n): each algorithm's interval is the
 descriptor's own ``mse_ci95``; the ratio of two algorithms' mse gets a BCa bootstrap interval,
 resampling the runs of each algorithm independently (their ensembles are independent).
-A difference is reported only when that interval excludes 1.
+A difference is reported only when that interval excludes 1. With K > 2 algorithms there are
+K - 1 comparisons with the best, and each interval is widened to the Bonferroni level
+``1 - (1 - confidence) / (K - 1)``, so that all of a scene's verdicts hold together at
+``confidence`` (at least; Bonferroni is conservative when the comparisons share the best's runs).
 
 The per-second figures hold only where the error variance falls as 1/time (METHOD.md section 4);
 :data:`PER_SECOND_CAVEAT` says so, and every report states it.
@@ -48,7 +51,10 @@ class Row:
     ratio : float
         ``mse / best mse`` (1 for the best).
     ratio_ci95 : tuple of float
-        Bootstrap interval of ``ratio`` (``(1, 1)`` for the best).
+        Bootstrap interval of ``ratio`` (``(1, 1)`` for the best), at ``ratio_confidence``.
+    ratio_confidence : float
+        Coverage of this row's ratio interval: the family's confidence, Bonferroni-adjusted for the
+        K - 1 comparisons with the best.
     significant : bool
         The best algorithm's error is lower than this one's at the stated confidence.
     verdict : str
@@ -64,6 +70,7 @@ class Row:
     expected_mse_combined: float
     ratio: float
     ratio_ci95: tuple[float, float]
+    ratio_confidence: float
     significant: bool
     verdict: str
     is_best: bool
@@ -124,7 +131,7 @@ def verdict(name_a: str, name_b: str, ratio: float, low: float, high: float, *,
     (significant, text) : tuple
         ``significant`` is True when the whole interval lies below 1.
     """
-    pct = f"{confidence * 100:.0f} %"
+    pct = f"{confidence * 100:.3g} %"
     span = f"ratio {_fmt(ratio)}, {pct} interval {_fmt(low)}-{_fmt(high)}"
     if high < 1.0:
         return True, f"{name_a} has lower error than {name_b}: {span}"
@@ -145,7 +152,8 @@ def compare(descriptors: Sequence, *, confidence: float = 0.95, resamples: int =
     descriptors : sequence of Descriptor
         One per algorithm, same scene (and region).
     confidence : float, optional
-        Coverage of the ratio intervals.
+        Family-wise coverage of the ratio intervals: each of the K - 1 comparisons with the best
+        is made at ``1 - (1 - confidence) / (K - 1)`` (Bonferroni).
     resamples, seed : int, optional
         Bootstrap settings (see :func:`ratio_interval`).
 
@@ -160,22 +168,24 @@ def compare(descriptors: Sequence, *, confidence: float = 0.95, resamples: int =
     mses = [float(d.mse) for d in descriptors]
     best_i = int(np.nanargmin(mses))
     best = descriptors[best_i]
+    # Bonferroni over the K - 1 comparisons with the best: all verdicts hold together
+    each = 1.0 - (1.0 - confidence) / max(1, len(descriptors) - 1)
     rows = []
     for i, d in enumerate(descriptors):
         common = dict(name=d.name, label=d.label, n=int(d.n), mse=float(d.mse), mse_ci95=_mse_ci(d),
                       expected_mse_combined=float(d.expected_mse_combined))
         if i == best_i:
             text = "lowest error" if len(descriptors) > 1 else "only algorithm"
-            rows.append(Row(**common, ratio=1.0, ratio_ci95=(1.0, 1.0), significant=False,
-                            verdict=text, is_best=True))
+            rows.append(Row(**common, ratio=1.0, ratio_ci95=(1.0, 1.0), ratio_confidence=each,
+                            significant=False, verdict=text, is_best=True))
             continue
         # the verdict's ratio is best / this (< 1), the table's is this / best (>= 1)
-        r, lo, hi = ratio_interval(best.mse_per_run, d.mse_per_run, confidence=confidence,
+        r, lo, hi = ratio_interval(best.mse_per_run, d.mse_per_run, confidence=each,
                                    resamples=resamples, seed=seed)
-        sig, text = verdict(best.name, d.name, r, lo, hi, confidence=confidence)
+        sig, text = verdict(best.name, d.name, r, lo, hi, confidence=each)
         inv = np.divide(1.0, np.array([r, hi, lo]), out=np.full(3, np.inf), where=np.array([r, hi, lo]) > 0)
-        rows.append(Row(**common, ratio=float(inv[0]), ratio_ci95=(float(inv[1]), float(inv[2])), significant=sig,
-                        verdict=text, is_best=False))
+        rows.append(Row(**common, ratio=float(inv[0]), ratio_ci95=(float(inv[1]), float(inv[2])),
+                        ratio_confidence=each, significant=sig, verdict=text, is_best=False))
     return rows
 
 

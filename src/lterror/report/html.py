@@ -310,12 +310,17 @@ def _interval(ci) -> str:
     return f"{_num(ci[0])}&ndash;{_num(ci[1])}"
 
 
+def _level(rows: list[Row]) -> str:
+    """The ratio intervals' coverage, e.g. ``95 %`` or, Bonferroni-adjusted, ``97.5 %``."""
+    return f"{rows[0].ratio_confidence * 100:.3g} %"
+
+
 def _table(rows: list[Row], descriptors: Sequence, colors: dict, caveats: dict | None = None) -> str:
     by_name = {d.name: d for d in descriptors}
     head = ("<tr><th>algorithm</th><th>label</th><th>N</th><th>mse per second<br>[95 % interval]</th>"
             "<th>RMSE &plusmn; s</th><th>spp &times; &tau;</th>"
             "<th>E(MSE) of the mean of N runs</th><th>bias&sup2;</th>"
-            "<th>mse / best<br>[95 % interval]</th><th>verdict</th></tr>")
+            f"<th>mse / best<br>[{esc(_level(rows))} interval]</th><th>verdict</th></tr>")
     body = []
     for r in rows:
         d = by_name[r.name]
@@ -514,7 +519,9 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
             "&ldquo;Quantifying the Error of Light Transport Algorithms&rdquo;, EGSR 2019.</p>",
             f'<p class="caveat"><strong>Per second.</strong> {esc(PER_SECOND_CAVEAT)} Ratios and verdicts '
             "compare the algorithms at equal time; an interval is a 95 % bootstrap interval over runs, and "
-            "&ldquo;no significant difference&rdquo; means the interval of the ratio contains 1.</p>",
+            "&ldquo;no significant difference&rdquo; means the interval of the ratio contains 1. With K &gt; 2 "
+            "algorithms on a scene, each ratio interval is at 1 &minus; 0.05/(K &minus; 1) (Bonferroni), so "
+            "that all of the scene's verdicts hold together at 95 %.</p>",
             f"<nav><ul>{nav}<li><a href=\"#settings\">Study settings</a></li></ul></nav>"]
     # the manifests that know the algorithms' samplers and integrators: the study's own, or those
     # of the studies a folder of descriptors came from
