@@ -8,11 +8,12 @@ Everything goes through lterror itself: a study file, ``generate`` (one thread p
 processes), ``analyze_study``; the ratio is the descriptor's ``ese_mean`` averaged over r in
 [1, 8] divided by its mean over the upper half of the bins.
 
-The issue measured 1.9 (0.5), 4.6 (0.05), 12 (0.0). Measured here with the defaults (study seed
-4, generate 442 s on two cores): ESE mean 2.1 / 10.8 / 218, head band (G3 + G4) 2.75 / 3.78 /
-199, median per-run ratio 4.37 / 5.51 / 617; with ``--seed 11`` (601 s) 13.7 / 7.09 / 192, 0.5
-and 0.05 swapped; ``--seed 23`` 5.12 / 9.52 / 161 (docs/luxcore.md, with other sizes). Rate
-0.5 runs without a burn-in by default (``--burnin-05`` adds one). Usage::
+The issue measured 1.9 (0.5), 4.6 (0.05), 12 (0.0) at N = 19. At that N the order of 0.5 and
+0.05 is luck (study seed 11 swapped them: 13.7 / 7.09 / 192); with ``--runs 100`` (study seed 4,
+generate 2252 s on two cores) the ESE mean gives 3.51 [2.3, 6.15] / 9.96 [7.34, 13.1] / 159 [134,
+193] (95 % bootstrap intervals over runs), ratio(0.05) / ratio(0.5) = 2.75 [1.5, 4.68]: the ratio
+grows as the rate falls. docs/luxcore.md has the tables. Rate 0.5 runs without a burn-in by
+default (``--burnin-05`` adds one). Usage::
 
     python benchmarks/metropolis_rates.py [--scene caustic] [--size 128] [--depth D] [--spp 14]
         [--runs 19] [--seed 4] [--rates 0.5 0.05 0] [--image-mutation-rate 0.1]
@@ -92,6 +93,29 @@ def bootstrap_log_ratio(spectra: np.ndarray, *, resamples: int = 20000, seed: in
     return np.log(low[idx].mean(axis=1) / high[idx].mean(axis=1))
 
 
+def order_holds_at(images: dict[float, np.ndarray], n: int, *, trials: int = 300, seed: int = 0) -> dict:
+    """How often a study with only ``n`` runs per rate would have found the ordering.
+
+    Draws ``trials`` subsets of ``n`` runs per rate (without replacement) from the measured
+    ensembles, computes each subset's ESE-mean ratio against the subset's own mean, as a study of
+    that size would, and counts how often the ratio grows from each rate to the next lower one.
+    (Subsets of a pool of N overlap, so the shares are optimistic as ``n`` nears N.)
+    """
+    rng = np.random.default_rng(seed)
+    rates = sorted(images, reverse=True)
+    pairs = list(zip(rates, rates[1:]))
+    wins = dict.fromkeys(pairs, 0)
+    all_in_order = 0
+    for _ in range(trials):
+        r = {rate: low_high_ratio(per_run_spectra(y[rng.choice(len(y), n, replace=False)]).mean(axis=0))
+             for rate, y in images.items()}
+        ok = [r[b] > r[a] for a, b in pairs]
+        for pair, good in zip(pairs, ok):
+            wins[pair] += good
+        all_in_order += all(ok)
+    return {"pairs": {pair: w / trials for pair, w in wins.items()}, "all": all_in_order / trials}
+
+
 def per_run_ratios(y: np.ndarray) -> np.ndarray:
     """Each run's own low/high ratio: its radially averaged error spectrum against the runs' mean.
 
@@ -129,13 +153,14 @@ def run_study(out: Path, *, scene: str, size: int, spp: int, runs: int, burnin: 
         sys.exit(summary.format())
     descs = {d.algorithm: d for d in analyze_study(out / "study")}
     manifest = Manifest(out / "study")
-    result = {}
+    result, images = {}, {}
     for rate in rates:
         d = descs[f"pssmlt {rate}"]
         rows = manifest.runs(algorithm=f"pssmlt {rate}")
         head = np.nanmean(np.asarray(d.ese_bands)[2:4], axis=0)  # G3, G4: the 20-80 % runs
         y = run_images(out / "study", rows)
         spectra = per_run_spectra(y)
+        images[rate] = y
         boot = bootstrap_log_ratio(spectra, seed=int(rate * 1000))
         result[rate] = {"ratio": low_high_ratio(d.ese_mean), "head": low_high_ratio(head),
                         "median": float(np.median(per_run_ratios(y))),
@@ -148,6 +173,7 @@ def run_study(out: Path, *, scene: str, size: int, spp: int, runs: int, burnin: 
                         "burnin": float(np.mean([r["extra"].get("burnin_spp", 0.0) for r in rows])) * size * size}
     manifest.close()
     result["generate_seconds"] = gen_seconds
+    result["images"] = images
     return result
 
 
@@ -167,6 +193,9 @@ def main(argv=None) -> int:
                     "as a fraction of the image (default 0.1, LuxCore's)")
     ap.add_argument("--burnin-05", action="store_true", help="burn in the rate-0.5 runs too (same rate, "
                     "other start state; costs a burn-in per run)")
+    ap.add_argument("--subsample", type=int, nargs="*", default=[], metavar="N",
+                    help="also report how often studies of these smaller N would find the ordering "
+                    "(random subsets of the runs)")
     ap.add_argument("--out", type=Path, default=None, help="keep the study here (default: a temp dir)")
     args = ap.parse_args(argv)
 
@@ -197,6 +226,13 @@ def main(argv=None) -> int:
         lo, hi = np.exp(np.percentile(diff, [2.5, 97.5]))
         print(f"ratio({b}) / ratio({a}): {np.exp(np.median(diff)):.3g}, 95 % interval [{lo:.3g}, {hi:.3g}], "
               f"share of replicates with ratio({b}) <= ratio({a}): {np.mean(diff <= 0):.4f}")
+    for n in args.subsample:
+        if not 2 <= n <= args.runs:
+            sys.exit(f"--subsample {n}: needs 2 <= N <= --runs ({args.runs})")
+        got = order_holds_at(res["images"], n)
+        print(f"N = {n} (300 subsets): " + ", ".join(f"ratio({b}) > ratio({a}) in {share:.2f}"
+                                                      for (a, b), share in got["pairs"].items())
+              + f"; all in order in {got['all']:.2f}")
     return 0
 
 
