@@ -332,14 +332,9 @@ def test_metropolis_large_step_rates_run_and_are_recorded(tmp_path):
     and is counted in the run's seconds, the twin's time is not; rate 0.5 runs without one (it is
     the cooldown's own rate). Caustic at depth 5, 64x64, 14 spp, 2 runs per rate.
 
-    The ordering of the ESE low/high-frequency ratio over the rates is deliberately NOT asserted
-    here. benchmarks/metropolis_rates.py measures it at the issue's setup (caustic, depth 10,
-    128x128, 14 spp, N = 19): ESE mean 2.1 / 10.8 / 218 at 0.5 / 0.05 / 0 with study seed 4, but
-    13.7 / 7.09 / 192 with seed 11, 5.12 / 9.52 / 161 with seed 23; at sizes a unit test affords it depends on whether the
-    ensemble draws a rare stuck chain (docs/luxcore.md),
-    with the rates verified in effect: caustic, depth 10, 64x64, N = 8, three study seeds: 4.67 /
-    6.83 / 77.2, 13 / 10.6 / 2.18 (reversed), 3.24 / 9.92 / 16.6; at depth 5 rate 0 came out the
-    whitest (3.3 / 12.6 / 1.41); cornell, depth 3, 64x64, N = 6: 1.89 / 2.14 / 2.98."""
+    The ordering of the ESE ratio over all three rates needs about 50 runs per rate at the
+    issue's setup and is measured by benchmarks/metropolis_rates.py (docs/luxcore.md); the part a
+    small test can show is test_ese_sees_that_rate_0_makes_no_large_steps."""
     from lterror.io.images import read_image
     from lterror.manifest import Manifest
     from lterror.render.luxcore import DIVERGED
@@ -380,6 +375,49 @@ spp = 14
             assert all(np.isfinite(im).all() and im.mean() > 0 for im in images)
             ratios = _per_run_ratios(images)
             assert np.isfinite(ratios).all() and (ratios > 0).all(), (rate, ratios)
+
+
+@pytest.mark.slow
+def test_ese_sees_that_rate_0_makes_no_large_steps(tmp_path):
+    """The requested rate as the method sees it: without large steps (rate 0, after the checked
+    burn-in) a chain explores by small mutations alone, its error is correlated over image regions,
+    and the ESE mean's low/high-frequency ratio is well above rate 0.5's (near-white).
+
+    Two studies through the runner: cornell, depth 3, 64x64, 14 spp; rate 0.5 with N = 40 (cheap:
+    no burn-in), rate 0 with N = 12. Measured on 70 runs per rate from 7 other study seeds, the
+    pooled ratios are 1.39 (0.5), 1.34 (0.05) and 2.57 (0); over 2000 random subsets of this test's
+    sizes the log of ratio(0) / ratio(0.5) has mean 0.61 and sd 0.145 (smallest 0.135), so a false
+    failure needs a 4-sigma fluctuation: about 2e-5. Rate 0.05 is not asserted against 0.5: on
+    this diffuse scene the two are equal within the noise; at the issue's setup (caustic, 128x128)
+    the benchmark separates them with N = 100."""
+    from lterror.analysis import analyze_study
+    from lterror.runner import generate
+
+    ratios = {}
+    for rate, runs, seed in ((0.5, 40, 31), (0.0, 12, 32)):
+        toml = tmp_path / f"rate-{rate}.toml"
+        toml.write_text(f"""
+name = "rate {rate}"
+seed = {seed}
+runs = {runs}
+resolution = [64, 64]
+[[scene]]
+name = "cornell"
+[[algorithm]]
+name = "pssmlt {rate}"
+renderer = "luxcore"
+sampler = "metropolis"
+large_step_rate = {rate}
+{"burnin_samples = 0" if rate == 0.5 else ""}
+max_depth = 3
+spp = 14
+""")
+        summary = generate(toml, out=tmp_path / f"study-{rate}", workers=2, progress=False)
+        assert summary.ok, summary.format()
+        (d,) = analyze_study(tmp_path / f"study-{rate}", progress=False)
+        assert d.n == runs
+        ratios[rate] = _low_high(d.ese_mean)
+    assert ratios[0.0] > ratios[0.5], ratios
 
 
 @pytest.mark.slow
