@@ -313,6 +313,14 @@ def _per_run_ratios(images) -> np.ndarray:
     return np.array([_low_high(op.radial_average(yy - ref)) for yy in y])
 
 
+def _pssmlt_table(name: str, rate: float, *, depth: int) -> str:
+    """A study's ``[[algorithm]]`` for LuxCore path + metropolis at ``rate``, 14 spp; rate 0.5
+    without a burn-in (it is the cooldown's own rate), the others with the checked default."""
+    burnin = "burnin_samples = 0\n" if rate == 0.5 else ""
+    return (f'[[algorithm]]\nname = "{name}"\nrenderer = "luxcore"\nintegrator = "path"\n'
+            f'sampler = "metropolis"\nlarge_step_rate = {rate}\n{burnin}max_depth = {depth}\nspp = 14\n')
+
+
 RATE_STUDY = """
 name = "rates"
 seed = 7
@@ -341,17 +349,7 @@ def test_metropolis_large_step_rates_run_and_are_recorded(tmp_path):
     from lterror.runner import generate
 
     rates = (0.5, 0.05, 0.0)
-    algs = "".join(f"""
-[[algorithm]]
-name = "r{rate}"
-renderer = "luxcore"
-integrator = "path"
-sampler = "metropolis"
-large_step_rate = {rate}
-{"burnin_samples = 0" if rate == 0.5 else ""}
-max_depth = 5
-spp = 14
-""" for rate in rates)
+    algs = "".join(_pssmlt_table(f"r{rate}", rate, depth=5) for rate in rates)
     toml = tmp_path / "study.toml"
     toml.write_text(RATE_STUDY + algs)
     summary = generate(toml, out=tmp_path / "study", workers=2, progress=False)
@@ -396,22 +394,8 @@ def test_ese_sees_that_rate_0_makes_no_large_steps(tmp_path):
     ratios = {}
     for rate, runs, seed in ((0.5, 40, 31), (0.0, 12, 32)):
         toml = tmp_path / f"rate-{rate}.toml"
-        toml.write_text(f"""
-name = "rate {rate}"
-seed = {seed}
-runs = {runs}
-resolution = [64, 64]
-[[scene]]
-name = "cornell"
-[[algorithm]]
-name = "pssmlt {rate}"
-renderer = "luxcore"
-sampler = "metropolis"
-large_step_rate = {rate}
-{"burnin_samples = 0" if rate == 0.5 else ""}
-max_depth = 3
-spp = 14
-""")
+        toml.write_text(f'name = "rate {rate}"\nseed = {seed}\nruns = {runs}\nresolution = [64, 64]\n'
+                        '[[scene]]\nname = "cornell"\n' + _pssmlt_table(f"pssmlt {rate}", rate, depth=3))
         summary = generate(toml, out=tmp_path / f"study-{rate}", workers=2, progress=False)
         assert summary.ok, summary.format()
         (d,) = analyze_study(tmp_path / f"study-{rate}", progress=False)
