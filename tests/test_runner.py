@@ -208,3 +208,48 @@ target_seconds = 0.3
     spps = [m["spp"] for m in cal["measurements"]]
     assert min(spps) >= 4, spps
     assert cal["spp"] >= 4
+
+
+def test_a_render_past_its_timeout_is_stopped_and_counted_failed(tmp_path):
+    """An in-process renderer cannot be interrupted from inside: a LuxCore run of 10^8 spp (hours)
+    with ``timeout = 1`` has its worker stopped about 3 s after the render started (timeout plus
+    the grace), is recorded failed with a message that says what to do, and the worker is replaced:
+    the other algorithm's runs still render."""
+    import time
+
+    from lterror.executors import timeout_grace
+
+    toml = tmp_path / "study.toml"
+    toml.write_text("""
+name = "hang"
+seed = 3
+runs = 2
+retries = 0
+resolution = [16, 16]
+[[scene]]
+name = "cornell"
+[[algorithm]]
+name = "endless"
+renderer = "luxcore"
+integrator = "path"
+spp = 100000000
+timeout = 1
+[[algorithm]]
+name = "quick"
+renderer = "mitsuba"
+spp = 4
+""")
+    t0 = time.perf_counter()
+    summary = generate(toml, out=tmp_path / "out", workers=2, progress=False)
+    wall = time.perf_counter() - t0
+    assert summary.done == 2 and len(summary.failed) == 2, summary.format()
+    # two stopped renders in parallel, then two new workers for the quick runs: well under a minute
+    assert wall < 1 + timeout_grace(1) + 40, wall
+    with Manifest(tmp_path / "out") as m:
+        failed = m.runs(algorithm="endless", status="failed")
+        assert len(failed) == 2 and len(m.runs(algorithm="quick", status="done")) == 2
+        for r in failed:
+            assert "took longer than timeout = 1 s" in r["error"] and "Raise timeout" in r["error"], r["error"]
+    toml.write_text(toml.read_text().replace("timeout = 1", "timeout = 0"))
+    with pytest.raises(StudyError, match=r"algorithm\[0\]\.timeout = 0 must be a positive number"):
+        generate(toml, out=tmp_path / "other", workers=1, progress=False)

@@ -20,6 +20,10 @@ Workers are started with the ``spawn`` method (renderers start thread pools and 
 do not survive ``fork``), ignore Ctrl-C (the parent stops them), and die with the parent even when
 it is killed with SIGKILL (Linux ``PR_SET_PDEATHSIG``; elsewhere they exit when their pipe closes).
 A worker that dies mid-render (a renderer crash) yields a failed :class:`Outcome` and is replaced.
+So does one whose render outlasts the algorithm's ``timeout`` (seconds; any renderer): the worker
+says when each render starts, and the parent stops it at ``timeout`` plus :func:`timeout_grace`
+after that (in-process renderers cannot be interrupted from inside; killing the process is the one
+way that always works).
 """
 
 from __future__ import annotations
@@ -81,6 +85,12 @@ class Outcome:
     extra: dict[str, Any] = field(default_factory=dict)
     error: str | None = None
     worker: int | None = None
+
+
+def timeout_grace(timeout: float) -> float:
+    """What a render gets beyond its ``timeout`` before its worker is stopped: writing the image
+    and the reply; also long enough that the command backend's own (clearer) timeout fires first."""
+    return 2.0 + 0.1 * float(timeout)
 
 
 def usable_cores() -> int:
@@ -178,7 +188,8 @@ class _WorkerState:
         self.versions[key] = cls.version()
         return backend
 
-    def run(self, task: Task, worker: int) -> Outcome:
+    def run(self, task: Task, worker: int, starting=lambda: None) -> Outcome:
+        """Render ``task``; ``starting()`` is called before each render (the parent's timeout clock)."""
         try:
             backend = self.backend(task.job)
         except Exception as exc:
@@ -186,8 +197,10 @@ class _WorkerState:
                            worker=worker)
         try:
             if backend.warm_per_budget and task.spp not in self.warm[task.job]:
+                starting()
                 backend.render(seed=task.seed, spp=task.spp)
                 self.warm[task.job].add(task.spp)
+            starting()
             res = backend.render(seed=task.seed, spp=task.spp)
             if task.out is not None:
                 from lterror.io import write_exr
@@ -223,7 +236,7 @@ def _worker_main(conn, worker: int) -> None:
             if kind == "job":
                 state.jobs[msg[1].key] = msg[1]
             elif kind == "task":
-                conn.send(state.run(msg[1], worker))
+                conn.send(state.run(msg[1], worker, starting=lambda: conn.send(("render",))))
             elif kind == "stop":
                 return
     finally:
@@ -244,6 +257,7 @@ class _Worker:
         child.close()
         self.jobs: set[str] = set()
         self.task: Task | None = None
+        self.deadline: float | None = None  # monotonic time at which the current render is stopped
 
 
 class LocalExecutor(Executor):
@@ -279,6 +293,7 @@ class LocalExecutor(Executor):
             w.jobs.add(task.job)
         w.conn.send(("task", task))
         w.task = task
+        w.deadline = None
 
     def _replace(self, w: _Worker) -> None:
         try:
@@ -287,8 +302,12 @@ class LocalExecutor(Executor):
             pass
         self._workers[w.index] = _Worker(self._ctx, w.index)
 
-    def _collect(self, timeout: float | None = None) -> list[Outcome]:
-        """Wait for at least one busy worker to answer (or die); return what came back."""
+    def _timeout(self, task: Task) -> float | None:
+        t = self._jobs[task.job].algorithm.get("timeout")
+        return None if t is None else float(t)
+
+    def _collect(self) -> list[Outcome]:
+        """Wait for at least one busy worker to answer, die or time out; return what came back."""
         busy = [w for w in self._workers if w.task is not None]
         if not busy:
             return []
@@ -296,15 +315,23 @@ class LocalExecutor(Executor):
         for w in busy:
             waitables[w.conn] = w
             waitables[w.proc.sentinel] = w
+        deadlines = [w.deadline for w in busy if w.deadline is not None]
+        wait_for = None if not deadlines else max(0.0, min(deadlines) - time.monotonic())
         out = []
-        for ready in wait(list(waitables), timeout):
+        for ready in wait(list(waitables), wait_for):
             w = waitables[ready]
             if w.task is None:
                 continue  # already handled through its other handle
             task = w.task
             try:
                 if ready is w.conn or w.conn.poll():
-                    out.append(w.conn.recv())
+                    msg = w.conn.recv()
+                    if isinstance(msg, tuple) and msg[:1] == ("render",):
+                        limit = self._timeout(task)
+                        if limit is not None:
+                            w.deadline = time.monotonic() + limit + timeout_grace(limit)
+                        continue
+                    out.append(msg)
                     w.task = None
                     continue
             except (EOFError, OSError):
@@ -316,6 +343,18 @@ class LocalExecutor(Executor):
                                "renderer crashed or ran out of memory", worker=w.index))
             w.task = None
             self._replace(w)
+        now = time.monotonic()
+        for w in busy:
+            if w.task is not None and w.deadline is not None and now >= w.deadline:
+                limit = self._timeout(w.task)
+                out.append(Outcome(w.task, False, worker=w.index, error=(
+                    f"the render took longer than timeout = {limit:g} s (seed {w.task.seed}, spp {w.task.spp}); "
+                    "its worker process was stopped. Raise timeout, lower the budget (spp or "
+                    "target_seconds), or check the renderer for a hang")))
+                w.task = None
+                w.proc.kill()
+                w.proc.join(timeout=5)
+                self._replace(w)
         return out
 
     def _dispatch(self) -> None:

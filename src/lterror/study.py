@@ -23,6 +23,7 @@ A study is a TOML file (the contract; it may grow but not change)::
     max_depth = 8
     spp = 4                      # a fixed budget ...
     # target_seconds = 0.5       # ... or a time budget, calibrated to an spp
+    # timeout = 60               # optional: seconds a render may take before it is stopped (failed)
 
 Names are labels; where they become paths they go through :func:`lterror.naming.slugify`, and two
 labels with the same slug are refused. Every problem raises :class:`lterror.errors.StudyError`
@@ -58,7 +59,7 @@ TOP_KEYS = {"name", "seed", "runs", "resolution", "threads", "retries", "scene",
 SCENE_KEYS = {"name", "builtin", "file", "reference"}
 #: keys every [[algorithm]] table may have; a backend adds its own (RenderBackend.option_keys)
 ALGORITHM_KEYS = {"name", "renderer", "integrator", "sampler", "max_depth", "spp", "target_seconds",
-                  "description"}
+                  "timeout", "description"}
 
 
 @dataclass(frozen=True)
@@ -315,6 +316,11 @@ def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int, threads: int) -
         if isinstance(target, bool) or not isinstance(target, (int, float)) or not target > 0:
             raise StudyError(f"{v.where}: {at}.target_seconds = {target!r} must be a positive number of seconds")
         target = float(target)
+    if "timeout" in t:
+        limit = t["timeout"]
+        if isinstance(limit, bool) or not isinstance(limit, (int, float)) or not limit > 0:
+            raise StudyError(f"{v.where}: {at}.timeout = {limit!r} must be a positive number of seconds (the "
+                             "longest a run may render before it is stopped and counted failed)")
     if "max_depth" in t:
         v.integer(t, "max_depth", at, minimum=-1)
         if t["max_depth"] == 0:

@@ -77,7 +77,7 @@ class CommandBackend(RenderBackend):
     """Run a command-line renderer once per run (see the module docstring)."""
 
     name = "command"
-    option_keys = frozenset({"command", "output", "timeout", "env", "cwd"})
+    option_keys = frozenset({"command", "output", "env", "cwd"})  # timeout: a key of every algorithm
     #: every run is a new process: an untimed render per new budget (see executors) warms nothing
     warm_per_budget = False
 
