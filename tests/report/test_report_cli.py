@@ -40,6 +40,25 @@ def test_plot_mse_vs_n_integrand(tmp_path):
     assert res.exit_code == 2 and "--integrand" in res.output
 
 
+def test_plot_mse_vs_n_proxy_only_without_a_reference(report_data, tmp_path, monkeypatch):
+    import json
+
+    # a reference-less copy of a descriptor: the same runs, reference "mean"
+    src = report_data["descriptors_dir"] / f"{report_data['pt'].file_stem}.json"
+    meta = json.loads(src.read_text())
+    meta["reference"] = "mean"
+    (tmp_path / "d.json").write_text(json.dumps(meta))
+    (tmp_path / "d.npz").write_bytes(src.with_suffix(".npz").read_bytes())
+    res = _run("plot", "mse-vs-n", tmp_path / "d.json", "--out", tmp_path / "m.svg")
+    assert res.exit_code == 2 and "--proxy-only" in res.output and "Traceback" not in res.output
+    res = _run("plot", "mse-vs-n", tmp_path / "d.json", "--proxy-only", "--out", tmp_path / "m.svg")
+    assert res.exit_code == 0, res.output
+    ids = {el.get("id") for el in ET.parse(tmp_path / "m.svg").getroot().iter()}
+    assert "mse-proxy" in ids and "mse-naive" not in ids, sorted(i for i in ids if i and i.startswith("mse"))
+    res = _run("plot", "mse-vs-n", "--integrand", "--proxy-only", "--out", tmp_path / "i.pdf")
+    assert res.exit_code == 2 and "takes no DESCRIPTOR" in res.output
+
+
 def test_report_command(study_dir, tmp_path):
     res = _run("report", study_dir, "--out", tmp_path / "rep")
     assert res.exit_code == 0, res.output

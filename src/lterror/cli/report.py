@@ -39,6 +39,8 @@ def plot_ese_cmd(descriptors, out, title):
               help="Output file; the format follows the suffix: .svg, .pdf or .png.")
 @click.option("--reference", type=click.Path(path_type=Path), default=None,
               help="The truth to measure against (default: the descriptor's reference).")
+@click.option("--proxy-only", is_flag=True,
+              help="Without a reference: plot the proxy estimate and its 1/k line alone (it needs no truth).")
 @click.option("--integrand", is_flag=True,
               help="Use the test integrand f(u) = 1/(u + 0.0001), u uniform on [0, 1) (integral ln 10001, "
                    "known variance) instead of a descriptor's runs.")
@@ -47,25 +49,27 @@ def plot_ese_cmd(descriptors, out, title):
 @click.option("--samples", type=click.IntRange(min=1), default=1000, show_default=True,
               help="With --integrand: samples per run.")
 @click.option("--seed", type=int, default=1, show_default=True, help="With --integrand: seed.")
-def plot_mse_vs_n_cmd(descriptor, out, reference, integrand, n_runs, samples, seed):
+def plot_mse_vs_n_cmd(descriptor, out, reference, proxy_only, integrand, n_runs, samples, seed):
     """Plot the MSE of the mean of the first k runs and the proxy estimate of E(MSE), k = 2..N.
 
     Give a DESCRIPTOR whose runs are still on disk and which has a reference (or --reference), e.g.
-    the example ensemble with its known truth; or --integrand for the test integrand of the paper,
-    with its closed-form variance. Log-log axes, with the 1/k line through the N-run estimate.
+    the example ensemble with its known truth, or --proxy-only for the proxy curve of a study
+    without one; or --integrand for the test integrand of the paper, with its closed-form
+    variance. Log-log axes, with the 1/k line through the N-run estimate.
     """
     from lterror.report.mse_vs_n import descriptor_curves, integrand_curves, plot_mse_vs_n
 
     if integrand:
-        if descriptor is not None or reference is not None:
-            raise InputError("--integrand takes no DESCRIPTOR or --reference: it plots the test integrand")
+        if descriptor is not None or reference is not None or proxy_only:
+            raise InputError("--integrand takes no DESCRIPTOR, --reference or --proxy-only: it plots the "
+                             "test integrand")
         curves = integrand_curves(runs=n_runs, samples=samples, seed=seed)
     else:
         if descriptor is None:
             raise InputError("give a DESCRIPTOR (NAME.json) whose runs are on disk, or --integrand")
         from lterror.descriptor import load
 
-        curves = descriptor_curves(load(descriptor), reference=reference)
+        curves = descriptor_curves(load(descriptor), reference=reference, proxy_only=proxy_only)
     path = plot_mse_vs_n(curves, out=out)
     click.echo(f"wrote {path} (N = {curves.n}; proxy E(MSE) at N: {curves.proxy[-1]:.4g})")
 

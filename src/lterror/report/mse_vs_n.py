@@ -163,7 +163,7 @@ def descriptor_curves(desc, *, reference: str | os.PathLike | None = None,
     if refless and not proxy_only:
         raise InputError(f"descriptor {desc.name!r} was computed without a reference; MSE versus N "
                          "compares with the truth: pass --reference REF.exr (for the example "
-                         "ensemble, its known truth image)")
+                         "ensemble, its known truth image), or --proxy-only for the proxy curve alone")
     y_ref = reference_plane(desc, None if refless else ref_path)
     relative = getattr(desc, "error", "absolute") == "relative"
     scale = 1.0 / (y_ref + RELATIVE_EPSILON) if relative else 1.0
