@@ -54,10 +54,17 @@ image_mutation_rate = {imr}
 {depth}"""
 
 
+def low_high_bands(ese: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean power over r in [1, 8] and over the upper half of the bins (last axis: one spectrum
+    or one per run)."""
+    ese = np.asarray(ese, dtype=np.float64)
+    return ese[..., 1:9].mean(axis=-1), ese[..., ese.shape[-1] // 2:].mean(axis=-1)
+
+
 def low_high_ratio(ese) -> float:
     """Mean of an ESE curve over r in [1, 8] over its mean over the upper half of the bins."""
-    ese = np.asarray(ese, dtype=np.float64)
-    return float(ese[1:9].mean() / ese[len(ese) // 2:].mean())
+    low, high = low_high_bands(ese)
+    return float(low / high)
 
 
 def run_images(study: Path, rows) -> np.ndarray:
@@ -70,12 +77,12 @@ def run_images(study: Path, rows) -> np.ndarray:
 
 def per_run_spectra(y: np.ndarray) -> np.ndarray:
     """Each run's radially averaged error power spectrum against the runs' mean (METHOD.md 3.3 crop)."""
+    from lterror.analysis import analysis_region
     from lterror.spectrum import radial_operator
 
-    n, h, w = y.shape
-    s = 2 ** int(np.floor(np.log2(min(h, w))))
-    y = y[:, h // 2 - s // 2: h // 2 + s // 2, w // 2 - s // 2: w // 2 + s // 2]
-    op = radial_operator(s)
+    reg = analysis_region(*y.shape[1:])
+    y = y[:, reg["top"]: reg["top"] + reg["height"], reg["left"]: reg["left"] + reg["width"]]
+    op = radial_operator(reg["height"])
     ref = y.mean(axis=0)
     return np.array([op.radial_average(yy - ref) for yy in y])
 
@@ -87,8 +94,7 @@ def bootstrap_log_ratio(spectra: np.ndarray, *, resamples: int = 20000, seed: in
     resample of the runs gives a replicate of it; the reference stays the full ensemble's mean,
     which is a second-order effect at N >= 50.
     """
-    bins = spectra.shape[1]
-    low, high = spectra[:, 1:9].mean(axis=1), spectra[:, bins // 2:].mean(axis=1)
+    low, high = low_high_bands(spectra)
     idx = np.random.default_rng(seed).integers(0, len(low), size=(resamples, len(low)))
     return np.log(low[idx].mean(axis=1) / high[idx].mean(axis=1))
 

@@ -310,17 +310,8 @@ def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int, threads: int) -
                          "count) or target_seconds (a time per run, calibrated to an spp)"
                          + ("; it has both" if has_spp else "; it has neither"))
     spp = v.integer(t, "spp", at, minimum=1) if has_spp else None
-    target = None
-    if has_target:
-        target = t["target_seconds"]
-        if isinstance(target, bool) or not isinstance(target, (int, float)) or not target > 0:
-            raise StudyError(f"{v.where}: {at}.target_seconds = {target!r} must be a positive number of seconds")
-        target = float(target)
-    if "timeout" in t:
-        limit = t["timeout"]
-        if isinstance(limit, bool) or not isinstance(limit, (int, float)) or not limit > 0:
-            raise StudyError(f"{v.where}: {at}.timeout = {limit!r} must be a positive number of seconds (the "
-                             "longest a run may render before it is stopped and counted failed)")
+    target = v.seconds(t, "target_seconds", at)
+    v.seconds(t, "timeout", at, why="the longest a run may render before it is stopped and counted failed")
     if "max_depth" in t:
         v.integer(t, "max_depth", at, minimum=-1)
         if t["max_depth"] == 0:
@@ -390,6 +381,16 @@ class _Validator:
             raise StudyError(f"{self.where}: {self._key(at, key)} = {val!r} must be an integer "
                              f"{' and '.join(bounds)}".rstrip())
         return int(val)
+
+    def seconds(self, table, key, at, *, why: str = "") -> float | None:
+        """An optional positive number of seconds, as float (None when absent)."""
+        if key not in table:
+            return None
+        val = table[key]
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not val > 0:
+            raise StudyError(f"{self.where}: {self._key(at, key)} = {val!r} must be a positive number of seconds"
+                             + (f" ({why})" if why else ""))
+        return float(val)
 
     def tables(self, data, key):
         val = data.get(key)
