@@ -11,8 +11,8 @@ the per-pixel standard deviation image and the error spectrum ensemble.
 
 from lterror.analysis import analyze
 from lterror.descriptor import Descriptor, load
-from lterror.errors import InputError, LterrorError, RenderError, StudyError
+from lterror.errors import InputError, LterrorError, LterrorWarning, RenderError, StudyError
 
 __version__ = "0.1.0"
 
-__all__ = ["Descriptor", "InputError", "LterrorError", "RenderError", "StudyError", "analyze", "load"]
+__all__ = ["Descriptor", "InputError", "LterrorError", "LterrorWarning", "RenderError", "StudyError", "analyze", "load"]

@@ -23,3 +23,16 @@ class StudyError(LterrorError, ValueError):
 
 class RenderError(LterrorError, RuntimeError):
     """A renderer failed or is not usable on this machine."""
+
+
+class LterrorWarning(UserWarning):
+    """Something the user should know that does not stop the work (a pair left out, a study still
+    being generated, a figure that could not be drawn). The command line prints each one as
+    ``lterror: warning: ...`` on stderr; the Python API issues it through :mod:`warnings`."""
+
+
+def warn(message: str) -> None:
+    """Issue an :class:`LterrorWarning` (shown by the CLI as one line, by Python as a warning)."""
+    import warnings
+
+    warnings.warn(message, LterrorWarning, stacklevel=3)

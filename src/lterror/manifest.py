@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from lterror.errors import StudyError
-from lterror.naming import slugify
+from lterror.naming import pair_path, slugify
 
 __all__ = ["MANIFEST_NAME", "Manifest", "find_study_manifest"]
 
@@ -197,7 +197,7 @@ class Manifest:
     @staticmethod
     def relative_folder(scene: str, algorithm: str) -> str:
         """A pair's EXR folder relative to the study folder (POSIX form, as stored)."""
-        return f"runs/{slugify(scene)}/{slugify(algorithm)}"
+        return f"runs/{pair_path(scene, algorithm)}"
 
     def folder(self, scene: str, algorithm: str) -> Path:
         """Absolute folder of a pair's EXRs."""

@@ -10,7 +10,7 @@ import hashlib
 import re
 import unicodedata
 
-__all__ = ["slugify"]
+__all__ = ["pair_path", "slugify"]
 
 _UNSAFE = re.compile(r"[^a-z0-9._-]+")
 _RESERVED = {"con", "prn", "aux", "nul", *(f"com{i}" for i in range(10)), *(f"lpt{i}" for i in range(10))}
@@ -46,3 +46,15 @@ def slugify(name: str) -> str:
     if slug.split(".")[0] in _RESERVED:
         slug += "_"
     return slug
+
+
+def pair_path(scene: str, algorithm: str) -> str:
+    """The relative path ``<scene slug>/<algorithm slug>`` of a (scene, algorithm) pair.
+
+    The one rule for everything lterror stores per pair: its runs (``runs/<pair_path>/``) and its
+    descriptor (``descriptors/<pair_path>.json``). A study refuses two scenes or two algorithms
+    with the same slug, so distinct pairs get distinct paths; a flat ``<scene>--<algorithm>`` name
+    would not be (scene ``a`` with algorithm ``b--c`` and scene ``a--b`` with ``c`` meet), since
+    slugs may contain ``-`` but never ``/``.
+    """
+    return f"{slugify(scene)}/{slugify(algorithm)}"

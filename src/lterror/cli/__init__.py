@@ -7,12 +7,15 @@ and a non-zero exit status, never as a traceback.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import sqlite3
 import sys
+import warnings
 
 import click
 
-from lterror.errors import LterrorError
+from lterror.errors import LterrorError, LterrorWarning
 
 # (module, attribute) of each sub-command
 _COMMANDS = [
@@ -25,16 +28,63 @@ _COMMANDS = [
 ]
 
 
+def _os_error_message(exc: OSError) -> str:
+    """One line for an operating-system error the code did not turn into its own message: the
+    file, what the system said, and the usual remedy."""
+    import errno
+
+    where = exc.filename if exc.filename is not None else "lterror"
+    what = exc.strerror or str(exc)
+    remedy = {errno.ENOSPC: "free disk space or choose another output folder",
+              errno.EDQUOT: "free disk space or choose another output folder",
+              errno.EROFS: "the file system is read-only: choose a writable output folder",
+              errno.EACCES: "check its permissions or choose another folder",
+              errno.EPERM: "check its permissions or choose another folder",
+              errno.ENOENT: "check the path",
+              errno.ENOTDIR: "a part of the path is a file, not a folder: check the path",
+              errno.EISDIR: "it is a folder: give a file",
+              errno.EEXIST: "it exists already: choose another name"}.get(exc.errno, "")
+    return f"{where}: {what}" + (f"; {remedy}" if remedy else "")
+
+
+@contextlib.contextmanager
+def _warnings_as_lines():
+    """Print each :class:`LterrorWarning` as one ``lterror: warning:`` line on stderr."""
+    previous = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, LterrorWarning):
+            click.echo(f"lterror: warning: {message}", err=True)
+        else:
+            previous(message, category, filename, lineno, file, line)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", LterrorWarning)
+        warnings.showwarning = show
+        try:
+            yield
+        finally:
+            warnings.showwarning = previous
+
+
 class _Group(click.Group):
     def invoke(self, ctx):
         try:
-            return super().invoke(ctx)
+            with _warnings_as_lines():
+                return super().invoke(ctx)
         except LterrorError as exc:
             click.echo(f"lterror: error: {exc}", err=True)
             ctx.exit(exc.exit_code)
         except KeyboardInterrupt:
             click.echo("lterror: interrupted", err=True)
             ctx.exit(130)
+        except OSError as exc:  # a disk or permission fault no layer below turned into a message
+            click.echo(f"lterror: error: {_os_error_message(exc)}", err=True)
+            ctx.exit(2)
+        except sqlite3.OperationalError as exc:
+            click.echo(f"lterror: error: the study manifest could not be written or read ({exc}); free "
+                       "disk space or check the folder's permissions, then run the command again", err=True)
+            ctx.exit(2)
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
