@@ -74,3 +74,48 @@ def tiny_study_copy(tiny_study, tmp_path) -> Path:
     import shutil
 
     return Path(shutil.copytree(tiny_study, tmp_path / "study"))
+
+
+class Mounts:
+    """Real small file systems for fault tests: a tmpfs of a given size (a full disk) that can be
+    remounted read-only (a read-only mount). Needs root, as CI and the developers' machines have;
+    elsewhere the tests that use it are skipped."""
+
+    def __init__(self):
+        self.mounted: list[Path] = []
+
+    def tmpfs(self, path: Path, *, size: str = "4m") -> Path:
+        import subprocess
+
+        path.mkdir(parents=True, exist_ok=True)
+        proc = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            pytest.skip(f"cannot mount a tmpfs here (needs root): {proc.stderr.strip()}")
+        self.mounted.append(path)
+        return path
+
+    def read_only(self, path: Path) -> Path:
+        import subprocess
+
+        subprocess.run(["mount", "-o", "remount,ro", str(path)], check=True)
+        return path
+
+    def unmount_all(self) -> None:
+        import subprocess
+
+        for p in reversed(self.mounted):
+            subprocess.run(["umount", "-l", str(p)], capture_output=True)
+
+
+@pytest.fixture
+def mounts():
+    m = Mounts()
+    yield m
+    m.unmount_all()
+
+
+@pytest.fixture
+def readonly_dir(mounts, tmp_path) -> Path:
+    """An empty folder on a read-only file system."""
+    return mounts.read_only(mounts.tmpfs(tmp_path / "ro", size="1m"))

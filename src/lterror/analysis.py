@@ -12,6 +12,7 @@ except for the per-run MSEs and radial spectra.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import math
 import os
 import tempfile
@@ -19,7 +20,7 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -70,6 +71,8 @@ class _Partial:
     mean: MeanAccumulator
     errors: dict[str, ErrorAccumulator] = field(default_factory=dict)
     nonfinite: dict[int, int] = field(default_factory=dict)
+    #: luminance sum of each run: equal sums are the candidates for one image counted twice
+    sums: dict[int, float] = field(default_factory=dict)
     _buffers: tuple | None = None
 
     def buffers(self, shape: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -221,8 +224,11 @@ def analyze(
     if channels not in CHANNELS:
         raise InputError(f"channels = {channels!r} is not known; allowed values: {', '.join(CHANNELS)}")
     workers = max(1, int(workers or os.cpu_count() or 1))
+    _check_folder(out, "out", create=True)
+    _check_folder(cache_dir, "cache_dir", create=False)
 
     run_list = _as_runs(runs, reference=reference, spp=spp, seconds=seconds)
+    refuse_repeated_runs(run_list)
     if len(run_list) < 2:
         where = run_list[0].path if run_list else runs
         raise InputError(f"{where}: only {len(run_list)} run; the method needs N >= 2 independent runs "
@@ -295,10 +301,12 @@ def analyze(
                 luminance(pixels, out=lum)
                 # any NaN or Inf pixel in any channel makes the luminance sum non-finite (all
                 # weights are positive; float32 values cannot overflow float64)
-                if not math.isfinite(float(lum.sum())):
+                total_lum = float(lum.sum())
+                if not math.isfinite(total_lum):
                     part.nonfinite[i] = int(np.count_nonzero(~np.isfinite(img).all(axis=2)))
                     advance()
                     return
+                part.sums[i] = total_lum
                 part.mean.add(pixels)
                 region_planes = [lum[rows, cols]] + [pixels[rows, cols, "RGB".index(ch)] for ch in planes[1:]]
                 if contexts is not None:
@@ -313,7 +321,9 @@ def analyze(
             for part in partials[1:]:
                 total.mean.merge(part.mean)
                 total.nonfinite.update(part.nonfinite)
+                total.sums.update(part.sums)
             merge_errors()
+            refuse_identical_runs(run_list, total.sums)
 
             dropped = sorted(total.nonfinite)
             if dropped and not drop_nonfinite_runs:
@@ -389,6 +399,82 @@ def _as_runs(runs, *, reference, spp, seconds) -> list[Run]:
     return resolve_runs(paths, spp=spp, seconds=seconds)
 
 
+def _check_folder(folder, option: str, *, create: bool) -> None:
+    """Refuse an ``out``/``cache_dir`` that cannot be a folder before any work is done."""
+    if folder is None:
+        return
+    p = Path(folder)
+    flag = "--" + option.replace("_", "-")
+    if p.exists() and not p.is_dir():
+        raise InputError(f"{p}: {flag} is a file, not a folder; give a folder")
+    if not create and not p.is_dir():
+        raise InputError(f"{p}: {flag} folder does not exist; create it or give an existing folder")
+
+
+def _file_identity(path: Path):
+    """(device, inode) of a file, so that a symlink or a second path to it is the same run."""
+    try:
+        st = path.stat()
+    except OSError:
+        return None  # the read reports it
+    return (st.st_dev, st.st_ino)
+
+
+def refuse_repeated_runs(runs: Sequence[Run]) -> None:
+    """Refuse an ensemble that holds one file twice (same path, a link to it) or one seed twice.
+
+    The method's premise is N *independent* runs: a run counted twice lowers the mse and narrows
+    every interval without a word (``analyze r.exr r.exr`` gives mse = 0).
+    """
+    seen_files: dict[Any, Run] = {}
+    seen_seeds: dict[int, Run] = {}
+    for run in runs:
+        if run.array is None:
+            key = _file_identity(Path(run.path))
+            if key is not None:
+                if key in seen_files:
+                    first = seen_files[key]
+                    same = ("the same path" if os.path.abspath(first.path) == os.path.abspath(run.path)
+                            else "the same file (a link or a second path to it)")
+                    raise InputError(f"{run.path}: {same} as {first.path} is given twice; each run may be "
+                                     "counted once (the method needs N independent runs): remove one")
+                seen_files[key] = run
+        if run.seed is not None:
+            if run.seed in seen_seeds:
+                raise InputError(f"{run.path}: has seed {run.seed}, as {seen_seeds[run.seed].path} does; two "
+                                 "runs with one seed are the same run, not independent ones. Render it again "
+                                 "with its own seed, or correct the manifest")
+            seen_seeds[run.seed] = run
+
+
+def refuse_identical_runs(runs: Sequence[Run], sums: dict[int, float]) -> None:
+    """Refuse two runs whose decoded pixels are identical (a copied file, a renderer ignoring its seed).
+
+    Only runs whose luminance sums tie (to 1e-12 relative) are compared, by decoding both again:
+    independent runs essentially never tie, so this costs nothing in the normal case.
+    """
+    order = sorted(sums, key=lambda i: sums[i])
+    groups, group = [], order[:1]
+    for a, b in zip(order, order[1:]):
+        sa, sb = sums[a], sums[b]
+        if abs(sa - sb) <= 1e-12 * max(abs(sa), abs(sb)):
+            group.append(b)
+        else:
+            groups.append(group)
+            group = [b]
+    groups.append(group)
+    for group in (g for g in groups if len(g) > 1):
+        seen: dict[bytes, int] = {}
+        for i in sorted(group):
+            pixels = np.ascontiguousarray(runs[i].read())
+            key = hashlib.sha256(pixels.tobytes()).digest() + repr(pixels.shape).encode()
+            if key in seen:
+                raise InputError(f"{runs[i].path}: holds the same image as {runs[seen[key]].path}; the same "
+                                 "run is counted twice, or the renderer ignored its seed. Remove the copy, or "
+                                 "check that each run is rendered with its own seed")
+            seen[key] = i
+
+
 def _array_runs(arrays, *, spp, seconds) -> list[Run]:
     """Runs given as arrays: ``(N, H, W)``, ``(N, H, W, C)`` or a list of ``(H, W[, C])`` arrays."""
     if spp is None or seconds is None:
@@ -415,9 +501,13 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
     """Analyse every (scene, algorithm) of a study directory made by ``lterror generate``.
 
     Descriptors are written to ``out`` (default ``STUDY_DIR/descriptors``) as
-    ``<scene>--<algorithm>.{npz,json}``; ``options`` are those of :func:`analyze`. A scene with a
-    reference image in the study is analysed against it unless ``reference=`` is given.
+    ``<scene slug>/<algorithm slug>.{npz,json}`` (:func:`lterror.naming.pair_path`, the rule of the
+    runs' folders); ``options`` are those of :func:`analyze`. A scene with a reference image in
+    the study is analysed against it unless ``reference=`` is given. A pair with fewer than two
+    finished runs is left out with a warning naming it, and a pair with fewer finished runs than
+    the study asks for (a study still being generated) is analysed with a warning saying so.
     """
+    from lterror.errors import warn
     from lterror.manifest import Manifest, find_study_manifest
 
     root = Path(study_dir)
@@ -427,25 +517,60 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
         raise InputError(f"{root}: not a study directory (no manifest.sqlite)"
                          + (f"; the study is {Path(found).parent}" if found else
                             "; make one with `lterror generate STUDY.toml --out DIR`"))
-    manifest = Manifest(mpath)
     out = root / "descriptors" if out is None else Path(out)
-    results = []
-    for scene, algorithm in manifest.pairs():
-        rows = sorted(manifest.runs(scene=scene, algorithm=algorithm, status="done"), key=lambda r: r["idx"])
+    _check_folder(out, "out", create=True)
+    with Manifest(mpath) as manifest:
+        pairs = manifest.pairs()
+        wanted = int(manifest.study_value("runs") or 0)
+        rows_of = {pair: sorted(manifest.runs(scene=pair[0], algorithm=pair[1], status="done"),
+                                key=lambda r: r["idx"]) for pair in pairs}
+        references = {scene: _study_reference(manifest, root, scene) for scene, _ in pairs}
+    results, left_out = [], []
+    for scene, algorithm in pairs:
+        rows = rows_of[(scene, algorithm)]
+        if len(rows) < 2:
+            left_out.append(f"{scene}/{algorithm} ({len(rows)} finished run{'s' if len(rows) != 1 else ''})")
+            continue
+        if len(rows) < wanted:
+            warn(f"{scene}/{algorithm}: {len(rows)} of {wanted} runs are finished; its descriptor describes "
+                 "those (run `lterror generate` again to finish the study, then analyse again)")
         runs = [Run(root / r["path"], float(r["spp"]), float(r["seconds"]),
                     None if r.get("seed") is None else int(r["seed"])) for r in rows]
         opts = dict(options)
-        if opts.get("reference") is None:
-            ref = _study_reference(manifest, root, scene)
-            if ref is not None:
-                opts["reference"] = ref
+        if opts.get("reference") is None and references[scene] is not None:
+            opts["reference"] = references[scene]
         desc = analyze(runs, name=algorithm, scene=scene, algorithm=algorithm, source=str(root),
                        progress=progress, **opts)
         desc.save(out)
+        _remove_superseded(out, desc)
         results.append(desc)
     if not results:
-        raise InputError(f"{mpath}: the study has no finished runs yet; run `lterror generate` first")
+        raise InputError(f"{mpath}: no (scene, algorithm) of the study has two finished runs yet; run "
+                         "`lterror generate` first")
+    if left_out:
+        warn(f"left out, with fewer than the 2 finished runs the method needs: {', '.join(left_out)}; run "
+             "`lterror generate` again to render them")
     return results
+
+
+def _remove_superseded(out: Path, desc: Descriptor) -> None:
+    """Remove this pair's descriptor files in the flat ``<scene>--<algorithm>`` naming of lterror
+    before 0.2, which two pairs could share; only files whose JSON names this very pair go."""
+    from lterror.descriptor import load
+    from lterror.naming import slugify
+
+    old = out / slugify(f"{desc.scene}--{desc.name}")
+    for ch in ("", *(f"-{c}" for c in desc.channels)):
+        jpath, npath = old.with_name(old.name + ch + ".json"), old.with_name(old.name + ch + ".npz")
+        if not jpath.is_file():
+            continue
+        try:
+            prior = load(jpath)
+        except InputError:
+            continue
+        if (prior.scene, prior.algorithm, prior.name) == (desc.scene, desc.algorithm, desc.name):
+            jpath.unlink()
+            npath.unlink(missing_ok=True)
 
 
 def _study_reference(manifest, root: Path, scene: str) -> Path | None:
@@ -460,8 +585,16 @@ def _study_reference(manifest, root: Path, scene: str) -> Path | None:
 def _reference_pixels(reference) -> np.ndarray:
     if isinstance(reference, np.ndarray):
         ref = reference if reference.ndim == 3 else reference[..., None]
-        return ref.astype(np.float32, copy=False)
-    return read_image(reference)
+        ref = ref.astype(np.float32, copy=False)
+        where = "reference array"
+    else:
+        ref = read_image(reference)
+        where = str(reference)
+    bad = int(np.count_nonzero(~np.isfinite(ref).all(axis=2)))
+    if bad:
+        raise InputError(f"{where}: {bad} pixels of the reference are NaN or Inf; a reference must be finite "
+                         "everywhere (render it again, or analyse without --reference)")
+    return ref
 
 
 def _reference_name(reference) -> str:

@@ -7,6 +7,7 @@ specification.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import math
@@ -124,11 +125,22 @@ class Descriptor:
 
     @property
     def file_stem(self) -> str:
-        """Safe file name of this descriptor (the name slugified; ``-R`` etc. for channels)."""
-        from lterror.naming import slugify
+        """File name of this descriptor without suffix, relative to the folder it is saved in.
 
-        base = slugify(f"{self.scene}--{self.name}") if self.scene else slugify(self.name)
+        A study's descriptor lives at :func:`lterror.naming.pair_path` (``<scene slug>/<algorithm
+        slug>``), the same rule as its runs' folder, so distinct pairs never share a file; a
+        descriptor without a scene is ``<name slug>``. Channel descriptors add ``-R``, ``-G``,
+        ``-B`` (upper case, which no slug contains).
+        """
+        from lterror.naming import pair_path, slugify
+
+        base = pair_path(self.scene, self.algorithm or self.name) if self.scene else slugify(self.name)
         return base if self.channel == "Y" else f"{base}-{self.channel}"
+
+    def identity(self) -> dict[str, Any]:
+        """What says which ensemble a descriptor file describes: a later save to the same file
+        must describe the same one, or it is a collision, not an update."""
+        return {"name": self.name, "scene": self.scene, "algorithm": self.algorithm, "channel": self.channel}
 
     def to_json_dict(self) -> dict[str, Any]:
         d = {k: _json_scalar(getattr(self, k)) for k in SCALAR_KEYS}
@@ -154,23 +166,88 @@ class Descriptor:
         return d
 
     def save(self, out: str | os.PathLike, *, stem: str | None = None) -> Path:
-        """Write ``OUT/STEM.npz`` and ``OUT/STEM.json`` atomically (and the per-channel descriptors).
+        """Write ``OUT/STEM.npz``, then ``OUT/STEM.json`` (and the per-channel descriptors).
+
+        Each file is written atomically. The JSON is the commit record: it holds the NPZ's SHA-256,
+        so a crash between the two renames leaves an NPZ that :func:`load` refuses and the next
+        save replaces. A file there that describes another ensemble (or is not an lterror
+        descriptor) is never overwritten: that is an :class:`~lterror.errors.InputError`.
 
         Returns the path of the JSON file.
         """
         out = Path(out)
         stem = stem or self.file_stem
+        jpath, npath = out / f"{stem}.json", out / f"{stem}.npz"
+        self._check_target(jpath, npath)
         buf = io.BytesIO()
         arrays = {k: np.asarray(getattr(self, k)) for k in ARRAY_KEYS}
         scalars = {k: np.float64(np.nan if getattr(self, k) is None else getattr(self, k))
                    for k in SCALAR_KEYS if k != "n"}
         np.savez(buf, n=np.int64(self.n), **scalars, **arrays)
-        atomic_write_bytes(out / f"{stem}.npz", buf.getvalue())
-        path = out / f"{stem}.json"
-        atomic_write_text(path, json.dumps(self.to_json_dict(), indent=1, allow_nan=False) + "\n")
+        data = buf.getvalue()
+        record = self.to_json_dict()
+        record["npz_sha256"] = hashlib.sha256(data).hexdigest()
+        try:
+            text = json.dumps(record, indent=1, allow_nan=False) + "\n"
+        except ValueError as exc:  # a non-finite value that should never have got this far
+            raise InputError(f"{jpath}: the descriptor holds a non-finite value ({exc}); check the runs "
+                             "and the reference for NaN or Inf pixels") from None
+        try:
+            atomic_write_bytes(npath, data)
+            atomic_write_text(jpath, text)
+        except OSError as exc:
+            raise InputError(f"{exc.filename or jpath}: cannot write the descriptor ({exc.strerror or exc}); "
+                             "choose a writable --out folder with free space") from None
         for ch, sub in self.channels.items():
             sub.save(out, stem=f"{stem}-{ch}")
-        return path
+        return jpath
+
+    def _check_target(self, jpath: Path, npath: Path) -> None:
+        """Refuse to overwrite a file that is not an earlier version of this same descriptor."""
+        for parent in (jpath.parent, *jpath.parent.parents):
+            if parent.exists():
+                if not parent.is_dir():
+                    raise InputError(f"{parent}: is a file, not a folder; give --out a folder for the "
+                                     "descriptors")
+                break
+        if jpath.exists():
+            try:
+                old = json.loads(jpath.read_text(encoding="utf-8"))
+                ok = isinstance(old, dict) and "format_version" in old
+            except (OSError, ValueError):
+                ok = False
+            if not ok:
+                raise InputError(f"{jpath}: exists and is not an lterror descriptor; it is not overwritten. "
+                                 "Choose another --out folder or move the file")
+            old_id = {k: old.get(k) for k in self.identity()}
+            if old_id.get("channel") is None:
+                old_id["channel"] = "Y"
+            if old_id != self.identity():
+                raise InputError(
+                    f"{jpath}: holds the descriptor of {_describe(old_id)}; writing {_describe(self.identity())} "
+                    "there would overwrite it. Give the two ensembles names that differ in letters or digits "
+                    "(--name), or write to another --out folder")
+        elif npath.exists() and not _is_descriptor_npz(npath):
+            raise InputError(f"{npath}: exists and is not an lterror descriptor; it is not overwritten. "
+                             "Choose another --out folder or move the file")
+
+
+def _describe(identity: dict[str, Any]) -> str:
+    what = repr(identity.get("name"))
+    if identity.get("scene") is not None:
+        what += f" (scene {identity['scene']!r}, algorithm {identity.get('algorithm')!r})"
+    if identity.get("channel") not in (None, "Y"):
+        what += f", channel {identity['channel']}"
+    return what
+
+
+def _is_descriptor_npz(path: Path) -> bool:
+    """True for an NPZ with the arrays of METHOD.md section 6 (an orphan of an interrupted save)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return all(k in z.files for k in ARRAY_KEYS)
+    except Exception:  # noqa: BLE001 - whatever is unreadable is not ours to overwrite
+        return False
 
 
 def _json_scalar(x):
@@ -182,6 +259,10 @@ def _json_scalar(x):
     return None if not math.isfinite(x) else x
 
 
+#: the JSON keys :func:`load` needs (older files may lack the added ones, never these)
+REQUIRED_JSON_KEYS = ("format_version", "name", "mse_ci95")
+
+
 def load(path: str | os.PathLike) -> Descriptor:
     """Read a descriptor saved by :meth:`Descriptor.save`.
 
@@ -189,30 +270,71 @@ def load(path: str | os.PathLike) -> Descriptor:
     ----------
     path : path-like
         ``NAME.json``, ``NAME.npz`` or ``NAME`` (both files must exist side by side).
+
+    Raises
+    ------
+    InputError
+        A file is missing, truncated or not a descriptor; the NPZ does not match its JSON (an
+        interrupted save); the format is newer than this lterror; or a value is not finite where
+        it must be. The message names the file and the remedy.
     """
     p = Path(path)
     base = p.with_suffix("") if p.suffix in (".json", ".npz") else p
     jpath, npath = base.with_name(base.name + ".json"), base.with_name(base.name + ".npz")
+    again = "write it again with `lterror analyze`"
     for q in (jpath, npath):
         if not q.is_file():
             raise InputError(f"{q}: descriptor file missing; a descriptor is NAME.json plus NAME.npz "
-                             "as written by `lterror analyze --out`")
+                             f"as written by `lterror analyze --out`; {again}")
     try:
-        meta = json.loads(jpath.read_text())
-        with np.load(npath, allow_pickle=False) as z:
+        raw = npath.read_bytes()
+        meta = json.loads(jpath.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{jpath}: cannot read the descriptor ({exc}); {again}") from None
+    if not isinstance(meta, dict) or any(k not in meta for k in REQUIRED_JSON_KEYS):
+        missing = [k for k in REQUIRED_JSON_KEYS if not isinstance(meta, dict) or k not in meta]
+        raise InputError(f"{jpath}: not an lterror descriptor (no {', '.join(missing)}); {again}")
+    version = meta["format_version"]
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1:
+        raise InputError(f"{jpath}: format_version = {version!r} is not a version lterror wrote; {again}")
+    if version > FORMAT_VERSION:
+        raise InputError(f"{jpath}: written in descriptor format {version}, newer than this lterror's "
+                         f"({FORMAT_VERSION}); upgrade lterror (pip install -U lterror) to read it")
+    digest = meta.get("npz_sha256")
+    if digest is not None and hashlib.sha256(raw).hexdigest() != digest:
+        raise InputError(f"{npath}: does not match {jpath.name} (the save was interrupted, or one of the two "
+                         f"files was replaced); {again}")
+    try:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except (ValueError, OSError) as exc:
-        raise InputError(f"{base}: cannot read descriptor ({exc})") from None
-    missing = [k for k in ARRAY_KEYS if k not in arrays]
+    except Exception as exc:  # noqa: BLE001 - zipfile, numpy and EOF errors of a damaged file
+        raise InputError(f"{npath}: cannot read the descriptor's arrays ({type(exc).__name__}: {exc}); "
+                         f"the file is truncated or corrupt; {again}") from None
+    missing = [k for k in ARRAY_KEYS + SCALAR_KEYS if k not in arrays]
     if missing:
-        raise InputError(f"{npath}: not an lterror descriptor (missing arrays {', '.join(missing)})")
+        raise InputError(f"{npath}: not an lterror descriptor (missing arrays {', '.join(missing)}); {again}")
+    for key in SCALAR_KEYS:
+        if key == "bias2":
+            continue
+        if isinstance(meta.get(key), float) and not math.isfinite(meta[key]):
+            raise InputError(f"{jpath}: {key} = {meta[key]!r} is not a finite number; {again}")
+        value = float(arrays[key])
+        if not math.isfinite(value) or (key in ("mse", "time_per_sample", "mean_spp") and value < 0):
+            raise InputError(f"{npath}: {key} = {value!r} is not a finite number; {again}")
+        if key in meta and meta[key] is not None and meta[key] != _json_scalar(arrays[key]):
+            raise InputError(f"{jpath}: {key} = {meta[key]!r} differs from the NPZ's {value!r} (the file was "
+                             f"edited); {again}")
+    ci = meta["mse_ci95"]
+    if (not isinstance(ci, list) or len(ci) != 2
+            or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in ci)):
+        raise InputError(f"{jpath}: mse_ci95 = {ci!r} is not an interval of two finite numbers; {again}")
     bias2 = meta.get("bias2")
     return Descriptor(
         name=meta["name"], n=int(arrays["n"]), mse=float(arrays["mse"]),
         mse_variance=float(arrays["mse_variance"]), rmse=float(arrays["rmse"]),
         rmse_std=float(arrays["rmse_std"]), time_per_sample=float(arrays["time_per_sample"]),
         mean_spp=float(arrays["mean_spp"]), expected_mse_combined=float(arrays["expected_mse_combined"]),
-        bias2=None if bias2 is None else float(bias2), mse_ci95=tuple(meta["mse_ci95"]),
+        bias2=None if bias2 is None else float(bias2), mse_ci95=tuple(float(x) for x in ci),
         **{k: arrays[k] for k in ARRAY_KEYS},
         reference=meta.get("reference", "mean"), error=meta.get("error", "absolute"),
         region=meta.get("region", {}), channel=meta.get("channel", "Y"), runs=meta.get("runs", []),

@@ -118,6 +118,24 @@ class ExampleModel:
         return float(spp * self.seconds_per_sample * (1.0 + np.clip(jitter, -0.2, 0.2)))
 
 
+def _check_example_folder(out: Path) -> None:
+    """Write only into a new or empty folder, or over an earlier example (its truth.json says so):
+    the runs, reference and truth files would replace whatever else has those names."""
+    from lterror.errors import InputError
+
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: is a file; give a new or empty folder for the example")
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    try:
+        ours = json.loads((out / "truth.json").read_text()).get("synthetic") is True
+    except (OSError, ValueError, AttributeError):
+        ours = False
+    if not ours:
+        raise InputError(f"{out}: this folder holds files that are not an lterror example; give a new or "
+                         "empty folder (nothing in it is overwritten)")
+
+
 def write_example(out: str | os.PathLike, *, runs: int = 64, spp: int = 4, seed: int = 1,
                   model: ExampleModel | None = None) -> Path:
     """Write a synthetic ensemble: ``OUT/runs/*.exr`` with ``OUT/runs/manifest.csv``, ``OUT/reference.exr``
@@ -127,6 +145,7 @@ def write_example(out: str | os.PathLike, *, runs: int = 64, spp: int = 4, seed:
     """
     model = model or ExampleModel()
     out = Path(out)
+    _check_example_folder(out)
     rdir = out / "runs"
     rdir.mkdir(parents=True, exist_ok=True)
     records = []

@@ -26,9 +26,9 @@ def test_analyze_one_pair_folder_reads_the_study_manifest(tiny_study, tmp_path):
 def test_analyze_whole_study(tiny_study, tmp_path):
     res = CliRunner().invoke(main, ["analyze", str(tiny_study), "--out", str(tmp_path)])
     assert res.exit_code == 0, res.output
-    names = sorted(p.name for p in tmp_path.glob("*.json"))
+    names = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*.json"))
     pairs = Manifest(tiny_study / "manifest.sqlite").pairs()
-    assert len(pairs) == 2 and names == sorted(f"{slugify(s)}--{slugify(a)}.json" for s, a in pairs)
-    d = lterror.load(tmp_path / "cornell--pt.json")
+    assert len(pairs) == 2 and names == sorted(f"{slugify(s)}/{slugify(a)}.json" for s, a in pairs)
+    d = lterror.load(tmp_path / "cornell" / "pt.json")
     assert (d.scene, d.algorithm, d.name, d.n) == ("cornell", "pt", "pt", 8)
     assert "cornell" in res.output and f"descriptors written to {tmp_path}" in res.output

@@ -16,8 +16,8 @@ from lterror.io.runsets import Run, collect_run_paths, resolve_runs, write_runse
 
 def _write(folder: Path, names):
     folder.mkdir(parents=True, exist_ok=True)
-    for n in names:
-        write_exr(folder / n, np.ones((4, 4, 3), np.float32))
+    for k, n in enumerate(names):  # distinct images: one image twice is refused as one run counted twice
+        write_exr(folder / n, np.full((4, 4, 3), 1.0 + k, np.float32))
     return [folder / n for n in names]
 
 

@@ -90,7 +90,7 @@ def analyze(runs, reference, relative, region, channels, spp, seconds, name, out
               help="Standard deviation of the low-frequency blotches at 1 spp.")
 @click.option("--outliers", type=click.FloatRange(min=0), default=0.5, show_default=True,
               help="Expected number of fireflies per run.")
-@click.option("--seed", type=int, default=1, show_default=True, help="Seed of the ensemble.")
+@click.option("--seed", type=click.IntRange(min=0), default=1, show_default=True, help="Seed of the ensemble.")
 def example(out, n_runs, size, spp, white, lowfreq, outliers, seed):
     """Write a SYNTHETIC example ensemble (no renderer involved) with known truth.
 

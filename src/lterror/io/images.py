@@ -53,6 +53,8 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     suffix = p.suffix.lower()
     if suffix in EIGHT_BIT_SUFFIXES:
         raise InputError(_eight_bit_message(p, suffix.lstrip(".").upper()))
+    if p.is_dir():
+        raise InputError(f"{p}: is a folder, not an image file; give the image's path")
     if not p.is_file():
         raise InputError(f"{p}: no such file")
     if suffix in EXR_SUFFIXES:
