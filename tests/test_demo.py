@@ -17,8 +17,8 @@ def test_quick_demo(tmp_path):
     m = Manifest(out)
     assert m.pairs() == [("caustic", "pt"), ("caustic", "pssmlt")]
     assert len(m.runs()) == 16
-    assert sorted(p.name for p in (out / "descriptors").glob("*.json")) == ["caustic--pssmlt.json",
-                                                                           "caustic--pt.json"]
+    assert sorted(p.relative_to(out / "descriptors").as_posix() for p in (out / "descriptors").rglob("*.json")) \
+        == ["caustic/pssmlt.json", "caustic/pt.json"]
     html = (out / "report" / "index.html").read_text(encoding="utf-8")
     # both converge to the same image: no mean-image disagreement warning (a systematic difference
     # such as the light tracer's black glass sphere gives a share of 0.3, the threshold is 0.25,
