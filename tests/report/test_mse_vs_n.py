@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -105,6 +106,19 @@ def test_proxy_only_without_a_reference_matches_the_curves_with_one(report_data,
     fig = mse_vs_n_figure(alone)
     gids = {line.get_gid() for line in fig.axes[0].get_lines()}
     assert "mse-naive" not in gids and {"mse-proxy", "mse-line"} <= gids
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def test_mse_vs_n_of_two_runs_has_a_range_around_its_one_point():
+    curves = curves_from_runs([np.zeros((2, 2)), np.ones((2, 2))], None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fig = mse_vs_n_figure(curves)
+    lo, hi = fig.axes[0].get_xlim()
+    assert lo < 2 < hi
+    assert fig.axes[0].get_lines()[0].get_marker() == "o"  # one point: drawn as a dot
     import matplotlib.pyplot as plt
 
     plt.close(fig)

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Iterable
 
 import numpy as np
-from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullFormatter
 
 from lterror.ensemble import RELATIVE_EPSILON
 from lterror.errors import InputError
@@ -176,26 +176,30 @@ def descriptor_curves(desc, *, reference: str | os.PathLike | None = None,
 
 def mse_vs_n_figure(curves: MseVsN, *, width: float = 5.0, height: float = 3.4):
     """Log-log plot of the curves; returns the matplotlib Figure (lines have gids ``mse-naive`` ...)."""
+    # N = 2 gives one point per curve, N = 3 two: markers, or a lone point would not be drawn at all
+    dots = {"marker": "o", "markersize": 3.5} if len(curves.k) < 4 else {}
     with style():
         fig, ax = plt.subplots(figsize=(width, height), layout="constrained")
         # the naive curve on top (thin), so that it stays visible where the two coincide
         ax.loglog(curves.k, curves.proxy, color=OKABE_ITO[0], linewidth=2.0, zorder=2,
-                  label="proxy estimate of E(MSE) from the first k runs", gid="mse-proxy")
+                  label="proxy estimate of E(MSE) from the first k runs", gid="mse-proxy", **dots)
         if curves.naive is not None:
             ax.loglog(curves.k, curves.naive, color=OKABE_ITO[1], linewidth=0.9, zorder=3,
-                      label="MSE of the mean of the first k runs (vs. truth)", gid="mse-naive")
+                      label="MSE of the mean of the first k runs (vs. truth)", gid="mse-naive", **dots)
         ax.loglog(curves.k, curves.line, color="0.2", linewidth=1.0, linestyle="--",
                   label=f"1/k line from the estimate at N = {curves.n}", gid="mse-line")
         if curves.closed_form is not None:
             ax.loglog(curves.k, curves.closed_form, color=OKABE_ITO[2], linewidth=1.2, linestyle=":",
-                      label="closed form σ²/k", gid="mse-closed-form")
-        # plain numbers at 1-2-5 steps: the default labels minor ticks as 3x10^0 over short ranges
-        ax.xaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+                      label="closed form σ²/k", gid="mse-closed-form", **dots)
+        # few points: a tick at each k; else plain numbers at 1-2-5 steps (the default labels minor
+        # ticks as 3x10^0 over short ranges)
+        ax.xaxis.set_major_locator(FixedLocator(curves.k) if dots else LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
         ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("k (runs averaged)")
         ax.set_ylabel("MSE of the combined render")
-        ax.set_xlim(2, curves.n)
+        # k runs from 2 to N; for N = 2 a range around the one point (2 to 2 is a singular axis)
+        ax.set_xlim(*((2, curves.n) if curves.n > 2 else (1.5, 3.0)))
         ax.grid(True, which="major", color="0.9", linewidth=0.6)
         ax.set_axisbelow(True)
         ax.legend(loc="lower left", frameon=False)
