@@ -8,6 +8,7 @@ refusal. The ensembles are small (N = 24 / 12) so the whole fixture takes about 
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -61,6 +62,39 @@ def study_dir(report_data) -> Path:
                 m.record_run(scene=SCENE, algorithm=d.name, idx=i, seed=r["seed"], path=r["path"],
                              status="done", spp=int(r["spp"]), seconds=r["seconds"], renderer="example-model",
                              renderer_version=lterror.__version__, threads=1)
-    for p in report_data["descriptors_dir"].iterdir():
-        (root / "descriptors" / p.name).write_bytes(p.read_bytes())
+    shutil.copytree(report_data["descriptors_dir"], root / "descriptors", dirs_exist_ok=True)
     return root
+
+
+@pytest.fixture(scope="session")
+def few_runs(tmp_path_factory) -> dict[int, Path]:
+    """Folders of one descriptor each, of N = 2 and N = 3 runs (16x16; the runs stay on disk)."""
+    root = tmp_path_factory.mktemp("few-runs")
+    for n in (2, 3):
+        _ensemble(root, f"runs{n}", ExampleModel(width=16, height=16), runs=n, seed=n, name=f"n{n}", scene=None,
+                  out=root / f"d{n}")
+    return {n: root / f"d{n}" for n in (2, 3)}
+
+
+@pytest.fixture
+def small_folder(report_data, tmp_path) -> Path:
+    """A private folder holding the fixture's small descriptor (32x32, N = 12): the quickest report."""
+    return Path(shutil.copytree(report_data["root"] / "other", tmp_path / "small"))
+
+
+@pytest.fixture
+def quick_figures(monkeypatch):
+    """The report's figures saved as a few placeholder bytes (drawing them takes most of a report's
+    time): for tests of where the report writes, not of what it draws."""
+    from lterror.io.atomic import atomic_write_bytes
+    from lterror.report import html
+    from lterror.report._style import plt
+
+    def save_formats(fig, base, suffixes):
+        plt.close(fig)
+        paths = [Path(f"{base}{s}") for s in suffixes]
+        for p in paths:
+            atomic_write_bytes(p, f"placeholder {p.suffix}".encode())
+        return paths
+
+    monkeypatch.setattr(html, "save_formats", save_formats)

@@ -39,7 +39,7 @@ def test_reasons(integrators, samplers, words):
 
 def _study(report_data, root: Path, *, text: str, extras: dict) -> Path:
     """A study directory holding the fixture's two ensembles, runs recorded with ``extras``."""
-    (root / "descriptors").mkdir(parents=True)
+    root.mkdir(parents=True)
     scene = report_data["pt"].scene
     with Manifest(root, create=True) as m:
         pairs = [{"scene": scene, "algorithm": report_data[k].name, "renderer": "example", "spp": 4,
@@ -51,8 +51,7 @@ def _study(report_data, root: Path, *, text: str, extras: dict) -> Path:
                 m.record_run(scene=scene, algorithm=d.name, idx=i, seed=r["seed"], path=r["path"], status="done",
                              spp=int(r["spp"]), seconds=r["seconds"], renderer="luxcore",
                              renderer_version=lterror.__version__, threads=1, extra=extras[key])
-    for p in report_data["descriptors_dir"].iterdir():
-        shutil.copy(p, root / "descriptors" / p.name)
+    shutil.copytree(report_data["descriptors_dir"], root / "descriptors")
     return root
 
 

@@ -15,7 +15,7 @@ def _run(*args):
 
 def test_plot_ese(report_data, tmp_path):
     d = report_data["descriptors_dir"]
-    files = sorted(d.glob("*.json"))
+    files = sorted(d.rglob("*.json"))
     res = _run("plot", "ese", *files, "--out", tmp_path / "ese.svg")
     assert res.exit_code == 0, res.output
     root = ET.parse(tmp_path / "ese.svg").getroot()
