@@ -87,14 +87,10 @@ def test_report_content(written, study_dir):
 def test_report_of_a_folder_of_descriptors(report_data, tmp_path):
     folder = tmp_path / "descs"
     shutil.copytree(report_data["descriptors_dir"], folder)
-    stale = folder / "report" / "figures" / "07-gone" / "ese.svg"  # from an earlier report
-    stale.parent.mkdir(parents=True)
-    stale.write_text("<svg/>")
-    os.utime(stale, (1e9, 1e9))
     index = report(folder)
     assert index == folder / "report" / "index.html"
-    assert "No study manifest" in index.read_text()
-    assert not stale.parent.exists()
+    html = index.read_text()
+    assert "No study manifest" in html and html.count('class="swatch"') == 2
 
 
 def test_report_without_descriptors_is_a_clear_error(tmp_path):

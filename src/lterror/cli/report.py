@@ -77,16 +77,23 @@ def plot_mse_vs_n_cmd(descriptor, out, reference, proxy_only, integrand, n_runs,
 @click.command()
 @click.argument("source", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), default=None,
-              help="Report folder (default: SOURCE/report); gets index.html and figures/.")
+              help="Report folder (default: SOURCE/report); gets index.html and figures/. A folder "
+                   "holding files lterror did not write is refused (see --force).")
 @click.option("--title", default=None, help="Page title.")
-def report(source, out, title):
+@click.option("--force", is_flag=True,
+              help="Write the report into an --out folder that holds files lterror did not write: files "
+                   "at the report's own names (index.html, figures/...) are overwritten; nothing else is "
+                   "touched and nothing lterror did not write is deleted.")
+def report(source, out, title, force):
     """Write one self-contained HTML report for a study directory or a folder of descriptors.
 
     Per scene: the equal-time comparison table with intervals and verdicts, the ESE plot, SDpp side by
     side, covariance, the mean image and the best/median/worst runs; then the study's settings. The
-    page has every figure inline and needs no network: open OUT/index.html in a browser.
+    page has every figure inline and needs no network: open OUT/index.html in a browser. A later
+    report into the same folder removes only the files an earlier report wrote there and that it no
+    longer writes (they are listed in OUT/.lterror-report.json).
     """
     from lterror.report.html import report as write_report
 
-    path = write_report(source, out=out, title=title)
+    path = write_report(source, out=out, title=title, force=force)
     click.echo(f"report written to {path}")

@@ -3,7 +3,8 @@
 ``index.html`` holds every figure inline (PNG and SVG as data URIs), no scripts, no fonts or
 styles from elsewhere, so it opens from ``file://`` without network access and can be mailed as one
 file. The same figures are also written beside it (``figures/<scene>/``, SVG and PDF for papers,
-PNG) and linked from the page.
+PNG) and linked from the page; the report folder records what the report wrote, which is all it
+ever removes or overwrites there (:mod:`lterror.report._output`).
 
 Per scene (and analysis region size): the equal-time comparison table (label values, intervals,
 E(MSE) of the combined render, ratio to the best and the verdict, :mod:`lterror.report.compare`),
@@ -17,10 +18,10 @@ from __future__ import annotations
 
 import base64
 import html
+import json
 import os
 import platform
 import socket
-import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -28,11 +29,12 @@ from typing import Sequence
 
 import numpy as np
 
-from lterror.errors import InputError, LterrorError, StudyError
+from lterror.errors import InputError, LterrorError, StudyError, warn
 from lterror.io.atomic import atomic_write_text
 from lterror.manifest import MANIFEST_NAME
 from lterror.naming import slugify
 from lterror.report import images as _images
+from lterror.report._output import ReportFolder
 from lterror.report._style import palette, save_formats
 from lterror.report.compare import PER_SECOND_CAVEAT, Row, agreement_notes, compare
 from lterror.report.mse_vs_n import descriptor_curves, mse_vs_n_figure
@@ -59,13 +61,67 @@ class _Section:
 
 # -- finding the descriptors ----------------------------------------------------------------------
 
-def _descriptor_files(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.glob("*.json") if p.with_suffix(".npz").is_file()
-                  and not p.name.startswith("."))
+def _descriptor_files(folder: Path, skip: Path) -> tuple[list[Path], list[Path]]:
+    """(NAME.json with NAME.npz beside, lterror descriptor JSONs whose NPZ is missing) anywhere below
+    ``folder`` (descriptors live in ``<scene>/<algorithm>.json``), hidden files and folders and the
+    report folder ``skip`` left out. Other JSON files (a ``truth.json``) are not descriptors."""
+    skip = skip.resolve()
+    complete, incomplete = [], []
+    for root, dirs, names in os.walk(folder):
+        dirs[:] = sorted(d for d in dirs if not d.startswith(".") and (Path(root) / d).resolve() != skip)
+        for name in sorted(names):
+            p = Path(root) / name
+            if name.startswith(".") or p.suffix != ".json":
+                continue
+            if p.with_suffix(".npz").is_file():
+                complete.append(p)
+            elif _is_descriptor_json(p):
+                incomplete.append(p)
+    return complete, incomplete
 
 
-def _load_all(source: Path) -> tuple[list, Path | None]:
-    """(descriptors, manifest path or None) for a study dir or a folder of descriptors."""
+def _is_descriptor_json(path: Path) -> bool:
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(meta, dict) and "format_version" in meta
+
+
+def _check_usable(d, path: Path) -> None:
+    """Refuse a descriptor whose arrays the figures cannot use (empty, or of sizes that do not fit
+    together): one message naming the file, not a traceback from inside a plot."""
+    n, bins, sd = int(d.n), np.size(d.frequency), np.shape(d.sdpp)
+    runs = d.runs or []
+    checks = [
+        (n >= 2 and np.shape(d.mse_per_run) == (n,), f"n = {n} with {np.size(d.mse_per_run)} per-run MSEs"),
+        (not runs or len(runs) == n, f"{len(runs)} runs listed for n = {n}"),
+        (np.ndim(d.frequency) == 1 and bins > 0 and np.shape(d.ese_mean) == (bins,)
+         and np.shape(d.ese_bands) == (6, bins),
+         f"frequency {np.shape(d.frequency)}, ese_mean {np.shape(d.ese_mean)}, ese_bands {np.shape(d.ese_bands)}"),
+        (len(sd) == 2 and 0 not in sd and np.shape(d.covariance) == sd,
+         f"sdpp {sd}, covariance {np.shape(d.covariance)}"),
+        (np.ndim(d.mean_image) == 3 and 0 not in np.shape(d.mean_image), f"mean_image {np.shape(d.mean_image)}"),
+        (all(isinstance(r, dict) and isinstance(r.get("path"), str)
+             and all(isinstance(r.get(k), (int, float)) for k in ("spp", "seconds")) for r in runs),
+         "runs without path, spp or seconds"),
+        (isinstance(d.reference, str) and d.reference != "", f"reference {d.reference!r} (a path or \"mean\")"),
+    ]
+    problems = [what for ok, what in checks if not ok]
+    if problems:
+        raise InputError(f"{path}: descriptor cannot be shown ({'; '.join(problems)}); write it again with "
+                         "`lterror analyze`")
+
+
+@dataclass
+class _LeftOut:
+    path: Path
+    why: str
+
+
+def _load_all(source: Path, out: Path) -> tuple[list, Path | None, list[_LeftOut]]:
+    """(descriptors, manifest path or None, descriptors left out) for a study dir or a folder of
+    descriptors; every one left out is also warned about."""
     from lterror.descriptor import load
 
     if not source.is_dir():
@@ -73,8 +129,19 @@ def _load_all(source: Path) -> tuple[list, Path | None]:
                          "folder of descriptors (NAME.json + NAME.npz)")
     manifest = source / MANIFEST_NAME if (source / MANIFEST_NAME).is_file() else None
     folder = source / "descriptors" if (source / "descriptors").is_dir() else source
-    files = _descriptor_files(folder)
-    if not files:
+    files, incomplete = _descriptor_files(folder, skip=out)
+    left_out = [_LeftOut(p, f"its NPZ ({p.with_suffix('.npz').name}) is missing; re-run `lterror analyze` to "
+                            "write it again") for p in incomplete]
+    loaded = []
+    for p in files:
+        d = load(p)
+        _check_usable(d, p)
+        loaded.append((p, d))
+    kept, dropped = _newest_per_algorithm(loaded)
+    left_out += dropped
+    for lo in left_out:
+        warn(f"{lo.path}: descriptor left out of the report: {lo.why}")
+    if not kept:
         if manifest is not None:
             raise StudyError(f"{folder}: no descriptors in this study yet; run `lterror analyze {source}` "
                              "first, then the report")
@@ -82,7 +149,24 @@ def _load_all(source: Path) -> tuple[list, Path | None]:
                          "`lterror analyze RUNS --out DIR`")
     if manifest is None and (folder.parent / MANIFEST_NAME).is_file():
         manifest = folder.parent / MANIFEST_NAME
-    return [load(p) for p in files], manifest
+    return kept, manifest, left_out
+
+
+def _newest_per_algorithm(loaded: list[tuple[Path, object]]) -> tuple[list, list[_LeftOut]]:
+    """One descriptor per (scene, algorithm, channel, region size): two would share a table row
+    (e.g. ``<scene>--<algorithm>.json`` of an earlier lterror beside ``<scene>/<algorithm>.json``).
+    The newest JSON is kept; each other one is left out, naming the one kept."""
+    by_key: dict[tuple, list[tuple[Path, object]]] = {}
+    for p, d in loaded:
+        key = (getattr(d, "scene", None) or "", d.name, getattr(d, "channel", "Y") or "Y", region_size(d))
+        by_key.setdefault(key, []).append((p, d))
+    kept, dropped = [], []
+    for group in by_key.values():
+        group.sort(key=lambda pd: pd[0].stat().st_mtime_ns, reverse=True)
+        kept.append(group[0][1])
+        dropped += [_LeftOut(p, f"the same scene, algorithm and channel as {group[0][0]}, which is newer")
+                    for p, _ in group[1:]]
+    return kept, dropped
 
 
 def _study_order(manifest_path: Path | None) -> list[tuple[str, str]]:
@@ -171,7 +255,7 @@ def per_second_reasons(*, integrators: Sequence[str] = (), samplers: Sequence[st
 def _algorithm_settings(manifests: Sequence[Path]) -> dict[str, dict[str, set]]:
     """Integrators and samplers per algorithm label: what its runs recorded in the manifest's
     ``extra`` or, where they recorded nothing, the study file's ``[[algorithm]]`` table with the
-    backend's defaults. Unreadable manifests or study files give nothing (the report still has
+    backend's defaults. An unreadable manifest gives nothing, with a warning (the report still has
     the general caveat)."""
     from lterror.manifest import Manifest
 
@@ -181,7 +265,9 @@ def _algorithm_settings(manifests: Sequence[Path]) -> dict[str, dict[str, set]]:
             with Manifest(path) as m:
                 rows = m.runs(status="done")
                 text = m.study_text()
-        except (LterrorError, OSError):
+        except (LterrorError, OSError) as exc:
+            warn(f"{path}: the study's samplers and integrators cannot be read ({exc}); the report's notes on "
+                 "where per second does not hold may be missing for its algorithms")
             continue
         for r in rows:
             extra = r.get("extra") or {}
@@ -343,11 +429,35 @@ def _table(rows: list[Row], descriptors: Sequence, colors: dict, caveats: dict |
     return f'<table class="comparison"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table>'
 
 
-def _section_html(sec: _Section, out: Path, colors: dict, idx: int,
+def _section_figures(sec: _Section, idx: int) -> dict[str, tuple[str, tuple[str, ...]]]:
+    """Each figure of a section: key -> (base path relative to the report folder, formats). The one
+    place that names the report's figure files (also what the report folder is checked against)."""
+    folder = f"figures/{idx:02d}-{slugify(sec.scene)}" + ("" if sec.channel == "Y" else f"/{sec.channel}")
+    figs = {"ese": (f"{folder}/ese", (".svg", ".pdf", ".png")), "sdpp": (f"{folder}/sdpp", (".png", ".pdf")),
+            "covariance": (f"{folder}/covariance", (".png", ".pdf")), "mean": (f"{folder}/mean", (".png",))}
+    for i, d in enumerate(sec.descriptors):
+        figs[f"mse-vs-n-{i}"] = (f"{folder}/mse-vs-n-{i:02d}-{slugify(d.name)}", (".png", ".svg"))
+        figs[f"runs-{i}"] = (f"{folder}/runs-{i:02d}-{slugify(d.name)}", (".png",))
+    return figs
+
+
+def _planned_files(sections: Sequence[_Section]) -> list[str]:
+    return ["index.html"] + [base + sfx for i, sec in enumerate(sections)
+                             for base, suffixes in _section_figures(sec, i).values() for sfx in suffixes]
+
+
+def _section_html(sec: _Section, folder: ReportFolder, colors: dict, idx: int,
                   settings: dict[str, dict[str, set]] | None = None) -> str:
     ds = sec.descriptors
-    fig_dir = out / "figures" / f"{idx:02d}-{slugify(sec.scene)}" / ("" if sec.channel == "Y" else sec.channel)
-    fig_dir.mkdir(parents=True, exist_ok=True)
+    out = folder.path
+    figures = _section_figures(sec, idx)
+
+    def save(fig, key: str) -> list[Path]:
+        base, suffixes = figures[key]
+        paths = save_formats(fig, out / base, suffixes)
+        folder.wrote(paths)
+        return paths
+
     parts = [f'<section id="scene-{idx}"><h2>{esc(sec.title)}</h2>']
     refs = sorted({"mean of the runs (reference-less)" if str(d.reference) == "mean" else Path(d.reference).name
                    for d in ds})
@@ -372,8 +482,7 @@ def _section_html(sec: _Section, out: Path, colors: dict, idx: int,
                         for n, r in dropped)
         parts.append(f'<p class="note">Runs excluded for non-finite pixels:</p><ul>{items}</ul>')
 
-    base = fig_dir / "ese"
-    svg, pdf, png = save_formats(ese_figure(ds, colors=colors), base, (".svg", ".pdf", ".png"))
+    svg, pdf, png = save(ese_figure(ds, colors=colors), "ese")
     parts.append('<h3>Error spectrum ensemble</h3>')
     parts.append(_figure(svg, out, f"ESE plot of {sec.title}",
                          "Radially averaged power of the time-normalised error over frequency: ensemble mean "
@@ -383,18 +492,18 @@ def _section_html(sec: _Section, out: Path, colors: dict, idx: int,
                          "means outlier runs.", (pdf, png)))
 
     parts.append("<h3>Per-pixel standard deviation</h3><div class=\"row\">")
-    sd = save_formats(_images.sdpp_figure(ds), fig_dir / "sdpp", (".png", ".pdf"))
+    sd = save(_images.sdpp_figure(ds), "sdpp")
     parts.append(_figure(sd[0], out, f"SDpp of {sec.title}",
                          "SDpp of each algorithm on one shared scale (per scene; values above the "
                          "99.5th percentile of all algorithms are clipped): where an algorithm struggles.",
                          sd[1:]))
-    cov = save_formats(_images.covariance_figure(ds), fig_dir / "covariance", (".png", ".pdf"))
+    cov = save(_images.covariance_figure(ds), "covariance")
     parts.append(_figure(cov[0], out, f"covariance images of {sec.title}",
                          "Covariance image: each pixel's share of the variance of the per-run MSE (its pixel "
                          "mean is mse_variance); red pixels make single runs unreliable.", cov[1:]))
     parts.append("</div>")
 
-    mean = save_formats(_images.mean_image_figure(ds), fig_dir / "mean", (".png",))
+    mean = save(_images.mean_image_figure(ds), "mean")
     parts.append("<h3>Mean image</h3>")
     parts.append(_figure(mean[0], out, f"mean images of {sec.title}",
                          "Mean of the runs for orientation, tone-mapped: exposure as stated (2<sup>EV</sup>), "
@@ -404,10 +513,9 @@ def _section_html(sec: _Section, out: Path, colors: dict, idx: int,
     for i, d in enumerate(ds):
         try:
             curves = descriptor_curves(d, proxy_only=True)
-            paths = save_formats(mse_vs_n_figure(curves), fig_dir / f"mse-vs-n-{i:02d}-{slugify(d.name)}",
-                                 (".png", ".svg"))
+            paths = save(mse_vs_n_figure(curves), f"mse-vs-n-{i}")
         except (LterrorError, OSError) as exc:
-            parts.append(f'<p class="note">{esc(d.name)}: MSE versus N not shown ({esc(exc)}).</p>')
+            parts.append(_not_shown(sec, d, "MSE versus N", exc))
             continue
         truth = ("; the thin line is the MSE of that mean against the reference, which depends on the "
                  "particular runs" if curves.naive is not None else "")
@@ -421,15 +529,21 @@ def _section_html(sec: _Section, out: Path, colors: dict, idx: int,
     parts.append("<h3>Best, median and worst run</h3>")
     for i, d in enumerate(ds):
         try:
-            paths = save_formats(_images.outlier_figure(d), fig_dir / f"runs-{i:02d}-{slugify(d.name)}", (".png",))
+            paths = save(_images.outlier_figure(d), f"runs-{i}")
         except (LterrorError, OSError) as exc:
-            parts.append(f'<p class="note">{esc(d.name)}: single runs not shown ({esc(exc)}).</p>')
+            parts.append(_not_shown(sec, d, "single runs", exc))
             continue
         parts.append(_figure(paths[0], out, f"error images of single runs of {d.name}",
                              f"{esc(d.name)}: time-normalised error of the runs with the lowest, median and "
                              "highest MSE, on one symmetric scale."))
     parts.append("</section>")
     return "\n".join(parts)
+
+
+def _not_shown(sec: _Section, d, what: str, exc: Exception) -> str:
+    """A figure that needs the run files (gone, or unreadable): said on the page and warned about."""
+    warn(f"{sec.title}, {d.name}: {what} not shown in the report ({exc})")
+    return f'<p class="note">{esc(d.name)}: {esc(what)} not shown ({esc(exc)}).</p>'
 
 
 def _settings_html(manifest_path: Path | None, descriptors: Sequence) -> str:
@@ -457,8 +571,8 @@ body { font: 14px/1.45 system-ui, -apple-system, "Segoe UI", Helvetica, Arial, s
        margin: 0 auto; padding: 1.5em 2em 4em; max-width: 1280px; background: #fff; }
 h1 { font-size: 1.6em; margin-bottom: 0.2em; } h2 { font-size: 1.3em; margin-top: 2em;
      border-bottom: 1px solid #ddd; padding-bottom: 0.2em; } h3 { font-size: 1.05em; margin: 1.4em 0 0.4em; }
-p.meta { color: #555; margin-top: 0.2em; } p.note.warning { border-left-color: #D55E00; }
-p.note, .caveat { color: #333; background: #f6f6f2;
+p.meta { color: #555; margin-top: 0.2em; } .note.warning { border-left-color: #D55E00; }
+p.note, .caveat, div.note { color: #333; background: #f6f6f2;
      border-left: 3px solid #E69F00; padding: 0.5em 0.8em; }
 table { border-collapse: collapse; margin: 0.6em 0; font-size: 13px; }
 th, td { border-bottom: 1px solid #e3e3e3; padding: 0.35em 0.6em; text-align: left; vertical-align: top; }
@@ -477,18 +591,23 @@ nav ul { padding-left: 1.2em; } pre { background: #f6f6f6; padding: 0.8em; overf
 
 
 def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
-           title: str | None = None) -> Path:
+           title: str | None = None, force: bool = False) -> Path:
     """Write the HTML report of a study directory or a folder of descriptors.
 
     Parameters
     ----------
     source : path-like
         A study directory (``manifest.sqlite`` and ``descriptors/``, as written by ``lterror
-        generate`` and ``lterror analyze DIR``) or a folder of ``NAME.json`` + ``NAME.npz``.
+        generate`` and ``lterror analyze DIR``) or a folder of descriptors (``NAME.json`` +
+        ``NAME.npz``, in subfolders too).
     out : path-like, optional
-        Report folder; default ``SOURCE/report``. Gets ``index.html`` and ``figures/``.
+        Report folder; default ``SOURCE/report``. Gets ``index.html``, ``figures/`` and the record
+        of what the report wrote there (see :mod:`lterror.report._output`).
     title : str, optional
         Page title; default: the source folder's name.
+    force : bool, optional
+        Write into a folder that holds files lterror did not write: files at the report's own
+        names are overwritten, nothing else is touched and nothing of the user's is deleted.
 
     Returns
     -------
@@ -498,16 +617,24 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
     Raises
     ------
     InputError, StudyError
-        No descriptors found, or unreadable ones.
+        No descriptors found, unreadable ones, or an ``out`` the report may not write into.
     """
-    started = time.time()
     src = Path(source)
     out_dir = Path(out) if out is not None else src / "report"
-    descriptors, manifest_path = _load_all(src)
+    descriptors, manifest_path, left_out = _load_all(src, out_dir)
     order = _study_order(manifest_path)
     sections = _sections(descriptors, order)
     colors = palette([d.name for s in sections for d in s.descriptors])
-    out_dir.mkdir(parents=True, exist_ok=True)
+    # the manifests that know the algorithms' samplers and integrators: the study's own, or those
+    # of the studies a folder of descriptors came from
+    manifests = [manifest_path] if manifest_path is not None else sorted(
+        {Path(d.source) / MANIFEST_NAME for d in descriptors
+         if getattr(d, "source", None) and (Path(d.source) / MANIFEST_NAME).is_file()})
+    settings = _algorithm_settings(manifests)
+    # read before anything is written: an unreadable manifest stops the report with nothing written
+    settings_html = _settings_html(manifest_path, descriptors)
+    folder = ReportFolder(out_dir, _planned_files(sections), force=force,
+                          default=out_dir.resolve() == (src / "report").resolve())
     page_title = title or f"lterror report: {src.resolve().name}"
 
     nav = "".join(f'<li><a href="#scene-{i}">{esc(s.title)}</a> ({len(s.descriptors)} '
@@ -521,17 +648,15 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
             "compare the algorithms at equal time; an interval is a 95 % bootstrap interval over runs, and "
             "&ldquo;no significant difference&rdquo; means the interval of the ratio contains 1. With K &gt; 2 "
             "algorithms on a scene, each ratio interval is at 1 &minus; 0.05/(K &minus; 1) (Bonferroni), so "
-            "that all of the scene's verdicts hold together at 95 %.</p>",
-            f"<nav><ul>{nav}<li><a href=\"#settings\">Study settings</a></li></ul></nav>"]
-    # the manifests that know the algorithms' samplers and integrators: the study's own, or those
-    # of the studies a folder of descriptors came from
-    manifests = [manifest_path] if manifest_path is not None else sorted(
-        {Path(d.source) / MANIFEST_NAME for d in descriptors
-         if getattr(d, "source", None) and (Path(d.source) / MANIFEST_NAME).is_file()})
-    settings = _algorithm_settings(manifests)
+            "that all of the scene's verdicts hold together at 95 %.</p>"]
+    if left_out:
+        items = "".join(f"<li><code>{esc(lo.path)}</code>: {esc(lo.why)}</li>" for lo in left_out)
+        body.append(f'<div class="note warning left-out"><p>Descriptors left out of this report:</p>'
+                    f"<ul>{items}</ul></div>")
+    body.append(f"<nav><ul>{nav}<li><a href=\"#settings\">Study settings</a></li></ul></nav>")
     for i, sec in enumerate(sections):
-        body.append(_section_html(sec, out_dir, colors, i, settings))
-    body.append(_settings_html(manifest_path, descriptors))
+        body.append(_section_html(sec, folder, colors, i, settings))
+    body.append(settings_html)
     page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
             "<link rel=\"icon\" href=\"data:,\">"
@@ -539,17 +664,9 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
             + "\n".join(body) + "\n</body></html>\n")
     index = out_dir / "index.html"
     atomic_write_text(index, page)
-    _remove_stale_figures(out_dir / "figures", before=started)
+    folder.wrote([index])
+    folder.finish()
     return index
-
-
-def _remove_stale_figures(folder: Path, *, before: float) -> None:
-    """Drop figures of an earlier report (a scene or algorithm no longer there) from our folder."""
-    for p in sorted(folder.rglob("*"), reverse=True):
-        if p.is_file() and p.suffix in (".png", ".pdf", ".svg") and p.stat().st_mtime < before:
-            p.unlink()
-        elif p.is_dir() and not any(p.iterdir()):
-            p.rmdir()
 
 
 def _version() -> str:
