@@ -251,5 +251,5 @@ spp = 4
         for r in failed:
             assert "took longer than timeout = 1 s" in r["error"] and "Raise timeout" in r["error"], r["error"]
     toml.write_text(toml.read_text().replace("timeout = 1", "timeout = 0"))
-    with pytest.raises(StudyError, match=r"algorithm\[0\]\.timeout = 0 must be a positive number"):
+    with pytest.raises(StudyError, match=r"algorithm\[0\]\.timeout = 0 must be a finite positive number"):
         generate(toml, out=tmp_path / "other", workers=1, progress=False)

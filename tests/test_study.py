@@ -87,6 +87,21 @@ BAD = [
     (('name = "pt-ld"', 'name = "PT indep"'), ["algorithm[1].name", "pt-indep"]),
     (("max_depth = 8", "max_depth = 0"), ["algorithm[0].max_depth"]),
     (("[[scene]]", "[scene_x]\n[[scene]]"), ["scene_x", "allowed keys"]),
+    # non-finite and absurd values are refused when the study is read, never fail in every run
+    (("target_seconds = 0.5", "target_seconds = inf"),
+     ["algorithm[1].target_seconds = inf must be a finite positive number of seconds"]),
+    (("target_seconds = 0.5", "target_seconds = nan"), ["algorithm[1].target_seconds = nan", "finite"]),
+    (("spp = 4", "spp = 4\ntimeout = inf"), ["algorithm[0].timeout = inf must be a finite positive number"]),
+    (("spp = 4", "spp = 4\ntimeout = 1e300"), ["algorithm[0].timeout = 1e+300", "at most 1e+06"]),
+    # limits (lterror.study.MAX_*)
+    (("runs = 4", "runs = 4\nthreads = 100000"), ["threads = 100000", "<= 1024"]),
+    (("resolution = [64, 48]", "resolution = [100000, 100000]"), ["resolution = [100000, 100000]", "16384"]),
+    (("resolution = [64, 48]", "resolution = [64, 16385]"), ["resolution = [64, 16385]", "from 2 to 16384"]),
+    (("spp = 4", "spp = 100000000000000000"), ["algorithm[0].spp = 100000000000000000", "<= 2147483647"]),
+    (("spp = 4", "spp = 1e17"), ["algorithm[0].spp = 1e+17 must be an integer"]),
+    (("max_depth = 8", "max_depth = 100000000000000000000"), ["algorithm[0].max_depth", "<= 2147483647"]),
+    (("max_depth = 8", "max_depth = 1e20"), ["algorithm[0].max_depth = 1e+20 must be an integer"]),
+    (("max_depth = 8", "max_depth = 8\nrr_depth = 10000000000"), ["algorithm[0].rr_depth", "out of range", "32-bit"]),
 ]
 
 

@@ -35,13 +35,14 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lterror.errors import StudyError
+from lterror.errors import LterrorError, StudyError
 from lterror.naming import slugify
 
 if sys.version_info >= (3, 11):
@@ -49,11 +50,23 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["AlgorithmSpec", "SceneSpec", "Study", "load_study", "parse_study", "MAX_RUNS", "MAX_PAIRS"]
+__all__ = ["AlgorithmSpec", "SceneSpec", "Study", "load_study", "parse_study", "MAX_RUNS", "MAX_PAIRS",
+           "MAX_THREADS", "MAX_WORKERS", "MAX_SIDE", "MAX_COUNT", "MAX_SECONDS"]
 
 #: limits of the seed layout (see :func:`lterror.runner.derive_seed`)
 MAX_RUNS = 1 << 20
 MAX_PAIRS = 1 << 11
+# Limits checked when a study is read, so that an absurd value is one message before anything
+# renders instead of a failure of every run (docs/generation.md, "Limits"):
+#: threads per run, and worker processes
+MAX_THREADS = 1024
+MAX_WORKERS = 1024
+#: each side of the image (16384 x 16384 is 2**28 pixels, 3 GiB as float RGB)
+MAX_SIDE = 16384
+#: spp, max_depth and every other integer of an [[algorithm]] table: renderers take 32-bit counts
+MAX_COUNT = 2**31 - 1
+#: target_seconds and timeout (about 11.6 days)
+MAX_SECONDS = 1e6
 
 TOP_KEYS = {"name", "seed", "runs", "resolution", "threads", "retries", "scene", "algorithm", "description"}
 SCENE_KEYS = {"name", "builtin", "file", "reference"}
@@ -196,14 +209,15 @@ def parse_study(text: str, *, source: str | Path | None = None) -> Study:
     name = v.string(data, "name", "", required=True)
     seed = v.integer(data, "seed", "", required=True, minimum=0, maximum=2**63 - 1)
     runs = v.integer(data, "runs", "", required=True, minimum=2, maximum=MAX_RUNS)
-    threads = v.integer(data, "threads", "", default=1, minimum=1)
+    threads = v.integer(data, "threads", "", default=1, minimum=1, maximum=MAX_THREADS)
     retries = v.integer(data, "retries", "", default=2, minimum=0, maximum=100)
     resolution = None
     if "resolution" in data:
         res = data["resolution"]
         if (not isinstance(res, list) or len(res) != 2
-                or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 2 for x in res)):
-            raise StudyError(f"{where}: resolution = {res!r} must be [width, height] with two integers >= 2")
+                or not all(isinstance(x, int) and not isinstance(x, bool) and 2 <= x <= MAX_SIDE for x in res)):
+            raise StudyError(f"{where}: resolution = {res!r} must be [width, height] with two integers from 2 "
+                             f"to {MAX_SIDE}")
         resolution = (int(res[0]), int(res[1]))
 
     scene_tables = v.tables(data, "scene")
@@ -300,22 +314,23 @@ def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int, threads: int) -
                          f"{', '.join(sorted(BACKENDS))}")
     try:
         backend = get_backend(renderer)
-    except ImportError as exc:
-        raise StudyError(f"{v.where}: {at}.renderer = {renderer!r} is not available here ({exc}); "
-                         "install it or choose another renderer") from None
+        backend.check_available()  # here, not in every run of every worker
+    except (ImportError, LterrorError) as exc:
+        raise StudyError(f"{v.where}: {at}.renderer = {renderer!r} is not available here: {exc}") from None
     v.unknown(t, ALGORITHM_KEYS | set(backend.option_keys), at)
     has_spp, has_target = "spp" in t, "target_seconds" in t
     if has_spp == has_target:
         raise StudyError(f"{v.where}: {at} ({name!r}) needs exactly one budget: either spp (a fixed sample "
                          "count) or target_seconds (a time per run, calibrated to an spp)"
                          + ("; it has both" if has_spp else "; it has neither"))
-    spp = v.integer(t, "spp", at, minimum=1) if has_spp else None
+    spp = v.integer(t, "spp", at, minimum=1, maximum=MAX_COUNT) if has_spp else None
     target = v.seconds(t, "target_seconds", at)
     v.seconds(t, "timeout", at, why="the longest a run may render before it is stopped and counted failed")
     if "max_depth" in t:
-        v.integer(t, "max_depth", at, minimum=-1)
+        v.integer(t, "max_depth", at, minimum=-1, maximum=MAX_COUNT)
         if t["max_depth"] == 0:
             raise StudyError(f"{v.where}: {at}.max_depth = 0 renders nothing; use -1 (unlimited) or >= 1")
+    v.numbers_in_range(t, at)
     for key in ("integrator", "sampler"):
         if key in t:
             v.string(t, key, at)
@@ -383,14 +398,27 @@ class _Validator:
         return int(val)
 
     def seconds(self, table, key, at, *, why: str = "") -> float | None:
-        """An optional positive number of seconds, as float (None when absent)."""
+        """An optional finite positive number of seconds up to MAX_SECONDS, as float (None when absent)."""
         if key not in table:
             return None
         val = table[key]
-        if isinstance(val, bool) or not isinstance(val, (int, float)) or not val > 0:
-            raise StudyError(f"{self.where}: {self._key(at, key)} = {val!r} must be a positive number of seconds"
-                             + (f" ({why})" if why else ""))
+        if (isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val)
+                or not 0 < val <= MAX_SECONDS):
+            raise StudyError(f"{self.where}: {self._key(at, key)} = {val!r} must be a finite positive number of "
+                             f"seconds, at most {MAX_SECONDS:g}" + (f" ({why})" if why else ""))
         return float(val)
+
+    def numbers_in_range(self, table, at) -> None:
+        """Every number of an [[algorithm]] table, whatever its key: integers fit a renderer's
+        32-bit counts, floats are finite (TOML allows inf and nan)."""
+        for key, val in table.items():
+            if isinstance(val, bool):
+                continue
+            if isinstance(val, int) and not -MAX_COUNT - 1 <= val <= MAX_COUNT:
+                raise StudyError(f"{self.where}: {self._key(at, key)} = {val!r} is out of range: integers in an "
+                                 f"[[algorithm]] table must lie within +-{MAX_COUNT} (renderers take 32-bit counts)")
+            if isinstance(val, float) and not math.isfinite(val):
+                raise StudyError(f"{self.where}: {self._key(at, key)} = {val!r} must be a finite number")
 
     def tables(self, data, key):
         val = data.get(key)

@@ -64,6 +64,12 @@ class RenderBackend(abc.ABC):
         """
 
     @classmethod
+    def check_available(cls) -> None:
+        """Raise :class:`lterror.errors.RenderError` with the install command when the renderer
+        cannot run on this machine (its package is missing or does not load). Called when a study
+        is read, so that a missing renderer is one message instead of a failure of every run."""
+
+    @classmethod
     @abc.abstractmethod
     def version(cls) -> str:
         """Renderer name and version, e.g. ``"mitsuba 3.6.4 (llvm_ad_rgb)"``."""
@@ -83,6 +89,11 @@ class RenderBackend(abc.ABC):
 
     def close(self) -> None:
         """Release the renderer's resources."""
+
+    def abort(self) -> None:
+        """Kill at once whatever the backend runs outside this process and remove its temporary
+        files. Called from another thread when the worker is being stopped (it exits right after),
+        possibly in the middle of :meth:`render`; in-process renderers have nothing to do."""
 
     def __enter__(self):
         return self

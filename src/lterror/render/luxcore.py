@@ -125,7 +125,7 @@ def _pyluxcore():
         return _LUX
     spec = importlib.util.find_spec("pyluxcore")
     if spec is None or not spec.submodule_search_locations:
-        raise RenderError("renderer = 'luxcore' needs pyluxcore: pip install --no-deps pyluxcore==2.11.2 "
+        raise RenderError("pyluxcore is not installed: pip install pyluxcore==2.11.2 --no-deps "
                           "(see docs/luxcore.md; scripts/setup.sh does this)")
     found = []
     for d in spec.submodule_search_locations:
@@ -484,6 +484,10 @@ class LuxCoreBackend(RenderBackend):
     @classmethod
     def validate(cls, algorithm: dict[str, Any], *, threads: int = 1) -> None:
         _check_threads(settings(algorithm), threads)
+
+    @classmethod
+    def check_available(cls) -> None:
+        _pyluxcore()  # loading the extension takes about 30 ms
 
     @classmethod
     def version(cls) -> str:

@@ -533,6 +533,14 @@ class MitsubaBackend(RenderBackend):
         _check_int(algorithm, "spp", low=1)
 
     @classmethod
+    def check_available(cls) -> None:
+        try:
+            _mitsuba()  # about 0.5 s, once per process
+        except Exception as exc:  # a missing or broken wheel: ImportError, or OSError from a library
+            raise RenderError(f"Mitsuba 3 cannot be imported ({type(exc).__name__}: {exc}); install it: "
+                              "pip install 'mitsuba>=3.5'") from None
+
+    @classmethod
     def version(cls) -> str:
         mi, _ = _mitsuba()
         variant = mi.variant() or select_variant("auto")
