@@ -7,7 +7,8 @@ Tables
     (the labels), ``idx``, ``seed``, ``spp``, ``seconds`` (the render call alone), ``path`` (POSIX,
     relative to DIR), ``status`` (``done`` or ``failed``), ``renderer``, ``renderer_version``,
     ``host``, ``timestamp`` (UTC ISO 8601), ``threads``, ``cpu_seconds``, ``error`` (last failure),
-    ``attempts``, ``extra`` (JSON), ``scene_slug``, ``algorithm_slug``.
+    ``attempts``, ``extra`` (JSON), ``scene_slug``, ``algorithm_slug``, ``bytes`` (the size of a
+    done run's file, checked on resume; NULL in manifests made before it was recorded).
 ``pairs``
     Every (scene, algorithm) of the study in study order, with its folder and budget.
 ``study``
@@ -20,24 +21,35 @@ Tables
 The database is in WAL mode; every change is one transaction, so a reader (``lterror analyze``)
 can read while ``generate`` writes, and a killed ``generate`` leaves it consistent. A run's row is
 marked ``done`` only after its EXR exists (the runner's rule).
+
+Readers open the database read-only (``mode=ro``), so a study on a read-only mount or in a folder
+the reader may not write can be analysed. A WAL database needs its ``-shm`` index, which SQLite
+cannot create in a read-only folder: there it is opened ``immutable`` (no locking, no index), which
+is right because nothing can be writing it; but if a killed writer left a ``-wal`` file, its index
+is read as it is (``mode=ro``), and failing that the database is read without the ``-wal`` content,
+with a warning. A failed write (a full disk, a read-only folder) is a
+:class:`~lterror.errors.StudyError` naming the manifest and the remedy; the transaction is rolled
+back, so the manifest stays as it was.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import socket
 import sqlite3
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable
 
-from lterror.errors import StudyError
+from lterror.errors import StudyError, warn
 from lterror.naming import pair_path, slugify
 
 __all__ = ["MANIFEST_NAME", "Manifest", "find_study_manifest"]
 
 MANIFEST_NAME = "manifest.sqlite"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: runs.bytes
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -46,7 +58,7 @@ CREATE TABLE IF NOT EXISTS runs (
     status TEXT NOT NULL CHECK (status IN ('done', 'failed')),
     renderer TEXT, renderer_version TEXT, host TEXT, timestamp TEXT,
     threads INTEGER, cpu_seconds REAL, error TEXT, attempts INTEGER NOT NULL DEFAULT 1,
-    extra TEXT, scene_slug TEXT, algorithm_slug TEXT,
+    extra TEXT, scene_slug TEXT, algorithm_slug TEXT, bytes INTEGER,
     PRIMARY KEY (scene, algorithm, idx)
 );
 CREATE UNIQUE INDEX IF NOT EXISTS runs_seed ON runs (seed);
@@ -67,7 +79,7 @@ CREATE TABLE IF NOT EXISTS calibration (
 
 _RUN_COLUMNS = ("scene", "algorithm", "idx", "seed", "spp", "seconds", "path", "status", "renderer",
                 "renderer_version", "host", "timestamp", "threads", "cpu_seconds", "error", "attempts",
-                "extra", "scene_slug", "algorithm_slug")
+                "extra", "scene_slug", "algorithm_slug", "bytes")
 
 
 def now_utc() -> str:
@@ -107,42 +119,90 @@ class Manifest:
             p = p / MANIFEST_NAME
         self.path = p
         self.root = p.parent
+        self._create = create
+        if create and p.is_symlink():
+            raise StudyError(f"{p} is a symbolic link; lterror writes a study's manifest only inside its folder "
+                             "and does not follow links; choose another --out folder")
         if not p.is_file():
             if not create:
                 raise StudyError(f"{p}: no study manifest here; run `lterror generate STUDY.toml --out "
                                  f"{self.root}` first")
             p.parent.mkdir(parents=True, exist_ok=True)
         try:
-            self._db = sqlite3.connect(str(p), timeout=60.0, isolation_level=None)
-            self._db.row_factory = sqlite3.Row
-            self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=FULL")
             if create:
+                self._db = sqlite3.connect(str(p), timeout=60.0, isolation_level=None)
+                self._db.execute("PRAGMA journal_mode=WAL")
+                self._db.execute("PRAGMA synchronous=FULL")
                 with self._tx():
                     for stmt in _SCHEMA.split(";"):
                         if stmt.strip():
                             self._db.execute(stmt)
-                    self._db.execute("INSERT OR IGNORE INTO study (key, value) VALUES ('schema', ?)",
+                    columns = {r[1] for r in self._db.execute("PRAGMA table_info(runs)")}
+                    if "bytes" not in columns:  # a manifest made before sizes were recorded
+                        self._db.execute("ALTER TABLE runs ADD COLUMN bytes INTEGER")
+                    self._db.execute("INSERT OR REPLACE INTO study (key, value) VALUES ('schema', ?)",
                                      (str(SCHEMA_VERSION),))
             else:
-                self._db.execute("SELECT 1 FROM runs LIMIT 1")
+                self._db = self._open_read_only(p)
+            self._db.row_factory = sqlite3.Row
         except sqlite3.DatabaseError as exc:
-            raise StudyError(f"{p}: not a usable lterror manifest ({exc}); remove it or choose another "
-                             "--out folder") from None
+            raise StudyError(self._problem(exc)) from None
+
+    def _open_read_only(self, p: Path) -> sqlite3.Connection:
+        folder_read_only = _read_only_folder(p.parent)
+        wal = p.with_name(p.name + "-wal")
+        has_wal = wal.is_file() and wal.stat().st_size > 0
+        # immutable where nothing can write: a read-only folder, and no -wal a killed writer left
+        db = _connect_ro(p, immutable=folder_read_only and not has_wal)
+        try:
+            db.execute("SELECT 1 FROM runs LIMIT 1")
+        except sqlite3.OperationalError:
+            if not (folder_read_only and has_wal):
+                raise
+            db.close()
+            db = _connect_ro(p, immutable=True)
+            db.execute("SELECT 1 FROM runs LIMIT 1")
+            warn(f"{wal}: a write-ahead log that SQLite cannot use in a read-only folder; the runs recorded "
+                 "last by the `lterror generate` that left it may be missing; copy the study to a writable "
+                 "folder to see them")
+        return db
+
+    def _problem(self, exc: sqlite3.DatabaseError) -> str:
+        """One line for a database fault: the manifest, what SQLite said, what to do."""
+        text = str(exc)
+        low = text.lower()
+        if "full" in low:
+            remedy = ("the disk is full: free disk space and run `lterror generate` again (the runs done so far "
+                      "are kept)")
+        elif "readonly" in low or "read-only" in low:
+            remedy = "its folder is read-only: choose a writable --out folder"
+        elif "locked" in low or "busy" in low:
+            remedy = "another process holds it locked; wait for it to finish"
+        elif "unable to open" in low or "disk i/o" in low:
+            remedy = ("check that the disk has free space and that the file and its folder can be read"
+                      + (" and written" if self._create else ""))
+        else:  # not a database, malformed, or no runs table
+            remedy = ("it is not a study manifest lterror wrote, or it is damaged; lterror leaves it as it is"
+                      + ("; choose another --out folder" if self._create else ""))
+        return f"{self.path}: not a usable lterror manifest ({text}); {remedy}"
 
     # -- plumbing -------------------------------------------------------------------------------
 
+    @contextlib.contextmanager
     def _tx(self):
+        """One write transaction; a database fault (a full disk) rolls it back and becomes a StudyError."""
         db = self._db
-
-        class _Tx:
-            def __enter__(self_):
-                db.execute("BEGIN IMMEDIATE")
-
-            def __exit__(self_, exc_type, *rest):
-                db.execute("COMMIT" if exc_type is None else "ROLLBACK")
-
-        return _Tx()
+        try:
+            db.execute("BEGIN IMMEDIATE")
+            try:
+                yield
+            except BaseException:
+                _rollback(db)
+                raise
+            db.execute("COMMIT")
+        except sqlite3.OperationalError as exc:
+            _rollback(db)  # SQLite may have rolled back already (SQLITE_FULL)
+            raise StudyError(self._problem(exc)) from None
 
     def close(self) -> None:
         self._db.close()
@@ -250,10 +310,12 @@ class Manifest:
                    spp: int | None = None, seconds: float | None = None, renderer: str | None = None,
                    renderer_version: str | None = None, threads: int | None = None,
                    cpu_seconds: float | None = None, error: str | None = None,
-                   extra: dict[str, Any] | None = None, host: str | None = None) -> int:
+                   extra: dict[str, Any] | None = None, host: str | None = None,
+                   bytes: int | None = None) -> int:
         """Insert or update one run's row in one transaction; returns its attempt count.
 
         A ``done`` row keeps the attempt count and clears the error; ``failed`` increments it.
+        ``bytes`` is the size of a done run's file (what a resume checks).
         """
         if status not in ("done", "failed"):
             raise ValueError(f"status must be 'done' or 'failed', not {status!r}")
@@ -269,7 +331,8 @@ class Manifest:
                        host=host or socket.gethostname(), timestamp=now_utc(), threads=threads,
                        cpu_seconds=cpu_seconds, error=error if status == "failed" else None,
                        attempts=attempts, extra=json.dumps(extra or {}, sort_keys=True, default=str),
-                       scene_slug=slugify(scene), algorithm_slug=slugify(algorithm))
+                       scene_slug=slugify(scene), algorithm_slug=slugify(algorithm),
+                       bytes=bytes if status == "done" else None)
             # an upsert on the key, not INSERT OR REPLACE, which would silently delete another run
             # holding the same seed instead of refusing it
             updates = ", ".join(f"{c} = excluded.{c}" for c in _RUN_COLUMNS[3:])
@@ -278,11 +341,12 @@ class Manifest:
                              f"DO UPDATE SET {updates}", [row[c] for c in _RUN_COLUMNS])
         return attempts
 
-    def forget_run(self, scene: str, algorithm: str, idx: int) -> None:
-        """Turn a ``done`` row whose file vanished back into a failed one (it is rendered again)."""
+    def forget_run(self, scene: str, algorithm: str, idx: int, reason: str = "output file missing") -> None:
+        """Turn a ``done`` row whose file vanished or is damaged back into a failed one (it is
+        rendered again, with its seed); ``reason`` becomes its error."""
         with self._tx():
-            self._db.execute("UPDATE runs SET status = 'failed', error = 'output file missing' "
-                             "WHERE scene = ? AND algorithm = ? AND idx = ?", (scene, algorithm, idx))
+            self._db.execute("UPDATE runs SET status = 'failed', error = ?, bytes = NULL "
+                             "WHERE scene = ? AND algorithm = ? AND idx = ?", (reason, scene, algorithm, idx))
 
     def save_calibration(self, *, scene: str, algorithm: str, target_seconds: float, spp: int,
                          seconds: float, measurements: list[dict[str, Any]], workers: int, threads: int,
@@ -294,3 +358,25 @@ class Manifest:
                 "VALUES (?,?,?,?,?,?,?,?,?,?,?)",
                 (scene, algorithm, target_seconds, spp, seconds, json.dumps(measurements), workers,
                  threads, socket.gethostname(), renderer_version, now_utc()))
+
+
+def _rollback(db: sqlite3.Connection) -> None:
+    if db.in_transaction:
+        with contextlib.suppress(sqlite3.Error):
+            db.execute("ROLLBACK")
+
+
+def _read_only_folder(folder: Path) -> bool:
+    """Whether nothing may write in ``folder``: a read-only mount (statvfs says so directly) or no
+    write permission."""
+    try:
+        if os.statvfs(folder).f_flag & os.ST_RDONLY:
+            return True
+    except OSError:
+        pass
+    return not os.access(folder, os.W_OK)
+
+
+def _connect_ro(p: Path, *, immutable: bool) -> sqlite3.Connection:
+    uri = p.resolve().as_uri() + "?mode=ro" + ("&immutable=1" if immutable else "")
+    return sqlite3.connect(uri, uri=True, timeout=60.0, isolation_level=None)
