@@ -79,5 +79,20 @@ def test_missing_or_foreign_manifest(tmp_path):
     with pytest.raises(StudyError, match="no study manifest.*lterror generate"):
         Manifest(tmp_path)
     (tmp_path / "manifest.sqlite").write_bytes(b"not a database at all" * 100)
-    with pytest.raises(StudyError, match="not a usable lterror manifest"):
-        Manifest(tmp_path / "manifest.sqlite")
+    for create in (False, True):  # what is wrong, never "remove it": it may be the user's file
+        with pytest.raises(StudyError, match="not a usable lterror manifest.*lterror leaves it as it is") as info:
+            Manifest(tmp_path / "manifest.sqlite", create=create)
+        assert "remove" not in str(info.value)
+        assert ("choose another --out folder" in str(info.value)) == create
+    assert (tmp_path / "manifest.sqlite").read_bytes() == b"not a database at all" * 100
+
+
+def test_sizes_are_recorded_and_forgotten(tmp_path):
+    m = _fill(tmp_path)
+    kw = dict(scene="Cornell Box", algorithm="ld", idx=3, seed=23, path="runs/cornell-box/ld/00003_seed23.exr")
+    m.record_run(status="done", spp=4, seconds=1.0, bytes=3670, **kw)
+    assert m.runs(algorithm="ld")[0]["bytes"] == 3670
+    m.forget_run("Cornell Box", "ld", 3, reason="x.exr: 100 bytes, but 3670 when it was written")
+    (row,) = [r for r in m.runs(algorithm="ld", status="failed") if r["idx"] == 3]
+    assert row["bytes"] is None and row["error"].endswith("when it was written")
+    assert len(Manifest(tmp_path).runs(status=None)) == 4  # a reader sees the writer's rows
