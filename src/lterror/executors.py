@@ -24,23 +24,41 @@ So does one whose render outlasts the algorithm's ``timeout`` (seconds; any rend
 says when each render starts, and the parent stops it at ``timeout`` plus :func:`timeout_grace`
 after that (in-process renderers cannot be interrupted from inside; killing the process is the one
 way that always works).
+
+Stopping a worker
+    A worker is stopped with SIGTERM (then SIGKILL after :data:`STOP_GRACE` seconds); its parent's
+    death also sends it SIGTERM. A worker is born with SIGTERM and SIGHUP blocked (the parent blocks
+    them while it starts the process, and a signal mask survives exec), so every thread in it
+    (numpy's and the renderers' too) blocks them, and one thread waits for them in ``sigwait``: it
+    kills what the loaded backends run outside the process (a command renderer's process group,
+    :meth:`RenderBackend.abort`), removes their temporary files and exits, also while the main
+    thread is inside a renderer.
 """
 
 from __future__ import annotations
 
 import abc
 import collections
+import errno
 import multiprocessing as mp
 import os
 import signal
 import sys
+import threading
 import time
 import traceback
 from dataclasses import dataclass, field
 from multiprocessing.connection import wait
 from typing import Any, Iterator
 
-__all__ = ["Executor", "Job", "LocalExecutor", "Outcome", "Task", "default_workers", "usable_cores"]
+__all__ = ["Executor", "Job", "LocalExecutor", "Outcome", "Task", "default_workers", "set_parent_death_signal",
+           "usable_cores"]
+
+#: seconds a worker gets to stop its renderer and exit after SIGTERM before it is killed
+STOP_GRACE = 2.0
+#: what a worker stopped by SIGTERM or SIGHUP exits with (128 + SIGTERM, as a shell reports it)
+_STOPPED = 128 + signal.SIGTERM
+_STOP_SIGNALS = {signal.SIGTERM, signal.SIGHUP}
 
 
 @dataclass(frozen=True)
@@ -85,6 +103,8 @@ class Outcome:
     extra: dict[str, Any] = field(default_factory=dict)
     error: str | None = None
     worker: int | None = None
+    #: the image could not be written because the disk is full: the study cannot go on
+    disk_full: bool = False
 
 
 def timeout_grace(timeout: float) -> float:
@@ -137,15 +157,34 @@ class Executor(abc.ABC):
 # worker side
 
 
-def _die_with_parent() -> None:
-    if sys.platform.startswith("linux"):
-        import ctypes
+def _find_prctl():
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
 
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+# resolved at import: a forked child (a command renderer before exec) must not load libraries
+_PRCTL = _find_prctl()
+
+
+def set_parent_death_signal(sig: int) -> None:
+    """Have Linux send ``sig`` to this process when the thread that started it exits
+    (``PR_SET_PDEATHSIG``; nothing elsewhere). Safe between fork and exec."""
+    if _PRCTL is not None:
+        _PRCTL(1, int(sig), 0, 0, 0)
+
+
+def _disk_full(exc: BaseException) -> bool:
+    """Whether writing failed because the disk is full (OpenEXR says so only in its message)."""
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return True
+    text = str(exc)
+    return os.strerror(errno.ENOSPC) in text or os.strerror(errno.EDQUOT) in text
 
 
 def _format_error(exc: BaseException) -> str:
@@ -167,6 +206,7 @@ class _WorkerState:
         self.versions: dict[str, str] = {}
         self.warm: dict[str, set[int]] = {}
         self.cache_size = cache_size
+        self.loading: Any = None  # the backend being prepared (not yet in ``loaded``)
 
     def backend(self, key: str):
         if key in self.loaded:
@@ -179,13 +219,19 @@ class _WorkerState:
         while len(self.loaded) >= self.cache_size:
             _, old = self.loaded.popitem(last=False)
             old.close()
-        backend = cls()
-        scene = job.scene.load(resolution=job.resolution) if hasattr(job.scene, "load") else job.scene
-        backend.prepare(scene, dict(job.algorithm), resolution=job.resolution, threads=job.threads)
-        backend.warmup()
+        backend = self.loading = cls()
+        try:
+            scene = job.scene.load(resolution=job.resolution) if hasattr(job.scene, "load") else job.scene
+            backend.prepare(scene, dict(job.algorithm), resolution=job.resolution, threads=job.threads)
+            backend.warmup()
+            self.versions[key] = cls.version()
+        except BaseException:
+            backend.close()
+            raise
+        finally:
+            self.loading = None
         self.warm[key] = set()
         self.loaded[key] = backend
-        self.versions[key] = cls.version()
         return backend
 
     def run(self, task: Task, worker: int, starting=lambda: None) -> Outcome:
@@ -202,13 +248,17 @@ class _WorkerState:
                 self.warm[task.job].add(task.spp)
             starting()
             res = backend.render(seed=task.seed, spp=task.spp)
-            if task.out is not None:
-                from lterror.io import write_exr
-
-                write_exr(task.out, res.image, compression="none")  # noise does not compress
         except Exception as exc:
             return Outcome(task, False, error=_format_error(exc), worker=worker,
                            version=self.versions.get(task.job))
+        if task.out is not None:
+            from lterror.io import write_exr
+
+            try:
+                write_exr(task.out, res.image, compression="none")  # noise does not compress
+            except Exception as exc:
+                return Outcome(task, False, error=f"writing the image failed: {_format_error(exc)}",
+                               worker=worker, version=self.versions.get(task.job), disk_full=_disk_full(exc))
         return Outcome(task, True, seconds=float(res.seconds), cpu_seconds=float(res.cpu_seconds),
                        threads=int(res.threads), spp=int(res.spp), version=self.versions[task.job],
                        extra=dict(res.extra), worker=worker)
@@ -221,11 +271,32 @@ class _WorkerState:
                 pass
         self.loaded.clear()
 
+    def abort(self) -> None:
+        """Kill what the backends run outside this process and remove their files (another thread)."""
+        for b in [self.loading, *list(self.loaded.values())]:
+            if b is not None:
+                try:
+                    b.abort()
+                except Exception:
+                    pass
+
+
+def _stop_on_signal(state: _WorkerState) -> None:
+    signal.sigwait(_STOP_SIGNALS)
+    state.abort()
+    os._exit(_STOPPED)
+
 
 def _worker_main(conn, worker: int) -> None:
-    _die_with_parent()
+    # SIGTERM and SIGHUP are blocked in every thread since the process began (_Worker): they reach
+    # only the stopper thread, which works while the main thread renders
+    set_parent_death_signal(signal.SIGTERM)
+    parent = mp.parent_process()
+    if parent is not None and os.getppid() != parent.pid:
+        return  # the parent died before the line above
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     state = _WorkerState()
+    threading.Thread(target=_stop_on_signal, args=(state,), name="lterror-stop", daemon=True).start()
     try:
         while True:
             try:
@@ -253,7 +324,17 @@ class _Worker:
         self.conn, child = ctx.Pipe(duplex=True)
         self.proc = ctx.Process(target=_worker_main, args=(child, index), daemon=True,
                                 name=f"lterror-worker-{index}")
-        self.proc.start()
+        # the child inherits this thread's signal mask: it is born with the stop signals blocked,
+        # before the imports of its bootstrap start threads (numpy's) that would otherwise take them.
+        # Starting multiprocessing's resource tracker unblocks SIGTERM here: start it first
+        from multiprocessing import resource_tracker
+
+        resource_tracker.ensure_running()
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        try:
+            self.proc.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
         child.close()
         self.jobs: set[str] = set()
         self.task: Task | None = None
@@ -338,7 +419,8 @@ class LocalExecutor(Executor):
                 pass
             w.proc.join(timeout=5)
             code = w.proc.exitcode
-            how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+            how = (f"signal {-code}" if code is not None and code < 0 else
+                   "stopped by SIGTERM" if code == _STOPPED else f"exit code {code}")
             out.append(Outcome(task, False, error=f"the worker process died while rendering ({how}); the "
                                "renderer crashed or ran out of memory", worker=w.index))
             w.task = None
@@ -352,8 +434,7 @@ class LocalExecutor(Executor):
                     "its worker process was stopped. Raise timeout, lower the budget (spp or "
                     "target_seconds), or check the renderer for a hang")))
                 w.task = None
-                w.proc.kill()
-                w.proc.join(timeout=5)
+                _stop(w)
                 self._replace(w)
         return out
 
@@ -388,14 +469,26 @@ class LocalExecutor(Executor):
             return
         self._closed = True
         for w in self._workers:
+            if w.task is not None:  # rendering (an exception or Ctrl-C in the caller): stop it now
+                w.proc.terminate()
+                continue
             try:
                 w.conn.send(("stop",))
             except OSError:
                 pass
-        deadline = time.monotonic() + 10
+        now = time.monotonic()
+        deadlines = {w.index: now + (STOP_GRACE if w.task is not None else 10) for w in self._workers}
         for w in self._workers:
-            w.proc.join(timeout=max(0.1, deadline - time.monotonic()))
+            w.proc.join(timeout=max(0.1, deadlines[w.index] - time.monotonic()))
             if w.proc.is_alive():
-                w.proc.kill()
-                w.proc.join(timeout=5)
+                _stop(w)
             w.conn.close()
+
+
+def _stop(w: _Worker) -> None:
+    """SIGTERM (the worker kills its renderer's processes), SIGKILL if it has not exited soon."""
+    w.proc.terminate()
+    w.proc.join(timeout=STOP_GRACE)
+    if w.proc.is_alive():
+        w.proc.kill()
+        w.proc.join(timeout=5)

@@ -16,8 +16,17 @@ output is a :class:`~lterror.errors.RenderError` carrying the tail of the render
 the runner records as a failed run.
 
 Optional keys: ``output`` (``"exr"``, default, or ``"pfm"``), ``timeout`` (seconds per run),
-``env`` (a table of extra environment variables), ``cwd`` (working directory; default the scene
-file's folder). Templates for pbrt-v4 and Mitsuba 0.6 are in ``docs/generation.md``.
+``env`` (a table of extra environment variables), ``cwd`` (working directory, an existing folder;
+default the scene file's folder). Templates for pbrt-v4 and Mitsuba 0.6 are in ``docs/generation.md``.
+
+Processes
+    The renderer runs in a session and process group of its own, which is killed (SIGKILL) when
+    the render ends, on a timeout, or when the worker is stopped (:meth:`CommandBackend.abort`), so
+    no process a renderer started (a shell script's children) outlives its run. It also gets Linux'
+    ``PR_SET_PDEATHSIG`` = SIGKILL: it dies when its worker does, however the worker dies. Its
+    output goes to a file, not a pipe, so a leftover child holding the pipe cannot stall a run.
+    Temporary folders are ``$TMPDIR/lterror-cmd-<worker pid>-*``; a later start removes those of
+    dead workers (never one whose owner is alive).
 
 libLLVM
     Mitsuba 3's own ``mitsuba`` command picks a libLLVM by itself and, on a machine whose first
@@ -30,10 +39,13 @@ libLLVM
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import resource
+import select
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -43,6 +55,7 @@ from typing import Any
 import numpy as np
 
 from lterror.errors import RenderError, StudyError
+from lterror.io.atomic import pid_alive
 from lterror.render.base import RenderBackend, RenderResult
 
 __all__ = ["CommandBackend", "PLACEHOLDERS", "expand"]
@@ -50,6 +63,10 @@ __all__ = ["CommandBackend", "PLACEHOLDERS", "expand"]
 PLACEHOLDERS = ("scene", "seed", "spp", "out", "threads", "width", "height")
 _FIELD = re.compile(r"\{\{|\}\}|\{([^{}]*)\}")
 _STDERR_TAIL = 2000
+#: the most of a renderer's output read back for messages
+_LOG_READ = 1 << 20
+_TEMP_PREFIX = "lterror-cmd-"
+_TEMP_NAME = re.compile(r"lterror-cmd-(\d+)-[A-Za-z0-9_]+")
 
 
 def expand(template: str, values: dict[str, Any]) -> str:
@@ -106,18 +123,26 @@ class CommandBackend(RenderBackend):
                                     "every run needs its own seed, or all runs are the same image"))
         if "spp" not in used:
             raise StudyError("command must contain {spp}: the run's budget has to reach the renderer")
-        if shutil.which(expand(cmd[0], {p: "" for p in PLACEHOLDERS})) is None and not Path(cmd[0]).is_file():
-            raise StudyError(f"command[0] = {cmd[0]!r} is not an executable on PATH; give its full path")
+        program = expand(cmd[0], {p: "" for p in PLACEHOLDERS})
+        if shutil.which(program) is None:
+            if not Path(program).is_file():
+                raise StudyError(f"command[0] = {cmd[0]!r} is not an executable on PATH; give its full path")
+            if not os.access(program, os.X_OK):
+                raise StudyError(f"command[0] = {cmd[0]!r} is not executable; make it so (chmod +x) or run it "
+                                 "through its interpreter, e.g. command = [\"bash\", \"render.sh\", ...]")
         out = algorithm.get("output", "exr")
         if out not in ("exr", "pfm"):
             raise StudyError(f"output = {out!r} is not known; allowed values: exr, pfm")
-        timeout = algorithm.get("timeout")
-        if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
-                                    or timeout <= 0):
-            raise StudyError(f"timeout = {timeout!r} must be a positive number of seconds")
         env = algorithm.get("env", {})
         if not isinstance(env, dict) or not all(isinstance(v, str) for v in env.values()):
             raise StudyError(f"env = {env!r} must be a table of strings")
+        cwd = algorithm.get("cwd")
+        if cwd is not None:
+            if not isinstance(cwd, str) or not cwd:
+                raise StudyError(f"cwd = {cwd!r} must be the path of a folder (a string)")
+            if not Path(cwd).expanduser().is_dir():
+                raise StudyError(f"cwd = {cwd!r} is not an existing folder ({Path(cwd).expanduser().absolute()}); "
+                                 "create it or fix the path (relative paths start where lterror runs)")
 
     @classmethod
     def version(cls) -> str:
@@ -138,11 +163,13 @@ class CommandBackend(RenderBackend):
             llvm = _usable_llvm()
             if llvm is not None:
                 self.env["DRJIT_LIBLLVM_PATH"] = llvm
-        self.cwd = Path(algorithm.get("cwd") or self.scene.parent)
+        self.cwd = Path(algorithm["cwd"]).expanduser() if algorithm.get("cwd") else self.scene.parent
         self.resolution = resolution
         self.threads = int(threads)
         self.program = shutil.which(self.template[0]) or self.template[0]
-        self._tmp = tempfile.TemporaryDirectory(prefix="lterror-cmd-")
+        self._proc: subprocess.Popen | None = None
+        _remove_dead_temp_folders()
+        self._tmp: Path | None = Path(tempfile.mkdtemp(prefix=f"{_TEMP_PREFIX}{os.getpid()}-"))
 
     def warmup(self) -> None:
         """Nothing to warm up: every run is a fresh process (file caches warm on the first run)."""
@@ -153,38 +180,70 @@ class CommandBackend(RenderBackend):
                   "width": w, "height": h}
         return [expand(a, values) for a in self.template]
 
-    def render(self, *, seed: int, spp: int) -> RenderResult:
-        out = Path(self._tmp.name) / f"run_seed{seed}.{self.output}"
-        argv = self.argv(seed=seed, spp=spp, out=out)
+    def _run(self, argv: list[str], log: Path) -> tuple[int | None, float, float]:
+        """Run ``argv`` in its own process group with its output in ``log``; its exit status (None
+        after a timeout), wall seconds and CPU seconds. The group is killed before returning."""
+        from lterror.executors import set_parent_death_signal
+
+        worker = os.getpid()
+
+        def child_setup() -> None:  # in the renderer's process, before exec
+            signal.pthread_sigmask(signal.SIG_SETMASK, set())  # the worker's blocked SIGTERM survives exec
+            set_parent_death_signal(signal.SIGKILL)
+            if os.getppid() != worker:  # the worker died before the line above
+                os._exit(1)
+
+        if not self.cwd.is_dir():
+            raise RenderError(f"cwd = {str(self.cwd)!r}: no such folder; create it or fix cwd in the study")
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        t0 = time.perf_counter()
-        try:
-            proc = subprocess.run(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                  stderr=subprocess.PIPE, cwd=self.cwd, env=self.env, timeout=self.timeout)
-        except FileNotFoundError:
-            raise RenderError(f"cannot run {argv[0]!r}: no such program; give the full path in command[0]") from None
-        except subprocess.TimeoutExpired as exc:
-            raise RenderError(f"{argv[0]} took longer than timeout = {self.timeout} s (seed {seed}, spp {spp})"
-                              + _tail(exc.stderr)) from None
-        seconds = time.perf_counter() - t0
+        with open(log, "wb") as fh:
+            t0 = time.perf_counter()
+            try:
+                proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
+                                        cwd=self.cwd, env=self.env, start_new_session=True,
+                                        preexec_fn=child_setup)
+            except FileNotFoundError:
+                raise RenderError(f"cannot run {argv[0]!r}: no such program; give the full path in command[0]") from None
+            except PermissionError:
+                raise RenderError(f"cannot run {argv[0]!r}: permission denied; make it executable (chmod +x) "
+                                  "or run it through its interpreter") from None
+            self._proc = proc
+            try:
+                exited = _wait_for_exit(proc, self.timeout)
+                seconds = time.perf_counter() - t0
+            finally:
+                _kill_group(proc.pid)  # its leftovers (and itself, after a timeout): nothing outlives the run
+                proc.wait()
+                self._proc = None
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        return (proc.returncode if exited else None), seconds, cpu
+
+    def render(self, *, seed: int, spp: int) -> RenderResult:
+        if self._tmp is None:
+            raise RenderError("the command backend is closed")
+        out = self._tmp / f"run_seed{seed}.{self.output}"
+        log = self._tmp / "output.log"
+        argv = self.argv(seed=seed, spp=spp, out=out)
         try:
-            if proc.returncode != 0:
-                raise RenderError(f"{argv[0]} exited with status {proc.returncode} (seed {seed}, spp {spp})"
-                                  + _llvm_hint(proc.stderr, proc.stdout, self.env)
-                                  + _tail(proc.stderr or proc.stdout))
+            code, seconds, cpu = self._run(argv, log)
+            text = _read_log(log)
+            if code is None:
+                raise RenderError(f"{argv[0]} took longer than timeout = {self.timeout} s (seed {seed}, spp {spp})"
+                                  + _tail(text))
+            if code != 0:
+                raise RenderError(f"{argv[0]} exited with status {code} (seed {seed}, spp {spp})"
+                                  + _llvm_hint(text, None, self.env) + _tail(text))
             if not out.is_file():
                 raise RenderError(f"{argv[0]} exited normally but wrote no image at {{out}} (seed {seed}); "
-                                  "check that the command passes {out} as the output file"
-                                  + _tail(proc.stderr or proc.stdout))
+                                  "check that the command passes {out} as the output file" + _tail(text))
             from lterror.errors import InputError
             from lterror.io import read_image
 
             try:
                 image = read_image(out)
             except InputError as exc:
-                raise RenderError(f"{argv[0]} wrote an unreadable image: {exc}" + _tail(proc.stderr)) from None
+                raise RenderError(f"{argv[0]} wrote an unreadable image: {exc}" + _tail(text)) from None
         finally:
             out.unlink(missing_ok=True)
         if self.resolution is not None and image.shape[:2] != (self.resolution[1], self.resolution[0]):
@@ -203,8 +262,72 @@ class CommandBackend(RenderBackend):
     def close(self) -> None:
         tmp = getattr(self, "_tmp", None)
         if tmp is not None:
-            tmp.cleanup()
             self._tmp = None
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    def abort(self) -> None:
+        proc = getattr(self, "_proc", None)
+        if proc is not None:
+            _kill_group(proc.pid)
+        self.close()
+
+
+def _wait_for_exit(proc: subprocess.Popen, timeout: float | None) -> bool:
+    """Wait until ``proc`` has exited, without reaping it (so that its process group id stays
+    ours until the group is killed); False if it still runs after ``timeout`` seconds."""
+    if timeout is None:
+        os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOWAIT)
+        return True
+    try:
+        fd = os.pidfd_open(proc.pid)
+    except (AttributeError, OSError):  # not Linux >= 5.3: poll (reaps; up to 50 ms late)
+        try:
+            proc.wait(timeout)
+            return True
+        except subprocess.TimeoutExpired:
+            return False
+    try:
+        poller = select.poll()
+        poller.register(fd, select.POLLIN)
+        return bool(poller.poll(float(timeout) * 1000))  # readable once the process has exited
+    finally:
+        os.close(fd)
+
+
+def _kill_group(pgid: int) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(pgid, signal.SIGKILL)
+
+
+def _remove_dead_temp_folders() -> None:
+    """Remove this user's ``lterror-cmd-<pid>-*`` folders whose worker is dead (killed before it
+    could clean up); a folder whose owner is alive is never touched."""
+    root = Path(tempfile.gettempdir())
+    try:
+        entries = list(os.scandir(root))
+    except OSError:
+        return
+    for e in entries:
+        m = _TEMP_NAME.fullmatch(e.name)
+        if m is None or pid_alive(int(m.group(1))):
+            continue
+        try:
+            if not e.is_dir(follow_symlinks=False) or e.stat(follow_symlinks=False).st_uid != os.getuid():
+                continue
+        except OSError:
+            continue
+        shutil.rmtree(e.path, ignore_errors=True)
+
+
+def _read_log(path: Path) -> bytes:
+    """A renderer's output (its last MiB)."""
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            fh.seek(max(0, fh.tell() - _LOG_READ))
+            return fh.read()
+    except OSError:
+        return b""
 
 
 def _usable_llvm() -> str | None:
