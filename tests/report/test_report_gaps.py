@@ -109,8 +109,9 @@ def test_a_descriptor_the_figures_cannot_use_is_one_message(report_data, tmp_pat
     path = bad.save(tmp_path / "d")
     with pytest.raises(InputError, match="descriptor cannot be shown"):
         report(tmp_path / "d")
-    res = CliRunner().invoke(main, ["report", str(tmp_path / "d")])
-    lines = res.output.strip().splitlines()
-    assert res.exit_code == 2 and len(lines) == 1, res.output
-    assert str(path) in lines[0] and "lterror analyze" in lines[0] and "Traceback" not in res.output
-    assert not (tmp_path / "d" / "report").exists()  # refused before anything is written
+    for args in (["report", tmp_path / "d"], ["plot", "ese", path, "--out", tmp_path / "ese.svg"]):
+        res = CliRunner().invoke(main, [str(a) for a in args])
+        lines = res.output.strip().splitlines()
+        assert res.exit_code == 2 and len(lines) == 1, res.output
+        assert str(path) in lines[0] and "lterror analyze" in lines[0] and "Traceback" not in res.output
+    assert not (tmp_path / "d" / "report").exists() and not (tmp_path / "ese.svg").exists()

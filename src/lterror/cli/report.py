@@ -26,10 +26,10 @@ def plot_ese_cmd(descriptors, out, title):
     colour; the legend shows each descriptor's label. Descriptors of different region sizes cannot
     share a plot.
     """
-    from lterror.descriptor import load
+    from lterror.report._descriptors import load_for_figures
     from lterror.report.plots import plot_ese
 
-    path = plot_ese([load(p) for p in descriptors], out=out, title=title)
+    path = plot_ese([load_for_figures(p) for p in descriptors], out=out, title=title)
     click.echo(f"wrote {path}")
 
 
@@ -67,9 +67,9 @@ def plot_mse_vs_n_cmd(descriptor, out, reference, proxy_only, integrand, n_runs,
     else:
         if descriptor is None:
             raise InputError("give a DESCRIPTOR (NAME.json) whose runs are on disk, or --integrand")
-        from lterror.descriptor import load
+        from lterror.report._descriptors import load_for_figures
 
-        curves = descriptor_curves(load(descriptor), reference=reference, proxy_only=proxy_only)
+        curves = descriptor_curves(load_for_figures(descriptor), reference=reference, proxy_only=proxy_only)
     path = plot_mse_vs_n(curves, out=out)
     click.echo(f"wrote {path} (N = {curves.n}; proxy E(MSE) at N: {curves.proxy[-1]:.4g})")
 

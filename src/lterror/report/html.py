@@ -34,6 +34,7 @@ from lterror.io.atomic import atomic_write_text
 from lterror.manifest import MANIFEST_NAME
 from lterror.naming import slugify
 from lterror.report import images as _images
+from lterror.report._descriptors import load_for_figures
 from lterror.report._output import ReportFolder
 from lterror.report._style import palette, save_formats
 from lterror.report.compare import PER_SECOND_CAVEAT, Row, agreement_notes, compare
@@ -88,31 +89,6 @@ def _is_descriptor_json(path: Path) -> bool:
     return isinstance(meta, dict) and "format_version" in meta
 
 
-def _check_usable(d, path: Path) -> None:
-    """Refuse a descriptor whose arrays the figures cannot use (empty, or of sizes that do not fit
-    together): one message naming the file, not a traceback from inside a plot."""
-    n, bins, sd = int(d.n), np.size(d.frequency), np.shape(d.sdpp)
-    runs = d.runs or []
-    checks = [
-        (n >= 2 and np.shape(d.mse_per_run) == (n,), f"n = {n} with {np.size(d.mse_per_run)} per-run MSEs"),
-        (not runs or len(runs) == n, f"{len(runs)} runs listed for n = {n}"),
-        (np.ndim(d.frequency) == 1 and bins > 0 and np.shape(d.ese_mean) == (bins,)
-         and np.shape(d.ese_bands) == (6, bins),
-         f"frequency {np.shape(d.frequency)}, ese_mean {np.shape(d.ese_mean)}, ese_bands {np.shape(d.ese_bands)}"),
-        (len(sd) == 2 and 0 not in sd and np.shape(d.covariance) == sd,
-         f"sdpp {sd}, covariance {np.shape(d.covariance)}"),
-        (np.ndim(d.mean_image) == 3 and 0 not in np.shape(d.mean_image), f"mean_image {np.shape(d.mean_image)}"),
-        (all(isinstance(r, dict) and isinstance(r.get("path"), str)
-             and all(isinstance(r.get(k), (int, float)) for k in ("spp", "seconds")) for r in runs),
-         "runs without path, spp or seconds"),
-        (isinstance(d.reference, str) and d.reference != "", f"reference {d.reference!r} (a path or \"mean\")"),
-    ]
-    problems = [what for ok, what in checks if not ok]
-    if problems:
-        raise InputError(f"{path}: descriptor cannot be shown ({'; '.join(problems)}); write it again with "
-                         "`lterror analyze`")
-
-
 @dataclass
 class _LeftOut:
     path: Path
@@ -122,8 +98,6 @@ class _LeftOut:
 def _load_all(source: Path, out: Path) -> tuple[list, Path | None, list[_LeftOut]]:
     """(descriptors, manifest path or None, descriptors left out) for a study dir or a folder of
     descriptors; every one left out is also warned about."""
-    from lterror.descriptor import load
-
     if not source.is_dir():
         raise InputError(f"{source}: not a folder; give a study directory (with manifest.sqlite) or a "
                          "folder of descriptors (NAME.json + NAME.npz)")
@@ -134,9 +108,7 @@ def _load_all(source: Path, out: Path) -> tuple[list, Path | None, list[_LeftOut
                             "write it again") for p in incomplete]
     loaded = []
     for p in files:
-        d = load(p)
-        _check_usable(d, p)
-        loaded.append((p, d))
+        loaded.append((p, load_for_figures(p)))
     kept, dropped = _newest_per_algorithm(loaded)
     left_out += dropped
     for lo in left_out:

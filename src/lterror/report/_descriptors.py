@@ -1,0 +1,44 @@
+"""Descriptors as the figures read them: :func:`lterror.load` (which refuses damaged, edited or
+newer-format files) plus the array sizes the figures rely on."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from lterror.errors import InputError
+
+
+def load_for_figures(path: str | os.PathLike):
+    """:func:`lterror.load`, then :func:`check_usable`."""
+    from lterror.descriptor import load
+
+    d = load(path)
+    check_usable(d, path)
+    return d
+
+
+def check_usable(d, path: str | os.PathLike) -> None:
+    """Refuse a descriptor whose arrays the figures cannot use (empty, or of sizes that do not fit
+    together): one message naming the file, not a traceback from inside a plot."""
+    n, bins, sd = int(d.n), np.size(d.frequency), np.shape(d.sdpp)
+    runs = d.runs or []
+    checks = [
+        (n >= 2 and np.shape(d.mse_per_run) == (n,), f"n = {n} with {np.size(d.mse_per_run)} per-run MSEs"),
+        (not runs or len(runs) == n, f"{len(runs)} runs listed for n = {n}"),
+        (np.ndim(d.frequency) == 1 and bins > 0 and np.shape(d.ese_mean) == (bins,)
+         and np.shape(d.ese_bands) == (6, bins),
+         f"frequency {np.shape(d.frequency)}, ese_mean {np.shape(d.ese_mean)}, ese_bands {np.shape(d.ese_bands)}"),
+        (len(sd) == 2 and 0 not in sd and np.shape(d.covariance) == sd,
+         f"sdpp {sd}, covariance {np.shape(d.covariance)}"),
+        (np.ndim(d.mean_image) == 3 and 0 not in np.shape(d.mean_image), f"mean_image {np.shape(d.mean_image)}"),
+        (all(isinstance(r, dict) and isinstance(r.get("path"), str)
+             and all(isinstance(r.get(k), (int, float)) for k in ("spp", "seconds")) for r in runs),
+         "runs without path, spp or seconds"),
+        (isinstance(d.reference, str) and d.reference != "", f"reference {d.reference!r} (a path or \"mean\")"),
+    ]
+    problems = [what for ok, what in checks if not ok]
+    if problems:
+        raise InputError(f"{path}: descriptor cannot be shown ({'; '.join(problems)}); write it again with "
+                         "`lterror analyze`")
