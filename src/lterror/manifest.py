@@ -167,10 +167,11 @@ class Manifest:
                  "folder to see them")
         return db
 
-    def _problem(self, exc: sqlite3.DatabaseError) -> str:
+    def _problem(self, exc: sqlite3.DatabaseError, *, writing: bool = False) -> str:
         """One line for a database fault: the manifest, what SQLite said, what to do."""
         text = str(exc)
         low = text.lower()
+        writing = writing or "full" in low
         if "full" in low:
             remedy = ("the disk is full: free disk space and run `lterror generate` again (the runs done so far "
                       "are kept)")
@@ -184,7 +185,8 @@ class Manifest:
         else:  # not a database, malformed, or no runs table
             remedy = ("it is not a study manifest lterror wrote, or it is damaged; lterror leaves it as it is"
                       + ("; choose another --out folder" if self._create else ""))
-        return f"{self.path}: not a usable lterror manifest ({text}); {remedy}"
+        what = "could not write the study manifest" if writing else "not a usable lterror manifest"
+        return f"{self.path}: {what} ({text}); {remedy}"
 
     # -- plumbing -------------------------------------------------------------------------------
 
@@ -202,7 +204,7 @@ class Manifest:
             db.execute("COMMIT")
         except sqlite3.OperationalError as exc:
             _rollback(db)  # SQLite may have rolled back already (SQLITE_FULL)
-            raise StudyError(self._problem(exc)) from None
+            raise StudyError(self._problem(exc, writing=True)) from None
 
     def close(self) -> None:
         self._db.close()
