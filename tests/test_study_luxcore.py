@@ -12,6 +12,7 @@ from click.testing import CliRunner
 from study_checks import check_complete, generate_and_kill
 
 from lterror.cli import main
+from lterror.naming import pair_path
 from lterror.runner import generate
 
 RUNS = 6
@@ -63,6 +64,7 @@ def test_pt_and_pssmlt_study_survives_sigkill_and_analyses(tmp_path):
     res = CliRunner().invoke(main, ["analyze", str(out)])
     assert res.exit_code == 0, res.output
     for alg in ALGORITHMS:
-        meta = json.loads((out / "descriptors" / f"caustic--{alg}.json").read_text())
+        stem = out / "descriptors" / pair_path("caustic", alg)
+        meta = json.loads(stem.with_suffix(".json").read_text())
         assert meta["n"] == RUNS and meta["mse"] > 0
-        assert (out / "descriptors" / f"caustic--{alg}.npz").is_file()
+        assert stem.with_suffix(".npz").is_file()

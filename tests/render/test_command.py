@@ -62,6 +62,19 @@ def test_expand_and_validate():
         CommandBackend.validate({"command": TEMPLATE, "output": "png"})
 
 
+def test_cwd_and_program_are_checked_when_the_study_is_read(tmp_path):
+    """A missing cwd used to be reported in every run as "no such program", cwd = 5 as a TypeError."""
+    with pytest.raises(StudyError, match="cwd = '/nonexistent' is not an existing folder"):
+        CommandBackend.validate({"command": TEMPLATE, "cwd": "/nonexistent"})
+    with pytest.raises(StudyError, match="cwd = 5 must be the path of a folder"):
+        CommandBackend.validate({"command": TEMPLATE, "cwd": 5})
+    CommandBackend.validate({"command": TEMPLATE, "cwd": str(tmp_path)})
+    script = tmp_path / "render.sh"
+    script.write_text("#!/bin/sh\n")
+    with pytest.raises(StudyError, match=r"command\[0\] = .*render.sh' is not executable.*chmod \+x"):
+        CommandBackend.validate({"command": [str(script), "{seed}", "{spp}", "{out}"]})
+
+
 def test_mitsuba_cli_renders_runs(scene_file):
     b = CommandBackend()
     b.prepare(scene_file, {"command": TEMPLATE, "timeout": 60}, resolution=(32, 24), threads=1)

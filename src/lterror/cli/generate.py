@@ -20,11 +20,15 @@ def _workers(value):
 @click.option("--workers", type=int, default=None,
               help="Worker processes (default: fill the cores given the study's threads per run).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def generate(study_file, out, workers, no_progress):
+@click.option("--verify", is_flag=True,
+              help="Decode every done run in full before resuming (by default its size and header are "
+                   "checked); a damaged run is rendered again with its own seed.")
+def generate(study_file, out, workers, no_progress, verify):
     """Render a study's N short, independent runs per (scene, algorithm).
 
     Writes DIR/runs/<scene>/<algorithm>/<idx>_seed<seed>.exr and DIR/manifest.sqlite; resumes an
-    interrupted study (only unfinished runs, each with its own seed). Then `lterror analyze DIR`.
+    interrupted study (only unfinished runs, each with its own seed; a done run whose file is missing
+    or damaged is rendered again). Then `lterror analyze DIR`.
     """
     from lterror.runner import generate as run
     from lterror.study import load_study
@@ -32,7 +36,7 @@ def generate(study_file, out, workers, no_progress):
     _workers(workers)
     study = load_study(study_file)
     out = out if out is not None else Path.cwd() / study.slug
-    summary = run(study, out=out, workers=workers, progress=not no_progress)
+    summary = run(study, out=out, workers=workers, progress=not no_progress, verify=verify)
     click.echo(summary.format())
     if summary.failed:
         raise SystemExit(1)
