@@ -21,6 +21,7 @@ from lterror.errors import StudyError
 from lterror.io import read_image
 from lterror.io.atomic import atomic_write_bytes, sweep_partials
 from lterror.manifest import Manifest
+from lterror.naming import pair_path
 from lterror.runner import derive_seed, generate
 
 # deterministic noise from the seed: a re-rendered run is bit-identical to the first one
@@ -146,7 +147,7 @@ def test_a_study_on_a_read_only_mount_is_read_and_analysed(tmp_path):
             assert [r["idx"] for r in m.runs()] == [0, 1, 2]
         proc = _cli("analyze", str(out), "--out", str(tmp_path / "desc"))
         assert proc.returncode == 0, proc.stdout + proc.stderr
-        assert (tmp_path / "desc" / "s" / "pt.json").is_file() or list((tmp_path / "desc").rglob("*.json"))
+        assert (tmp_path / "desc" / f"{pair_path('s', 'pt')}.json").is_file()
         line = _one_error_line(_cli("generate", str(toml), "--out", str(out), "--no-progress"))
         assert ".lterror.lock" in line and "read-only" in line and "remove" not in line
 
@@ -329,7 +330,7 @@ def test_a_timed_out_or_finished_renderer_leaves_no_process(tmp_path):
     r = b.render(seed=1, spp=1)
     assert r.image.shape == (4, 4, 3) and time.perf_counter() - t0 < 5  # not the child's 300 s
     assert not any(_alive(p) for p in _pids(tmp_path))
-    tmp = b._tmp
+    tmp = Path(b._tmp.name)
     b.close()
     assert not tmp.exists()
 

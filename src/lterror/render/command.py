@@ -169,7 +169,7 @@ class CommandBackend(RenderBackend):
         self.program = shutil.which(self.template[0]) or self.template[0]
         self._proc: subprocess.Popen | None = None
         _remove_dead_temp_folders()
-        self._tmp: Path | None = Path(tempfile.mkdtemp(prefix=f"{_TEMP_PREFIX}{os.getpid()}-"))
+        self._tmp = tempfile.TemporaryDirectory(prefix=f"{_TEMP_PREFIX}{os.getpid()}-", ignore_cleanup_errors=True)
 
     def warmup(self) -> None:
         """Nothing to warm up: every run is a fresh process (file caches warm on the first run)."""
@@ -222,8 +222,8 @@ class CommandBackend(RenderBackend):
     def render(self, *, seed: int, spp: int) -> RenderResult:
         if self._tmp is None:
             raise RenderError("the command backend is closed")
-        out = self._tmp / f"run_seed{seed}.{self.output}"
-        log = self._tmp / "output.log"
+        out = Path(self._tmp.name) / f"run_seed{seed}.{self.output}"
+        log = Path(self._tmp.name) / "output.log"
         argv = self.argv(seed=seed, spp=spp, out=out)
         try:
             code, seconds, cpu = self._run(argv, log)
@@ -263,7 +263,7 @@ class CommandBackend(RenderBackend):
         tmp = getattr(self, "_tmp", None)
         if tmp is not None:
             self._tmp = None
-            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.cleanup()
 
     def abort(self) -> None:
         proc = getattr(self, "_proc", None)
@@ -275,23 +275,25 @@ class CommandBackend(RenderBackend):
 def _wait_for_exit(proc: subprocess.Popen, timeout: float | None) -> bool:
     """Wait until ``proc`` has exited, without reaping it (so that its process group id stays
     ours until the group is killed); False if it still runs after ``timeout`` seconds."""
-    if timeout is None:
+    if timeout is None and hasattr(os, "waitid"):
         os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOWAIT)
         return True
-    try:
-        fd = os.pidfd_open(proc.pid)
-    except (AttributeError, OSError):  # not Linux >= 5.3: poll (reaps; up to 50 ms late)
+    fd = None
+    if timeout is not None and hasattr(os, "pidfd_open"):
+        with contextlib.suppress(OSError):  # Linux < 5.3
+            fd = os.pidfd_open(proc.pid)
+    if fd is not None:
         try:
-            proc.wait(timeout)
-            return True
-        except subprocess.TimeoutExpired:
-            return False
-    try:
-        poller = select.poll()
-        poller.register(fd, select.POLLIN)
-        return bool(poller.poll(float(timeout) * 1000))  # readable once the process has exited
-    finally:
-        os.close(fd)
+            poller = select.poll()
+            poller.register(fd, select.POLLIN)
+            return bool(poller.poll(float(timeout) * 1000))  # readable once the process has exited
+        finally:
+            os.close(fd)
+    try:  # elsewhere: wait (reaps it; with a timeout up to 50 ms late)
+        proc.wait(timeout)
+        return True
+    except subprocess.TimeoutExpired:
+        return False
 
 
 def _kill_group(pgid: int) -> None:
