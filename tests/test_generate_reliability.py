@@ -4,7 +4,6 @@ renderer: a Python process per run that writes a PFM of noise from its seed (abo
 
 from __future__ import annotations
 
-import contextlib
 import os
 import signal
 import sqlite3
@@ -110,78 +109,62 @@ def _dead_pid() -> int:
     return p.pid
 
 
-@contextlib.contextmanager
-def _tmpfs(path: Path, size: str):
-    """A real tmpfs of ``size`` mounted at ``path`` (needs root: CI runs as root)."""
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root (CI runs the tests as root)")
-    path.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True,
-                       text=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
-    try:
-        yield path
-    finally:
-        subprocess.run(["umount", "-l", str(path)], capture_output=True)
-
-
 def _remount(path: Path, options: str) -> None:
+    """Change a mount of the ``mounts`` fixture (tests/conftest.py): rw again, or a new size."""
     subprocess.run(["mount", "-o", f"remount,{options}", str(path)], check=True, capture_output=True)
 
 
 # --- item 4: read-only studies and full disks ---------------------------------------------------
 
 
-def test_a_study_on_a_read_only_mount_is_read_and_analysed(tmp_path):
+def test_a_study_on_a_read_only_mount_is_read_and_analysed(tmp_path, mounts):
     """Readers open the manifest read-only: on a read-only mount (cleanly closed: immutable; with a
     -wal file a killed writer left: its log is read), `lterror analyze` works and no message ever
     says to remove the manifest; `generate` there says the folder is read-only."""
     toml = _study(tmp_path, runs=3)
-    with _tmpfs(tmp_path / "mnt", "4m") as mnt:
-        out = mnt / "study"
-        assert generate(toml, out=out, workers=1, progress=False).ok
-        _remount(mnt, "ro")
-        assert os.statvfs(out).f_flag & os.ST_RDONLY
-        with Manifest(out) as m:
-            assert [r["idx"] for r in m.runs()] == [0, 1, 2]
-        proc = _cli("analyze", str(out), "--out", str(tmp_path / "desc"))
-        assert proc.returncode == 0, proc.stdout + proc.stderr
-        assert (tmp_path / "desc" / f"{pair_path('s', 'pt')}.json").is_file()
-        line = _one_error_line(_cli("generate", str(toml), "--out", str(out), "--no-progress"))
-        assert ".lterror.lock" in line and "read-only" in line and "remove" not in line
+    mnt = mounts.tmpfs(tmp_path / "mnt", size="4m")
+    out = mnt / "study"
+    assert generate(toml, out=out, workers=1, progress=False).ok
+    mounts.read_only(mnt)
+    assert os.statvfs(out).f_flag & os.ST_RDONLY
+    with Manifest(out) as m:
+        assert [r["idx"] for r in m.runs()] == [0, 1, 2]
+    proc = _cli("analyze", str(out), "--out", str(tmp_path / "desc"))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert (tmp_path / "desc" / f"{pair_path('s', 'pt')}.json").is_file()
+    line = _one_error_line(_cli("generate", str(toml), "--out", str(out), "--no-progress"))
+    assert ".lterror.lock" in line and "read-only" in line and "remove" not in line
 
-        # a writer killed after a commit leaves manifest.sqlite-wal (and -shm) behind
-        _remount(mnt, "rw")
-        killed = ("import os, sys\nfrom lterror.manifest import Manifest\nm = Manifest(sys.argv[1], create=True)\n"
-                  "m.record_run(scene='s', algorithm='pt', idx=7, seed=12345, path='x.exr', status='failed', "
-                  "error='late')\nos._exit(0)\n")
-        subprocess.run([sys.executable, "-c", killed, str(out)], check=True)
-        assert (out / "manifest.sqlite-wal").stat().st_size > 0
-        _remount(mnt, "ro")
-        with Manifest(out) as m:  # the row only the -wal file holds is there
-            assert [r["idx"] for r in m.runs(status="failed")] == [7]
+    # a writer killed after a commit leaves manifest.sqlite-wal (and -shm) behind
+    _remount(mnt, "rw")
+    killed = ("import os, sys\nfrom lterror.manifest import Manifest\nm = Manifest(sys.argv[1], create=True)\n"
+              "m.record_run(scene='s', algorithm='pt', idx=7, seed=12345, path='x.exr', status='failed', "
+              "error='late')\nos._exit(0)\n")
+    subprocess.run([sys.executable, "-c", killed, str(out)], check=True)
+    assert (out / "manifest.sqlite-wal").stat().st_size > 0
+    mounts.read_only(mnt)
+    with Manifest(out) as m:  # the row only the -wal file holds is there
+        assert [r["idx"] for r in m.runs(status="failed")] == [7]
 
 
 @pytest.mark.parametrize("runs,size,where", [(64, 32, "manifest.sqlite: could not write the study manifest"),
                                              (4, 128, ".exr: the disk is full")],
                          ids=["the manifest fills it", "a run does not fit"])
-def test_a_full_disk_stops_generate_with_one_line_and_a_resume_finishes(tmp_path, runs, size, where):
+def test_a_full_disk_stops_generate_with_one_line_and_a_resume_finishes(tmp_path, mounts, runs, size, where):
     """A 200 KB tmpfs fills up during generate (64 runs of 12 KB: the manifest's log is what no
     longer fits; or runs of 196 KB, of which the first does not fit): one line naming the file and
     "free disk space", exit 2, no traceback; with more space the same command finishes the study
     and every run is there once, with its own seed."""
     toml = _study(tmp_path, runs=runs, size=size)
-    with _tmpfs(tmp_path / "mnt", "200k") as mnt:
-        out = mnt / "study"
-        line = _one_error_line(_cli("generate", str(toml), "--out", str(out), "--no-progress", "--workers", "2"))
-        assert "free disk space" in line and str(out) in line and where in line, line
-        with Manifest(out) as m:
-            assert len(m.runs()) < runs
-        _remount(mnt, "size=8m")
-        proc = _cli("generate", str(toml), "--out", str(out), "--no-progress", "--workers", "2")
-        assert proc.returncode == 0, proc.stdout + proc.stderr
-        check_complete(out, algorithms=("pt",), runs=runs, study_seed=3, shape=(size, size, 3))
+    out = mounts.tmpfs(tmp_path / "mnt", size="200k") / "study"
+    line = _one_error_line(_cli("generate", str(toml), "--out", str(out), "--no-progress", "--workers", "2"))
+    assert "free disk space" in line and str(out) in line and where in line, line
+    with Manifest(out) as m:
+        assert len(m.runs()) < runs
+    _remount(out.parent, "size=8m")
+    proc = _cli("generate", str(toml), "--out", str(out), "--no-progress", "--workers", "2")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    check_complete(out, algorithms=("pt",), runs=runs, study_seed=3, shape=(size, size, 3))
 
 
 # --- item 5: symbolic links -----------------------------------------------------------------------
@@ -320,7 +303,7 @@ def test_a_timed_out_or_finished_renderer_leaves_no_process(tmp_path):
     with pytest.raises(RenderError, match="longer than timeout = 1 s"):
         b.render(seed=1, spp=1)
     assert time.perf_counter() - t0 < 5
-    assert not any(_alive(p) for p in _pids(tmp_path))
+    _wait_for(lambda: not any(_alive(p) for p in _pids(tmp_path)), 5, "the renderer and its child to die")
     b.close()
     (tmp_path / "pids-1.txt").unlink()
     (tmp_path / "hang").unlink()
@@ -329,7 +312,7 @@ def test_a_timed_out_or_finished_renderer_leaves_no_process(tmp_path):
     t0 = time.perf_counter()
     r = b.render(seed=1, spp=1)
     assert r.image.shape == (4, 4, 3) and time.perf_counter() - t0 < 5  # not the child's 300 s
-    assert not any(_alive(p) for p in _pids(tmp_path))
+    _wait_for(lambda: not any(_alive(p) for p in _pids(tmp_path)), 5, "the child it left to die")
     tmp = Path(b._tmp.name)
     b.close()
     assert not tmp.exists()
