@@ -62,23 +62,25 @@ def test_one_folder_given_twice_is_refused(example):
     _fails("analyze", example / "runs", example / "runs", match=["given twice"])
 
 
-def test_a_symlink_to_a_run_is_the_same_run(example, tmp_path):
+def _three_runs(example: Path, tmp_path: Path) -> tuple[list[Path], Path]:
+    """The example's runs, and a folder holding copies of the first three (without a manifest)."""
     runs = sorted((example / "runs").glob("*.exr"))
     folder = tmp_path / "runs"
     folder.mkdir()
     for r in runs[:3]:
         shutil.copy(r, folder / r.name)
+    return runs, folder
+
+
+def test_a_symlink_to_a_run_is_the_same_run(example, tmp_path):
+    runs, folder = _three_runs(example, tmp_path)
     (folder / "zz_link.exr").symlink_to(folder / runs[0].name)
     out = _fails("analyze", folder, "--spp", 4, "--seconds", 0.2, match=["zz_link.exr", "the same file"])
     assert runs[0].name in out
 
 
 def test_a_copied_run_is_refused_by_its_content(example, tmp_path):
-    runs = sorted((example / "runs").glob("*.exr"))
-    folder = tmp_path / "runs"
-    folder.mkdir()
-    for r in runs[:3]:
-        shutil.copy(r, folder / r.name)
+    runs, folder = _three_runs(example, tmp_path)
     shutil.copy(runs[1], folder / "zz_copy.exr")
     _fails("analyze", folder, "--spp", 4, "--seconds", 0.2, match=["zz_copy.exr", runs[1].name, "same image"])
 
