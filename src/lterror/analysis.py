@@ -51,17 +51,16 @@ def analysis_region(height: int, width: int, mode: str = "center") -> dict:
     return {"mode": "center", "top": height // 2 - s // 2, "left": width // 2 - s // 2, "height": s, "width": s}
 
 
-def bootstrap_mse_interval(m: np.ndarray, *, confidence: float = 0.95, resamples: int = 9999,
+def bootstrap_mse_interval(m: np.ndarray, *, confidence: float = 0.95, resamples: int = 4000,
                            seed: int = 0) -> tuple[float, float]:
-    """BCa bootstrap interval (:func:`lterror.stats.bca_interval`) for the mean of the ``m_n``.
+    """Interval for the mean of the ``m_n``: :func:`lterror.stats.mean_interval` (bootstrap-t).
 
-    Resampling is over runs with a fixed seed, so the interval is reproducible; BCa corrects for
-    the skew of heavy-tailed ``m_n``, where a normal-theory interval is too short on the upper side.
+    Resampling is over runs with a fixed seed, so the interval is reproducible. Its coverage is
+    measured in ``benchmarks/coverage.py`` (docs/statistics.md).
     """
-    from lterror.stats import bca_interval
+    from lterror.stats import mean_interval
 
-    _, low, high = bca_interval([m], lambda mean: mean, confidence=confidence, resamples=resamples, seed=seed)
-    return low, high
+    return mean_interval(m, confidence=confidence, resamples=resamples, seed=seed)
 
 
 @dataclass
@@ -475,6 +474,11 @@ def refuse_identical_runs(runs: Sequence[Run], sums: dict[int, float]) -> None:
             seen[key] = i
 
 
+def _pixel_dtype(a: np.ndarray):
+    """float32 or float64 as given (float64 keeps its precision to the descriptor); others float64."""
+    return a.dtype if a.dtype in (np.float32, np.float64) else np.float64
+
+
 def _array_runs(arrays, *, spp, seconds) -> list[Run]:
     """Runs given as arrays: ``(N, H, W)``, ``(N, H, W, C)`` or a list of ``(H, W[, C])`` arrays."""
     if spp is None or seconds is None:
@@ -492,7 +496,7 @@ def _array_runs(arrays, *, spp, seconds) -> list[Run]:
         if not (spps[i] > 0 and secs[i] > 0):
             raise InputError(f"run {i}: spp and seconds must be positive, got {spps[i]:g} and {secs[i]:g}")
         runs.append(Run(Path(f"<array {i}>"), float(spps[i]), float(secs[i]), None,
-                        array=np.ascontiguousarray(a, dtype=np.float32)))
+                        array=np.ascontiguousarray(a, dtype=_pixel_dtype(a))))
     return runs
 
 
@@ -585,7 +589,7 @@ def _study_reference(manifest, root: Path, scene: str) -> Path | None:
 def _reference_pixels(reference) -> np.ndarray:
     if isinstance(reference, np.ndarray):
         ref = reference if reference.ndim == 3 else reference[..., None]
-        ref = ref.astype(np.float32, copy=False)
+        ref = ref.astype(_pixel_dtype(ref), copy=False)
         where = "reference array"
     else:
         ref = read_image(reference)

@@ -133,15 +133,19 @@ class ErrorAccumulator:
 
     Per pixel it holds ``sum_n e_n**2`` (for SDpp), ``sum_n e_n**2 (mu_n - K)`` with a shift ``K``
     (for the covariance image, shifted so the final subtraction does not cancel digits), and
-    ``sum_n d_n``, ``sum_n d_n**2`` with ``d_n = Y_n - Y_ref`` (for the proxy expected MSE of the
-    combined render). Per run it holds ``mu_n = mean(e_n**2)`` and the radial average of
-    ``|FFT(e_n)|**2``, keyed by the run's index in the input order.
+    ``sum_n (d_n - D)``, ``sum_n (d_n - D)**2`` with ``d_n = Y_n - Y_ref`` and the first run's
+    ``d`` as the per-pixel shift ``D`` (for the proxy expected MSE of the combined render: shifted
+    data keep ``sum (d - dbar)**2`` exact to rounding even where a bias is 10**6 times the noise,
+    where ``sum d**2 - (sum d)**2 / N`` loses every digit; ``d_n - D`` is exact there, Sterbenz).
+    Per run it holds ``mu_n = mean(e_n**2)`` and the radial average of ``|FFT(e_n)|**2``, keyed by
+    the run's index in the input order.
     """
 
     context: ErrorContext
     shift: float | None = None
     sum_e2: np.ndarray | None = None
     sum_e2_mu: np.ndarray | None = None
+    shift_d: np.ndarray | None = None
     sum_d: np.ndarray | None = None
     sum_d2: np.ndarray | None = None
     run_mse: dict[int, float] = field(default_factory=dict)
@@ -174,6 +178,9 @@ class ErrorAccumulator:
             self._allocate()
         d, e = self._scratch()
         ctx.error(region, spp, out=e, difference=d)
+        if self.shift_d is None:
+            self.shift_d = d.copy()
+        d -= self.shift_d
         self.sum_d += d
         self.run_spectrum[index] = ctx.operator.radial_average(e)
         np.multiply(d, d, out=d)
@@ -193,14 +200,19 @@ class ErrorAccumulator:
         if self.sum_e2 is None:
             self._allocate()
             self.shift = other.shift
+            self.shift_d = other.shift_d.copy()
         overlap = self.run_mse.keys() & other.run_mse.keys()
         if overlap:
             raise ValueError(f"ErrorAccumulator.merge: runs {sorted(overlap)[:5]} counted twice")
         # re-express the other's shifted sum with this shift: x (mu - K1) = x (mu - K2) + (K2 - K1) x
         self.sum_e2_mu += other.sum_e2_mu + (other.shift - self.shift) * other.sum_e2
         self.sum_e2 += other.sum_e2
-        self.sum_d += other.sum_d
-        self.sum_d2 += other.sum_d2
+        # the same for the shifted d: with c = D2 - D1, sum (d - D1) = sum (d - D2) + n c and
+        # sum (d - D1)^2 = sum (d - D2)^2 + 2 c sum (d - D2) + n c^2
+        c = other.shift_d - self.shift_d
+        n_other = len(other.run_mse)
+        self.sum_d2 += other.sum_d2 + 2.0 * c * other.sum_d + n_other * c * c
+        self.sum_d += other.sum_d + n_other * c
         self.run_mse.update(other.run_mse)
         self.run_spectrum.update(other.run_spectrum)
         return self
@@ -231,7 +243,7 @@ class ErrorAccumulator:
                 bands[g] = spectra[ranks[lo:hi]].mean(axis=0)
         # proxy E(MSE) of the combined render (METHOD.md 4), in image units
         spread = self.sum_d2 - self.sum_d * self.sum_d / n  # sum_n (Y_n - Ybar)^2 per pixel
-        bias = self.sum_d / n  # Ybar - Y_ref
+        bias = self.shift_d + self.sum_d / n  # Ybar - Y_ref
         if self.context.inverse is not None:
             inv2 = self.context.inverse * self.context.inverse
             spread = spread * inv2

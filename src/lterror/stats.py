@@ -10,6 +10,7 @@ standard library, which keeps ``scipy.stats`` (a second of import time) off the 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from statistics import NormalDist
 from typing import Callable, Sequence
 
@@ -85,3 +86,168 @@ def bca_interval(samples: Sequence[np.ndarray], statistic: Callable[..., np.ndar
         qs.append(float(np.clip(_NORMAL.cdf(z0 + (z0 + z) / (1.0 - acc * (z0 + z))), 0.0, 1.0)))
     low, high = np.quantile(boot, qs)
     return estimate, float(low), float(high)
+
+
+def _resampled_moments(x: np.ndarray, rng: np.random.Generator, resamples: int):
+    """Means and standard errors of ``resamples`` bootstrap resamples of ``x``, in chunks of
+    bounded memory (about 16 MB of indices whatever N)."""
+    n = x.size
+    means = np.empty(resamples)
+    ses = np.empty(resamples)
+    chunk = max(1, 2_000_000 // n)
+    for start in range(0, resamples, chunk):
+        k = min(chunk, resamples - start)
+        xb = x[rng.integers(0, n, (k, n))]
+        means[start:start + k] = xb.mean(axis=1)
+        ses[start:start + k] = xb.std(axis=1, ddof=1) / np.sqrt(n)
+    return means, ses
+
+
+def mean_interval(x: np.ndarray, *, confidence: float = 0.95, resamples: int = 4000,
+                  seed: int = 0) -> tuple[float, float]:
+    """Studentized bootstrap (bootstrap-t) interval for the mean of independent values.
+
+    With ``se = s / sqrt(N)`` and the bootstrap distribution of ``t* = (mean* - mean) / se*``, the
+    interval is ``[mean - t*_(1-alpha/2) se, mean - t*_(alpha/2) se]`` (Efron and Tibshirani, *An
+    Introduction to the Bootstrap*, 1993, ch. 12; Hall, *The Bootstrap and Edgeworth Expansion*,
+    1992). It is second-order accurate like BCa, but where per-run MSEs are right-skewed and
+    heavy-tailed its upper end reaches further: measured in ``benchmarks/coverage.py``
+    (``docs/statistics.md``), it covers the mean of lognormal sigma = 1 values 0.93 of the time at
+    N = 48 where BCa covers 0.91. The lower end is clipped at 0 (an MSE is not negative).
+
+    Parameters
+    ----------
+    x : array_like
+        The values (at least 2), e.g. the per-run MSEs ``m_n``.
+    confidence : float, optional
+        Nominal coverage.
+    resamples : int, optional
+        Bootstrap resamples; the interval's Monte Carlo error shrinks as ``1/sqrt(resamples)``.
+    seed : int, optional
+        Seed of the resampling, so that results are reproducible.
+
+    Returns
+    -------
+    (low, high) : tuple of float
+    """
+    x = np.asarray(x, dtype=np.float64).ravel()
+    if x.size < 2:
+        raise ValueError(f"mean_interval: needs at least 2 values (got {x.size})")
+    mean = float(x.mean())
+    se = float(x.std(ddof=1) / np.sqrt(x.size))
+    if se == 0.0:
+        return mean, mean
+    means, ses = _resampled_moments(x, np.random.default_rng(seed), resamples)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (means - mean) / ses
+    t = t[np.isfinite(t)]  # a resample of one repeated value has no spread
+    alpha = (1.0 - confidence) / 2.0
+    t_low, t_high = np.quantile(t, [alpha, 1.0 - alpha])
+    return max(0.0, mean - float(t_high) * se), mean - float(t_low) * se
+
+
+def simultaneous_ratio_intervals(samples: Sequence[np.ndarray], *, confidence: float = 0.95,
+                                 resamples: int = 4000, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Ratios of means of K independent samples with intervals that hold together for all pairs.
+
+    For the log ratio of two means the studentized statistic is
+    ``t_ij = (log(r*_ij) - log(r_ij)) / se*_ij`` with ``se_ij^2 = se_i^2 + se_j^2`` and ``se_k`` the
+    relative standard error of mean k (``s_k / (sqrt(N_k) mean_k)``, the delta method). Each sample
+    is resampled independently; the bootstrap distribution of the largest ``|t_ij|`` over all
+    ``K (K - 1) / 2`` pairs gives the critical value ``q`` (the max-t method of simultaneous
+    inference, e.g. Westfall and Young, *Resampling-Based Multiple Testing*, 1993), and every
+    interval is ``r_ij exp(+- q se_ij)``. So the chance that *any* interval misses its true ratio is
+    about ``1 - confidence`` whatever K, and the intervals agree with the verdicts read from them
+    (a ratio differs from 1 where its interval excludes 1). At K = 2 this is the symmetric
+    bootstrap-t interval of the ratio.
+
+    Parameters
+    ----------
+    samples : sequence of array_like
+        K >= 2 independent samples of positive values (at least 2 each), e.g. per-run MSEs.
+    confidence, resamples, seed
+        As in :func:`mean_interval`.
+
+    Returns
+    -------
+    (ratio, low, high, q)
+        ``K x K`` arrays: ``ratio[i, j] = mean_i / mean_j`` and its simultaneous interval (1 on the
+        diagonal), and the critical value ``q``.
+    """
+    xs = [np.asarray(x, dtype=np.float64).ravel() for x in samples]
+    if len(xs) < 2 or any(x.size < 2 for x in xs):
+        raise ValueError("simultaneous_ratio_intervals: needs at least 2 samples of at least 2 values "
+                         f"(got sizes {[x.size for x in xs]})")
+    means = np.array([x.mean() for x in xs])
+    if not np.all(means > 0):
+        raise ValueError("simultaneous_ratio_intervals: every sample's mean must be positive")
+    rel_se = np.array([x.std(ddof=1) / np.sqrt(x.size) for x in xs]) / means
+    rng = np.random.default_rng(seed)
+    log_means = np.empty((len(xs), resamples))
+    rel_ses = np.empty((len(xs), resamples))
+    for k, x in enumerate(xs):
+        m, s = _resampled_moments(x, rng, resamples)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            log_means[k], rel_ses[k] = np.log(m), s / m
+    i, j = np.triu_indices(len(xs), 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = ((log_means[i] - log_means[j]) - (np.log(means[i]) - np.log(means[j]))[:, None]) \
+            / np.sqrt(rel_ses[i] ** 2 + rel_ses[j] ** 2)
+    t = np.abs(t)
+    t[~np.isfinite(t)] = np.inf if np.all(rel_se > 0) else 0.0  # degenerate resamples count as misses
+    q = float(np.quantile(t.max(axis=0), confidence))
+    ratio = means[:, None] / means[None, :]
+    se = np.sqrt(rel_se[:, None] ** 2 + rel_se[None, :] ** 2)
+    return ratio, ratio * np.exp(-q * se), ratio * np.exp(q * se), q
+
+
+def ratio_interval_t(a: np.ndarray, b: np.ndarray, *, confidence: float = 0.95, resamples: int = 4000,
+                     seed: int = 0) -> tuple[float, float, float]:
+    """``mean(a) / mean(b)`` with its bootstrap-t interval (:func:`simultaneous_ratio_intervals`, K = 2)."""
+    ratio, low, high, _ = simultaneous_ratio_intervals([a, b], confidence=confidence, resamples=resamples,
+                                                       seed=seed)
+    return float(ratio[0, 1]), float(low[0, 1]), float(high[0, 1])
+
+
+@dataclass(frozen=True)
+class TailIndex:
+    """Hill's estimate of the upper tail index of a sample (:func:`tail_index`).
+
+    ``alpha`` is the exponent of a power-law tail ``P(X > x) ~ x**-alpha`` fitted to the ``k``
+    largest values; ``alpha_se`` its standard error ``alpha / sqrt(k)``. ``heavy`` is True when
+    ``alpha < 2``: the variance of the values may be infinite, so that no interval built from the
+    sample's spread can be trusted; the 90-100 % band of the ESE and the largest values are then the
+    honest summary. Its false-alarm and detection rates are measured in ``benchmarks/coverage.py``.
+    """
+
+    alpha: float
+    alpha_se: float
+    k: int
+    heavy: bool
+
+
+#: below this tail index the values' variance may be infinite (a power law with alpha <= 2 has none)
+HEAVY_TAIL_ALPHA = 2.0
+
+
+def tail_index(x: np.ndarray) -> TailIndex | None:
+    """Hill's estimator of the upper tail index on the ``k = max(5, round(sqrt(N)))`` largest values.
+
+    ``alpha = 1 / (mean_{i <= k} log x_(i) - log x_(k+1))`` with ``x_(1) >= x_(2) >= ...`` (Hill,
+    "A simple general approach to inference about the tail of a distribution", Annals of
+    Statistics 1975); ``k`` grows as the square root of N, the usual compromise between the
+    estimator's variance (``alpha**2 / k``) and its bias where the tail is not yet a power law.
+
+    Returns
+    -------
+    TailIndex or None
+        None when there are fewer than ``k + 1 = 6`` positive values (no estimate).
+    """
+    x = np.asarray(x, dtype=np.float64).ravel()
+    x = np.sort(x[np.isfinite(x) & (x > 0)])[::-1]
+    k = max(5, int(round(np.sqrt(x.size))))
+    if x.size < k + 1:
+        return None
+    spread = float(np.mean(np.log(x[:k])) - np.log(x[k]))
+    alpha = float("inf") if spread <= 0 else 1.0 / spread
+    return TailIndex(alpha=alpha, alpha_se=float(alpha / np.sqrt(k)), k=k, heavy=bool(alpha < HEAVY_TAIL_ALPHA))

@@ -102,8 +102,8 @@ def test_mean_images_that_disagree_are_flagged(report_data, tmp_path):
     assert agreement_notes([pt, report_data["mlt"]]) == []
 
 
-def test_more_than_two_algorithms_get_bonferroni_intervals(report_data):
-    """K = 3: both comparisons with the best at 1 - 0.05/2, wider than the pair's 95 % interval."""
+def test_intervals_of_more_than_two_algorithms_hold_together(report_data):
+    """K = 3: the intervals are simultaneous over the three pairs (max-t), wider than the pair's."""
     import copy
 
     pt, mlt = report_data["pt"], report_data["mlt"]
@@ -111,9 +111,32 @@ def test_more_than_two_algorithms_get_bonferroni_intervals(report_data):
     object.__setattr__(twin, "name", "mlt twin")
     pair = {r.name: r for r in compare([pt, mlt])}
     three = {r.name: r for r in compare([pt, mlt, twin])}
-    assert pair[mlt.name].ratio_confidence == 0.95 and three[mlt.name].ratio_confidence == pytest.approx(0.975)
-    assert "97.5 % interval" in three[mlt.name].verdict and "95 % interval" in pair[mlt.name].verdict
+    assert pair[mlt.name].ratio_confidence == three[mlt.name].ratio_confidence == 0.95
     (lo2, hi2), (lo3, hi3) = pair[mlt.name].ratio_ci95, three[mlt.name].ratio_ci95
     assert lo3 < lo2 < pair[mlt.name].ratio < hi2 < hi3
     assert three[mlt.name].ratio == pytest.approx(pair[mlt.name].ratio)
-    assert three["mlt twin"].ratio_ci95 == three[mlt.name].ratio_ci95  # same runs, same seed
+    # the twin has the same runs: the same interval, and the best is lowest only if below both
+    assert three["mlt twin"].ratio_ci95 == pytest.approx(three[mlt.name].ratio_ci95)
+    best = three[pt.name]
+    assert best.is_best and (best.verdict.startswith("lowest error: significantly below every other")
+                             == (three[mlt.name].significant and three["mlt twin"].significant))
+
+
+def test_a_best_that_is_not_below_every_other_is_tied():
+    from lterror.descriptor import Descriptor
+
+    rng = np.random.default_rng(3)
+
+    def desc(name, scale):
+        m = rng.lognormal(0.0, 0.5, 48) * scale
+        return Descriptor(name=name, n=48, mse=float(m.mean()), mse_variance=float(m.var(ddof=1)), rmse=1.0,
+                          rmse_std=0.1, time_per_sample=1.0, mean_spp=1.0, expected_mse_combined=1.0,
+                          bias2=None, mse_ci95=(0.0, 1.0), frequency=np.zeros(1), ese_mean=np.zeros(1),
+                          ese_bands=np.zeros((6, 1)), sdpp=np.zeros((2, 2)), covariance=np.zeros((2, 2)),
+                          mse_per_run=m, mean_image=np.zeros((2, 2, 1)))
+
+    rows = {r.name: r for r in compare([desc("a", 1.0), desc("b", 1.02), desc("c", 3.0)])}
+    best = next(r for r in rows.values() if r.is_best)
+    other = "b" if best.name == "a" else "a"
+    assert best.name in ("a", "b") and "tied for the lowest error" in best.verdict and other in best.verdict
+    assert rows["c"].significant and not rows[other].significant

@@ -3,7 +3,7 @@
 Supported inputs: OpenEXR (half or float, scanline or tiled, RGB, RGBA with alpha ignored, or a
 single ``Y`` channel) through the official ``OpenEXR`` bindings, PFM, Radiance ``.hdr`` (RGBE) and
 ``.npy``. Every reader returns a ``float32`` array of shape ``(H, W, C)`` with ``C`` = 1 or 3, rows
-top to bottom. 8-bit formats are refused: they hold tone-mapped, quantised values, whose error is
+top to bottom (``.npy`` files of float64 stay float64). 8-bit formats are refused: they hold tone-mapped, quantised values, whose error is
 not the renderer's.
 """
 
@@ -41,7 +41,8 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     Returns
     -------
     numpy.ndarray
-        ``float32``, shape ``(H, W, C)`` with ``C`` = 3 (RGB) or 1 (luminance), first row on top.
+        ``float32`` (``float64`` for a float64 ``.npy``), shape ``(H, W, C)`` with ``C`` = 3 (RGB) or 1
+        (luminance), first row on top.
 
     Raises
     ------
@@ -142,7 +143,8 @@ def _read_npy(p: Path) -> np.ndarray:
         arr = arr[..., :3]
     if arr.ndim != 3 or arr.shape[2] not in (1, 3):
         raise InputError(f"{p}: .npy array of shape {arr.shape}; expected (H, W), (H, W, 1), (H, W, 3) or (H, W, 4)")
-    return np.ascontiguousarray(arr, dtype=np.float32)
+    # float64 keeps its precision all the way to the descriptor; half and float32 become float32
+    return np.ascontiguousarray(arr, dtype=np.float64 if arr.dtype == np.float64 else np.float32)
 
 
 def _read_hdr(p: Path) -> np.ndarray:

@@ -51,7 +51,7 @@ class Run:
     array: object = field(default=None, compare=False, repr=False)
 
     def read(self):
-        """The run's pixels, float32 ``(H, W, C)``."""
+        """The run's pixels, float32 (or float64 as given) ``(H, W, C)``."""
         if self.array is not None:
             return self.array
         from lterror.io.images import read_image

@@ -3,12 +3,14 @@
 Every descriptor's ``mse`` is normalised to one second of rendering (METHOD.md section 3.4), so
 algorithms with different budgets are compared at equal time by their ``mse``. The uncertainty
 comes from the N per-run values ``mse_per_run`` (m_n): each algorithm's interval is the
-descriptor's own ``mse_ci95``; the ratio of two algorithms' mse gets a BCa bootstrap interval,
-resampling the runs of each algorithm independently (their ensembles are independent).
-A difference is reported only when that interval excludes 1. With K > 2 algorithms there are
-K - 1 comparisons with the best, and each interval is widened to the Bonferroni level
-``1 - (1 - confidence) / (K - 1)``, so that all of a scene's verdicts hold together at
-``confidence`` (at least; Bonferroni is conservative when the comparisons share the best's runs).
+descriptor's own ``mse_ci95``; the ratios of the K algorithms' mse get *simultaneous* intervals
+(:func:`lterror.stats.simultaneous_ratio_intervals`: a studentized bootstrap of the log ratio with
+the max-t critical value over all K (K - 1) / 2 pairs, the runs of each algorithm resampled
+independently), so that all of a scene's intervals, and every verdict read from them, hold together
+at ``confidence``. A difference is reported only where an interval excludes 1; an algorithm is
+"lowest error" only when it is significantly below every other one, otherwise the table says with
+which it is tied. The family-wise error rate and the power are measured in
+``benchmarks/coverage.py`` (docs/statistics.md).
 
 The per-second figures hold only where the error variance falls as 1/time (METHOD.md section 4);
 :data:`PER_SECOND_CAVEAT` says so, and every report states it.
@@ -53,13 +55,13 @@ class Row:
     ratio_ci95 : tuple of float
         Bootstrap interval of ``ratio`` (``(1, 1)`` for the best), at ``ratio_confidence``.
     ratio_confidence : float
-        Coverage of this row's ratio interval: the family's confidence, Bonferroni-adjusted for the
-        K - 1 comparisons with the best.
+        Coverage of the scene's ratio intervals taken together (simultaneous over all pairs).
     significant : bool
         The best algorithm's error is lower than this one's at the stated confidence.
     verdict : str
         Human-readable conclusion, e.g. ``"pt has lower error than mlt: ratio 0.61, 95 % interval
-        0.52-0.72"`` or ``"no significant difference ..."``.
+        0.52-0.72"``, ``"no significant difference ..."`` or, for the best, ``"lowest error ..."`` or
+        ``"... tied for the lowest error"``.
     """
 
     name: str
@@ -90,12 +92,12 @@ def _fmt(x: float) -> str:
 
 def ratio_interval(m_a: np.ndarray, m_b: np.ndarray, *, confidence: float = 0.95,
                    resamples: int = 4000, seed: int = 0) -> tuple[float, float, float]:
-    """Ratio ``mean(m_a) / mean(m_b)`` with a BCa bootstrap interval over runs.
+    """Ratio ``mean(m_a) / mean(m_b)`` with its bootstrap-t interval over runs.
 
-    The runs of each ensemble are resampled independently. Per-run MSEs are right-skewed (outlier
-    runs), and plain percentile intervals of a ratio of such means cover too rarely at N of a few
-    dozen; the bias-corrected and accelerated (BCa) interval (Efron 1987; acceleration from the
-    two-sample jackknife) corrects for that skew.
+    The interval of one pair, :func:`lterror.stats.simultaneous_ratio_intervals` with K = 2: the
+    studentized bootstrap of the log ratio (runs of each ensemble resampled independently),
+    symmetric on the log scale. Its coverage for skewed and heavy-tailed m_n is measured in
+    ``benchmarks/coverage.py``.
 
     Parameters
     ----------
@@ -104,8 +106,7 @@ def ratio_interval(m_a: np.ndarray, m_b: np.ndarray, *, confidence: float = 0.95
     confidence : float, optional
         Coverage of the interval.
     resamples : int, optional
-        Bootstrap resamples (4000 keeps the Monte Carlo error of the 2.5 % quantile at about
-        0.25 percentage points).
+        Bootstrap resamples.
     seed : int, optional
         Seed of the resampling, so that a report is reproducible.
 
@@ -113,13 +114,15 @@ def ratio_interval(m_a: np.ndarray, m_b: np.ndarray, *, confidence: float = 0.95
     -------
     (ratio, low, high) : tuple of float
     """
-    from lterror.stats import bca_interval
+    from lterror.stats import simultaneous_ratio_intervals
 
     a = np.asarray(m_a, dtype=np.float64)
     b = np.asarray(m_b, dtype=np.float64)
     if a.size < 2 or b.size < 2:
         raise InputError(f"a ratio interval needs at least 2 runs per algorithm (got {a.size} and {b.size})")
-    return bca_interval([a, b], np.divide, confidence=confidence, resamples=resamples, seed=seed)
+    ratio, low, high, _ = simultaneous_ratio_intervals([a, b], confidence=confidence, resamples=resamples,
+                                                       seed=seed)
+    return float(ratio[0, 1]), float(low[0, 1]), float(high[0, 1])
 
 
 def verdict(name_a: str, name_b: str, ratio: float, low: float, high: float, *,
@@ -145,47 +148,67 @@ def _mse_ci(desc) -> tuple[float, float]:
 
 def compare(descriptors: Sequence, *, confidence: float = 0.95, resamples: int = 4000,
             seed: int = 0) -> list[Row]:
-    """Rank algorithms of one scene at equal time and compare each with the best.
+    """Rank algorithms of one scene at equal time, with intervals that hold together.
 
     Parameters
     ----------
     descriptors : sequence of Descriptor
         One per algorithm, same scene (and region).
     confidence : float, optional
-        Family-wise coverage of the ratio intervals: each of the K - 1 comparisons with the best
-        is made at ``1 - (1 - confidence) / (K - 1)`` (Bonferroni).
+        Family-wise coverage: all K (K - 1) / 2 ratio intervals hold together at this level
+        (:func:`lterror.stats.simultaneous_ratio_intervals`), so every verdict of the scene does.
     resamples, seed : int, optional
-        Bootstrap settings (see :func:`ratio_interval`).
+        Bootstrap settings.
 
     Returns
     -------
     list of Row
-        In the order given; the best (lowest mse) has ``is_best`` set and ratio 1.
+        In the order given; the lowest mse has ``is_best`` set and ratio 1. Its verdict is "lowest
+        error" only when its error is significantly lower than every other's; otherwise it names
+        the algorithms it is tied with.
     """
+    from lterror.stats import simultaneous_ratio_intervals
+
     descriptors = list(descriptors)
     if not descriptors:
         raise InputError("nothing to compare: no descriptors")
     mses = [float(d.mse) for d in descriptors]
     best_i = int(np.nanargmin(mses))
     best = descriptors[best_i]
-    # Bonferroni over the K - 1 comparisons with the best: all verdicts hold together
-    each = 1.0 - (1.0 - confidence) / max(1, len(descriptors) - 1)
-    rows = []
+    k = len(descriptors)
+    if k > 1:
+        runs = [np.asarray(d.mse_per_run, dtype=np.float64) for d in descriptors]
+        if any(r.size < 2 for r in runs):
+            raise InputError("a comparison needs at least 2 runs per algorithm (got "
+                             + ", ".join(f"{d.name}: {r.size}" for d, r in zip(descriptors, runs)) + ")")
+        _, low, high, _ = simultaneous_ratio_intervals(runs, confidence=confidence, resamples=resamples, seed=seed)
+    pct = f"{confidence * 100:.3g} %"
+    rows: list[Row] = []
+    tied = []
     for i, d in enumerate(descriptors):
         common = dict(name=d.name, label=d.label, n=int(d.n), mse=float(d.mse), mse_ci95=_mse_ci(d),
-                      expected_mse_combined=float(d.expected_mse_combined))
+                      expected_mse_combined=float(d.expected_mse_combined), ratio_confidence=confidence)
         if i == best_i:
-            text = "lowest error" if len(descriptors) > 1 else "only algorithm"
-            rows.append(Row(**common, ratio=1.0, ratio_ci95=(1.0, 1.0), ratio_confidence=each,
-                            significant=False, verdict=text, is_best=True))
+            rows.append(None)  # filled in below, once the ties are known
             continue
+        r, lo, hi = mses[best_i] / mses[i], float(low[best_i, i]), float(high[best_i, i])
+        sig, text = verdict(best.name, d.name, r, lo, hi, confidence=confidence)
+        if not sig:
+            tied.append(d.name)
         # the verdict's ratio is best / this (< 1), the table's is this / best (>= 1)
-        r, lo, hi = ratio_interval(best.mse_per_run, d.mse_per_run, confidence=each,
-                                   resamples=resamples, seed=seed)
-        sig, text = verdict(best.name, d.name, r, lo, hi, confidence=each)
-        inv = np.divide(1.0, np.array([r, hi, lo]), out=np.full(3, np.inf), where=np.array([r, hi, lo]) > 0)
-        rows.append(Row(**common, ratio=float(inv[0]), ratio_ci95=(float(inv[1]), float(inv[2])),
-                        ratio_confidence=each, significant=sig, verdict=text, is_best=False))
+        rows.append(Row(**common, ratio=mses[i] / mses[best_i], ratio_ci95=(float(low[i, best_i]),
+                                                                             float(high[i, best_i])),
+                        significant=sig, verdict=text, is_best=False))
+    if k == 1:
+        text = "only algorithm"
+    elif not tied:
+        text = f"lowest error: significantly below every other algorithm ({pct}, all pairs together)"
+    else:
+        text = (f"lowest mse, but not significantly below {', '.join(tied)} ({pct}, all pairs together): "
+                "tied for the lowest error")
+    rows[best_i] = Row(name=best.name, label=best.label, n=int(best.n), mse=mses[best_i], mse_ci95=_mse_ci(best),
+                       expected_mse_combined=float(best.expected_mse_combined), ratio=1.0, ratio_ci95=(1.0, 1.0),
+                       ratio_confidence=confidence, significant=False, verdict=text, is_best=True)
     return rows
 
 

@@ -369,7 +369,7 @@ def _interval(ci) -> str:
 
 
 def _level(rows: list[Row]) -> str:
-    """The ratio intervals' coverage, e.g. ``95 %`` or, Bonferroni-adjusted, ``97.5 %``."""
+    """The ratio intervals' joint coverage, e.g. ``95 %`` (simultaneous over all pairs)."""
     return f"{rows[0].ratio_confidence * 100:.3g} %"
 
 
@@ -378,7 +378,7 @@ def _table(rows: list[Row], descriptors: Sequence, colors: dict, caveats: dict |
     head = ("<tr><th>algorithm</th><th>label</th><th>N</th><th>mse per second<br>[95 % interval]</th>"
             "<th>RMSE &plusmn; s</th><th>spp &times; &tau;</th>"
             "<th>E(MSE) of the mean of N runs</th><th>bias&sup2;</th>"
-            f"<th>mse / best<br>[{esc(_level(rows))} interval]</th><th>verdict</th></tr>")
+            f"<th>mse / best<br>[{esc(_level(rows))} simultaneous interval]</th><th>verdict</th></tr>")
     body = []
     for r in rows:
         d = by_name[r.name]
@@ -617,10 +617,12 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
             f"<code>{esc(src.resolve())}</code>. Method: Celarek, Jakob, Wimmer, Lehtinen, "
             "&ldquo;Quantifying the Error of Light Transport Algorithms&rdquo;, EGSR 2019.</p>",
             f'<p class="caveat"><strong>Per second.</strong> {esc(PER_SECOND_CAVEAT)} Ratios and verdicts '
-            "compare the algorithms at equal time; an interval is a 95 % bootstrap interval over runs, and "
-            "&ldquo;no significant difference&rdquo; means the interval of the ratio contains 1. With K &gt; 2 "
-            "algorithms on a scene, each ratio interval is at 1 &minus; 0.05/(K &minus; 1) (Bonferroni), so "
-            "that all of the scene's verdicts hold together at 95 %.</p>"]
+            "compare the algorithms at equal time. An mse interval is a 95 % studentized bootstrap interval "
+            "over runs; the ratio intervals of a scene are simultaneous: all of them, for every pair of its "
+            "algorithms, hold together at 95 %, and so do the verdicts read from them (&ldquo;no significant "
+            "difference&rdquo;: the interval contains 1; &ldquo;lowest error&rdquo;: significantly below every "
+            "other algorithm, otherwise the ties are named). Their measured coverage and error rates are in "
+            "docs/statistics.md.</p>"]
     if left_out:
         items = "".join(f"<li><code>{esc(lo.path)}</code>: {esc(lo.why)}</li>" for lo in left_out)
         body.append(f'<div class="note warning left-out"><p>Descriptors left out of this report:</p>'
