@@ -15,7 +15,9 @@ Tables (docs/statistics.md holds the results of a full run):
 4. the family-wise rate: K identical algorithms on a scene, the chance of at least one "lower
    error" verdict (stated: 0.05);
 5. power: one algorithm at true ratio 0.75, the chance that it is found lowest;
-6. the heavy-tail flag: false alarms (lognormal) and detections (Pareto alpha 1.8).
+6. the heavy-tail flag: false alarms (lognormal) and detections (Pareto alpha 1.8);
+7. bias2_ci95 on the example model, unbiased and offset, and the 'bias significant' rate;
+8. ese_mean_ci95 per frequency on the example model.
 
     .venv/bin/python benchmarks/coverage.py              # the full tables (about 20 min on 2 cores)
     .venv/bin/python benchmarks/coverage.py --quick      # 200 replicates, a subset (about 1 min)
@@ -164,6 +166,10 @@ def run_cell(cell: Cell) -> tuple[Cell, dict]:
         out = {"flagged": flagged}
     elif cell.table == "refless":
         out = _refless_cell(cell, rng)
+    elif cell.table == "bias":
+        out = _bias_cell(cell, rng)
+    elif cell.table == "band":
+        out = _band_cell(cell, rng)
     out["seconds"] = time.perf_counter() - t0
     return cell, out
 
@@ -173,25 +179,69 @@ def _refless_cell(cell: Cell, rng) -> dict:
     the m_n are then dependent through the mean of the runs, and mse is low by (N - 1) / N. Counts
     how often mse_ci95 covers the expectation of that mse, and how often mse * N / (N - 1) with the
     interval scaled alike covers the true per-second mse."""
-    import lterror
     from lterror.example import ExampleModel
 
-    model = ExampleModel(width=16, height=16)
+    model = ExampleModel(**_MODEL16)
     hits = {"old E[mse]": 0, "new E[mse]": 0, "new corrected": 0}
     for r in range(cell.replicates):
-        seeds = rng.integers(0, 2**31, cell.n)
-        runs = [model.sample(int(s), 4) for s in seeds]
-        secs = [model.run_seconds(int(s), 4) for s in seeds]
-        d = lterror.analyze(runs, spp=4, seconds=secs, workers=1)
+        d = _analyze_model(model, rng, cell.n)
         truth = model.expected_mse(d.time_per_sample)
         expected = truth * (cell.n - 1) / cell.n  # equal budgets (METHOD.md section 4)
         lo, hi = old_mean_interval(d.mse_per_run, r)
         hits["old E[mse]"] += lo <= expected <= hi
         lo, hi = d.mse_ci95
         hits["new E[mse]"] += lo <= expected <= hi
-        f = cell.n / (cell.n - 1)
-        hits["new corrected"] += lo * f <= truth <= hi * f
+        lo, hi = d.mse_corrected_ci95
+        hits["new corrected"] += lo <= truth <= hi
     return hits
+
+
+_MODEL16 = dict(width=16, height=16)
+
+
+def _analyze_model(model, rng, n: int, *, offset: float = 0.0, reference=None):
+    """One ensemble of n example-model runs at 4 spp (each pixel offset by ``offset``), analysed."""
+    import lterror
+
+    seeds = rng.integers(0, 2**31, n)
+    runs = [model.sample(int(s), 4) + offset for s in seeds]
+    secs = [model.run_seconds(int(s), 4) for s in seeds]
+    return lterror.analyze(runs, reference=reference, spp=4, seconds=secs, workers=1)
+
+
+def _bias_cell(cell: Cell, rng) -> dict:
+    """bias2_ci95 against the true mean as reference: runs unbiased (``k`` = 0) or offset by
+    ``k / 100`` in every pixel and channel (true bias2 = (k / 100)**2 in luminance, absolute)."""
+    from lterror.example import ExampleModel
+
+    model = ExampleModel(**_MODEL16)
+    offset = cell.k / 100.0
+    covered = significant = 0
+    for _ in range(cell.replicates):
+        d = _analyze_model(model, rng, cell.n, offset=offset, reference=model.mean_image())
+        lo, hi = d.bias2_ci95
+        covered += lo <= offset ** 2 <= hi
+        significant += bool(d.bias_significant)
+    return {"covered": covered, "significant": significant}
+
+
+def _band_cell(cell: Cell, rng) -> dict:
+    """ese_mean_ci95 per frequency against the expected spectrum of the example model (the true
+    mean as reference), estimated from a pool of 10 x 400 runs (its relative standard error, the
+    largest over the bins, is printed)."""
+    from lterror.example import ExampleModel
+
+    model = ExampleModel(**_MODEL16)
+    ref = model.mean_image()
+    pool = np.stack([_analyze_model(model, rng, 400, reference=ref).ese_mean for _ in range(10)])
+    truth = pool.mean(axis=0)
+    truth_rel_se = float(np.max(pool.std(axis=0, ddof=1) / np.sqrt(len(pool)) / truth))
+    hits = np.zeros_like(truth)
+    for _ in range(cell.replicates):
+        lo, hi = _analyze_model(model, rng, cell.n, reference=ref).ese_mean_ci95
+        hits += (lo <= truth) & (truth <= hi)
+    cov = hits / cell.replicates
+    return {"mean": float(cov.mean()), "min": float(cov.min()), "truth_rel_se": truth_rel_se, "bins": truth.size}
 
 
 def cells(quick: bool, replicates: int) -> list[Cell]:
@@ -202,12 +252,16 @@ def cells(quick: bool, replicates: int) -> list[Cell]:
                 + [Cell("fwer", "lognormal 0.5", 48, R, k=k) for k in (2, 5)]
                 + [Cell("power", "lognormal 0.5", 48, R, k=2)]
                 + [Cell("tail", k, 48, R) for k in ("lognormal 0.5", "lognormal 1", "pareto 1.8")]
-                + [Cell("refless", "example model", 20, max(50, R // 4))])
+                + [Cell("refless", "example model", 20, max(50, R // 4))]
+                + [Cell("bias", "example model", 20, max(50, R // 4), k=k) for k in (0, 5)]
+                + [Cell("band", "example model", 48, max(50, R // 4))])
     return ([Cell("mean", k, n, R) for k in DISTRIBUTIONS for n in SIZES]
             + [Cell("mean", "normal", n, R) for n in (2, 3, 4)]
             + [Cell("ratio", f"{h} vs {lt}", n, R) for h in ("lognormal 1", "lognormal 1.5", "pareto 2.5")
                for lt in ("normal",) for n in (20, 48, 100)]
             + [Cell("refless", "example model", n, R) for n in (20, 48)]
+            + [Cell("bias", "example model", n, R, k=k) for n in (20, 48) for k in (0, 5)]
+            + [Cell("band", "example model", n, R) for n in (20, 48)]
             + [Cell("fwer", s, 48, 2 * R, k=k) for s in ("lognormal 0.5", "lognormal 1") for k in (2, 3, 5, 8)]
             + [Cell("power", "lognormal 0.5", n, R, k=k) for k in (2, 5) for n in (48, 100)]
             + [Cell("tail", k, n, 4 * R) for k in ("lognormal 0.5", "lognormal 1", "lognormal 1.5", "pareto 2.5",
@@ -239,6 +293,18 @@ def report(results: list[tuple[Cell, dict]]) -> None:
             R = c.replicates
             print(f"| {c.n} | {_rate(r['old E[mse]'], R)} | {_rate(r['new E[mse]'], R)} | "
                   f"{_rate(r['new corrected'], R)} |")
+    if "bias" in by:
+        print("\n### bias2_ci95 (95 %) with the true mean as reference; runs offset by k / 100 per pixel\n")
+        print("| N | offset | covers the true bias2 | 'bias significant' |\n|---|---|---|---|")
+        for c, r in by["bias"]:
+            R = c.replicates
+            print(f"| {c.n} | {c.k / 100:g} | {_rate(r['covered'], R)} | {_rate(r['significant'], R)} |")
+    if "band" in by:
+        print("\n### ese_mean_ci95 (95 %) per frequency, example model with the true mean as reference\n")
+        print("| N | mean coverage over bins | lowest bin | truth's largest relative se |\n|---|---|---|---|")
+        for c, r in by["band"]:
+            print(f"| {c.n} | {r['mean']:.3f} (± {math.sqrt(0.05 * 0.95 / c.replicates):.3f} per bin) | "
+                  f"{r['min']:.3f} | {r['truth_rel_se']:.3f} |")
     if "fwer" in by:
         print("\n### Family-wise rate: K identical algorithms, chance of any 'lower error' verdict (stated 0.05)\n")
         print("| distribution | N | K | old (best vs others, Bonferroni) | new (simultaneous, all pairs) |")

@@ -32,6 +32,8 @@ from lterror.io.runsets import Run, collect_run_paths, resolve_runs
 from lterror.spectrum import annular_operator, radial_operator
 
 REGIONS = ("center", "full")
+#: groups of runs for the jackknife interval of bias2 (run index mod 10)
+BIAS_GROUPS = 10
 CHANNELS = ("y", "rgb")
 
 
@@ -276,8 +278,9 @@ def analyze(
             def start_errors(refs) -> dict:
                 """Error contexts from the reference planes, one accumulator set per partial."""
                 ctx = {ch: ErrorContext(refs[ch], relative, operator) for ch in planes}
+                groups = BIAS_GROUPS if reference is not None else 0
                 for part in partials:
-                    part.errors = {ch: ErrorAccumulator(ctx[ch]) for ch in planes}
+                    part.errors = {ch: ErrorAccumulator(ctx[ch], groups=groups) for ch in planes}
                 return ctx
 
             def merge_errors() -> None:
@@ -364,21 +367,16 @@ def analyze(
         reference=_reference_name(reference), error="relative" if relative else "absolute",
         region=reg, runs=[r.as_dict() for r in kept_runs],
         dropped_runs=[{"path": str(run_list[i].path), "nonfinite_pixels": total.nonfinite[i]} for i in dropped],
-        scene=scene, algorithm=algorithm, source=source,
+        scene=scene, algorithm=algorithm, source=source, drop_nonfinite_runs=bool(drop_nonfinite_runs),
     )
     descs = {}
     for ch in planes:
         res = total.errors[ch].finalize(tau)
-        with_ref = reference is not None
         descs[ch] = Descriptor(
             name=name, n=res["n"], mse=res["mse"], mse_variance=res["mse_variance"], rmse=res["rmse"],
-            rmse_std=res["rmse_std"],
-            expected_mse_combined=res["variance_combined"] + (res["bias2_raw"] if with_ref else 0.0),
-            bias2=res["bias2_raw"] if with_ref else None,
-            variance_combined=res["variance_combined"],
-            mse_ci95=bootstrap_mse_interval(res["mse_per_run"]),
-            ese_mean=res["ese_mean"], ese_bands=res["ese_bands"], sdpp=res["sdpp"],
+            rmse_std=res["rmse_std"], ese_mean=res["ese_mean"], ese_bands=res["ese_bands"], sdpp=res["sdpp"],
             covariance=res["covariance"], mse_per_run=res["mse_per_run"], channel=ch, **common,
+            **_statistics(res, with_reference=reference is not None, spp=[r.spp for r in kept_runs]),
         )
     desc = descs["Y"]
     desc.channels = {ch: descs[ch] for ch in planes[1:]}
@@ -396,6 +394,29 @@ def _as_runs(runs, *, reference, spp, seconds) -> list[Run]:
     exclude = [reference] if isinstance(reference, (str, os.PathLike)) else []
     paths = collect_run_paths(runs, exclude=exclude)
     return resolve_runs(paths, spp=spp, seconds=seconds)
+
+
+def _statistics(res: dict, *, with_reference: bool, spp: Sequence[float]) -> dict:
+    """The descriptor's intervals, tail diagnosis and corrections from an accumulator's result."""
+    from lterror.stats import column_mean_intervals, refless_factor, tail_index
+
+    m = res["mse_per_run"]
+    low, high = bootstrap_mse_interval(m)
+    factor = 1.0 if with_reference else refless_factor(np.asarray(spp))
+    tail = tail_index(m)
+    out = dict(
+        expected_mse_combined=res["variance_combined"] + (res["bias2_raw"] if with_reference else 0.0),
+        bias2=res["bias2_raw"] if with_reference else None, variance_combined=res["variance_combined"],
+        mse_ci95=(low, high), interval_method="bootstrap-t", refless_factor=factor,
+        mse_corrected=res["mse"] / factor, mse_corrected_ci95=(low / factor, high / factor),
+        ese_mean_ci95=column_mean_intervals(res["spectra"]),
+    )
+    if tail is not None:
+        out.update(tail_index=tail.alpha, tail_index_se=tail.alpha_se, tail_k=tail.k, heavy_tail=tail.heavy)
+    if with_reference and res["bias2_ci95"] is not None:
+        lo, hi = res["bias2_ci95"]
+        out.update(bias2_ci95=(lo, hi), bias_significant=bool(lo > 0.0))
+    return out
 
 
 def _check_folder(folder, option: str, *, create: bool) -> None:

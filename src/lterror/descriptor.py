@@ -23,6 +23,8 @@ from lterror.io.atomic import atomic_write_bytes, atomic_write_text
 
 #: arrays of the NPZ, in the order of METHOD.md section 6
 ARRAY_KEYS = ("frequency", "ese_mean", "ese_bands", "sdpp", "covariance", "mse_per_run", "mean_image")
+#: arrays lterror adds beside METHOD.md's (present when computed)
+OPTIONAL_ARRAY_KEYS = ("ese_mean_ci95",)
 #: scalars stored in both the NPZ and the JSON
 SCALAR_KEYS = ("n", "mse", "mse_variance", "rmse", "rmse_std", "time_per_sample", "mean_spp",
                "expected_mse_combined", "bias2")
@@ -83,6 +85,25 @@ class Descriptor:
         Runs excluded by ``drop_nonfinite_runs`` (``path`` and ``nonfinite_pixels``).
     scene, algorithm : str or None
         For descriptors of a study: the scene and algorithm they belong to.
+    interval_method : str
+        How ``mse_ci95`` was made (``"bootstrap-t"``: :func:`lterror.stats.mean_interval`).
+    refless_factor, mse_corrected, mse_corrected_ci95 : float, float, tuple
+        Without a reference, ``E[mse] = tau sigma^2 f`` with ``f = 1 - 2/N + mean(spp) mean(1/spp) / N``
+        (METHOD.md section 4; ``(N - 1) / N`` for equal budgets): ``refless_factor`` is ``f`` (1 with
+        a reference), ``mse_corrected = mse / f`` and its interval, which is what ensembles of
+        different N or budgets are compared by.
+    tail_index, tail_index_se, tail_k, heavy_tail
+        Hill's tail index of the ``m_n`` on their ``tail_k`` largest values, its standard error, and
+        whether it is below 2 (the variance of ``m_n`` may be infinite: no interval built from their
+        spread can be trusted; :func:`lterror.stats.tail_index`). None below 6 runs.
+    bias2_ci95, bias_significant
+        With a reference: a 95 % interval of ``bias2`` (delete-a-group jackknife over ten groups of
+        runs, Student t) and whether it excludes 0. None without a reference or below 3 runs.
+    ese_mean_ci95 : numpy.ndarray or None
+        ``2 x bins``: a 95 % bootstrap-t interval of the ESE mean per frequency (runs resampled).
+    drop_nonfinite_runs : bool
+        Whether runs with non-finite pixels were dropped (the figures are then conditional on
+        finite runs).
     channels : dict
         With ``channels="rgb"``: the per-channel descriptors ``{"R": ..., "G": ..., "B": ...}``.
     """
@@ -115,6 +136,19 @@ class Descriptor:
     algorithm: str | None = None
     source: str | None = None
     variance_combined: float | None = None
+    # -- statistics added beside METHOD.md's names (issue 12) -----------------------------------
+    interval_method: str = "bootstrap-t"
+    refless_factor: float = 1.0
+    mse_corrected: float | None = None
+    mse_corrected_ci95: tuple[float, float] | None = None
+    tail_index: float | None = None
+    tail_index_se: float | None = None
+    tail_k: int | None = None
+    heavy_tail: bool = False
+    bias2_ci95: tuple[float, float] | None = None
+    bias_significant: bool | None = None
+    ese_mean_ci95: np.ndarray | None = None
+    drop_nonfinite_runs: bool = False
     channels: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -136,6 +170,14 @@ class Descriptor:
 
         base = pair_path(self.scene, self.algorithm or self.name) if self.scene else slugify(self.name)
         return base if self.channel == "Y" else f"{base}-{self.channel}"
+
+    def comparability(self) -> dict[str, Any]:
+        """What two descriptors must share for their numbers to be compared: the error kind, the
+        reference mode (the mean of the runs, or a reference image), the channel and the region."""
+        region = self.region or {}
+        return {"error": self.error, "reference": "mean of the runs" if str(self.reference) == "mean"
+                else "a reference image", "channel": self.channel or "Y",
+                "region": (region.get("mode"), region.get("height"), region.get("width"))}
 
     def identity(self) -> dict[str, Any]:
         """What says which ensemble a descriptor file describes: a later save to the same file
@@ -162,6 +204,17 @@ class Descriptor:
             ese_bands=[[_json_scalar(x) for x in row] for row in self.ese_bands],
             runs=self.runs,
             dropped_runs=self.dropped_runs,
+            interval_method=self.interval_method,
+            refless_factor=_json_scalar(self.refless_factor),
+            mse_corrected=_json_scalar(self.mse_corrected),
+            mse_corrected_ci95=None if self.mse_corrected_ci95 is None else [float(x) for x in self.mse_corrected_ci95],
+            tail_index=_json_scalar(self.tail_index),
+            tail_index_se=_json_scalar(self.tail_index_se),
+            tail_k=self.tail_k,
+            heavy_tail=bool(self.heavy_tail),
+            bias2_ci95=None if self.bias2_ci95 is None else [float(x) for x in self.bias2_ci95],
+            bias_significant=self.bias_significant,
+            drop_nonfinite_runs=bool(self.drop_nonfinite_runs),
         )
         return d
 
@@ -181,6 +234,7 @@ class Descriptor:
         self._check_target(jpath, npath)
         buf = io.BytesIO()
         arrays = {k: np.asarray(getattr(self, k)) for k in ARRAY_KEYS}
+        arrays.update({k: np.asarray(getattr(self, k)) for k in OPTIONAL_ARRAY_KEYS if getattr(self, k) is not None})
         scalars = {k: np.float64(np.nan if getattr(self, k) is None else getattr(self, k))
                    for k in SCALAR_KEYS if k != "n"}
         np.savez(buf, n=np.int64(self.n), **scalars, **arrays)
@@ -230,6 +284,25 @@ class Descriptor:
         elif npath.exists() and not _is_descriptor_npz(npath):
             raise InputError(f"{npath}: exists and is not an lterror descriptor; it is not overwritten. "
                              "Choose another --out folder or move the file")
+
+
+def check_comparable(descriptors) -> None:
+    """Refuse descriptors whose numbers cannot be compared (:meth:`Descriptor.comparability`).
+
+    Raises
+    ------
+    InputError
+        Naming both descriptors and what differs, e.g. relative against absolute error.
+    """
+    descriptors = list(descriptors)
+    for d in descriptors[1:]:
+        a, b = descriptors[0].comparability(), d.comparability()
+        for key in a:
+            if a[key] != b[key]:
+                what = {"region": lambda r: f"region {r[0]} {r[1]}x{r[2]}"}.get(key, lambda v: f"{key} {v}")
+                raise InputError(
+                    f"{descriptors[0].name!r} ({what(a[key])}) and {d.name!r} ({what(b[key])}) cannot be compared: "
+                    "analyse both the same way (the same --relative, --reference mode, channel and --region)")
 
 
 def _describe(identity: dict[str, Any]) -> str:
@@ -341,4 +414,17 @@ def load(path: str | os.PathLike) -> Descriptor:
         dropped_runs=meta.get("dropped_runs", []), scene=meta.get("scene"),
         algorithm=meta.get("algorithm"), source=meta.get("source"),
         variance_combined=meta.get("variance_combined"),
+        interval_method=meta.get("interval_method", "BCa"),
+        refless_factor=float(meta.get("refless_factor") or 1.0),
+        mse_corrected=meta.get("mse_corrected"),
+        mse_corrected_ci95=_pair(meta.get("mse_corrected_ci95")),
+        tail_index=meta.get("tail_index"), tail_index_se=meta.get("tail_index_se"), tail_k=meta.get("tail_k"),
+        heavy_tail=bool(meta.get("heavy_tail", False)),
+        bias2_ci95=_pair(meta.get("bias2_ci95")), bias_significant=meta.get("bias_significant"),
+        ese_mean_ci95=arrays.get("ese_mean_ci95"),
+        drop_nonfinite_runs=bool(meta.get("drop_nonfinite_runs", False)),
     )
+
+
+def _pair(value) -> tuple[float, float] | None:
+    return None if value is None else (float(value[0]), float(value[1]))

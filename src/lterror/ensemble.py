@@ -127,6 +127,10 @@ class ErrorContext:
         return e
 
 
+#: two-sided 95 % Student t quantiles for 1..9 degrees of freedom (the bias2 jackknife's groups - 1)
+_T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
+
+
 @dataclass
 class ErrorAccumulator:
     """Pass-2 state for one channel over a chunk of runs (``tau = 1``; see module docstring).
@@ -142,12 +146,18 @@ class ErrorAccumulator:
     """
 
     context: ErrorContext
+    #: with a reference: runs are split into this many groups by index (index mod groups), whose
+    #: shifted sums give the delete-a-group jackknife interval of bias2; 0 without one
+    groups: int = 0
     shift: float | None = None
     sum_e2: np.ndarray | None = None
     sum_e2_mu: np.ndarray | None = None
     shift_d: np.ndarray | None = None
     sum_d: np.ndarray | None = None
     sum_d2: np.ndarray | None = None
+    group_sum_d: np.ndarray | None = None
+    group_sum_d2: np.ndarray | None = None
+    group_count: np.ndarray | None = None
     run_mse: dict[int, float] = field(default_factory=dict)
     run_spectrum: dict[int, np.ndarray] = field(default_factory=dict)
 
@@ -157,6 +167,10 @@ class ErrorAccumulator:
         self.sum_e2_mu = np.zeros(shape)
         self.sum_d = np.zeros(shape)
         self.sum_d2 = np.zeros(shape)
+        if self.groups:
+            self.group_sum_d = np.zeros((self.groups, *shape))
+            self.group_sum_d2 = np.zeros((self.groups, *shape))
+            self.group_count = np.zeros(self.groups, dtype=np.int64)
 
     def _scratch(self) -> tuple[np.ndarray, np.ndarray]:
         # reused between runs: fresh 2 MB temporaries per run cost page faults, not arithmetic
@@ -182,9 +196,15 @@ class ErrorAccumulator:
             self.shift_d = d.copy()
         d -= self.shift_d
         self.sum_d += d
+        if self.groups:
+            g = index % self.groups
+            self.group_sum_d[g] += d
+            self.group_count[g] += 1
         self.run_spectrum[index] = ctx.operator.radial_average(e)
         np.multiply(d, d, out=d)
         self.sum_d2 += d
+        if self.groups:
+            self.group_sum_d2[g] += d
         np.multiply(e, e, out=e)
         mu = float(e.mean())
         self.run_mse[index] = mu
@@ -213,6 +233,11 @@ class ErrorAccumulator:
         n_other = len(other.run_mse)
         self.sum_d2 += other.sum_d2 + 2.0 * c * other.sum_d + n_other * c * c
         self.sum_d += other.sum_d + n_other * c
+        if self.groups:
+            counts = other.group_count.reshape(-1, *([1] * c.ndim))
+            self.group_sum_d2 += other.group_sum_d2 + 2.0 * c * other.group_sum_d + counts * c * c
+            self.group_sum_d += other.group_sum_d + counts * c
+            self.group_count += other.group_count
         self.run_mse.update(other.run_mse)
         self.run_spectrum.update(other.run_spectrum)
         return self
@@ -242,15 +267,7 @@ class ErrorAccumulator:
             if hi > lo:
                 bands[g] = spectra[ranks[lo:hi]].mean(axis=0)
         # proxy E(MSE) of the combined render (METHOD.md 4), in image units
-        spread = self.sum_d2 - self.sum_d * self.sum_d / n  # sum_n (Y_n - Ybar)^2 per pixel
-        bias = self.shift_d + self.sum_d / n  # Ybar - Y_ref
-        if self.context.inverse is not None:
-            inv2 = self.context.inverse * self.context.inverse
-            spread = spread * inv2
-            bias2_pixels = bias * bias * inv2
-        else:
-            bias2_pixels = bias * bias
-        var_combined = float(spread.mean()) / (n * (n - 1))
+        var_combined, bias2 = self._combined(self.sum_d, self.sum_d2, n)
         return {
             "n": n,
             "mse": mse,
@@ -263,5 +280,39 @@ class ErrorAccumulator:
             "ese_mean": spectra.mean(axis=0),
             "ese_bands": bands,
             "variance_combined": var_combined,
-            "bias2_raw": float(bias2_pixels.mean()) - var_combined,
+            "bias2_raw": bias2,
+            "bias2_ci95": self._bias2_interval(),
+            "spectra": spectra,
         }
+
+    def _combined(self, sum_d: np.ndarray, sum_d2: np.ndarray, n: int) -> tuple[float, float]:
+        """(V_hat, bias2) of METHOD.md section 4 from shifted sums of ``n`` runs' ``d``."""
+        spread = sum_d2 - sum_d * sum_d / n  # sum_n (Y_n - Ybar)^2 per pixel
+        bias = self.shift_d + sum_d / n  # Ybar - Y_ref
+        if self.context.inverse is not None:
+            inv2 = self.context.inverse * self.context.inverse
+            spread = spread * inv2
+            bias2_pixels = bias * bias * inv2
+        else:
+            bias2_pixels = bias * bias
+        var_combined = float(spread.mean()) / (n * (n - 1))
+        return var_combined, float(bias2_pixels.mean()) - var_combined
+
+    def _bias2_interval(self) -> tuple[float, float] | None:
+        """95 % interval of bias2: delete-a-group jackknife over the non-empty groups (Student t
+        with groups - 1 degrees of freedom); None without groups or when a group's removal would
+        leave fewer than two runs."""
+        if not self.groups or self.group_count is None:
+            return None
+        n = int(self.group_count.sum())
+        used = [g for g in range(self.groups) if self.group_count[g] > 0]
+        if len(used) < 2 or any(n - self.group_count[g] < 2 for g in used):
+            return None
+        theta = np.array([self._combined(self.sum_d - self.group_sum_d[g], self.sum_d2 - self.group_sum_d2[g],
+                                         n - int(self.group_count[g]))[1] for g in used])
+        k = len(used)
+        se = math.sqrt((k - 1) / k * float(np.sum((theta - theta.mean()) ** 2)))
+        estimate = self._combined(self.sum_d, self.sum_d2, n)[1]
+        half = _T975[k - 1] * se
+        return estimate - half, estimate + half
+

@@ -10,6 +10,7 @@ standard library, which keeps ``scipy.stats`` (a second of import time) off the 
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from statistics import NormalDist
 from typing import Callable, Sequence
@@ -251,3 +252,52 @@ def tail_index(x: np.ndarray) -> TailIndex | None:
     spread = float(np.mean(np.log(x[:k])) - np.log(x[k]))
     alpha = float("inf") if spread <= 0 else 1.0 / spread
     return TailIndex(alpha=alpha, alpha_se=float(alpha / np.sqrt(k)), k=k, heavy=bool(alpha < HEAVY_TAIL_ALPHA))
+
+
+def column_mean_intervals(x: np.ndarray, *, confidence: float = 0.95, resamples: int = 1000,
+                          seed: int = 0) -> np.ndarray:
+    """Bootstrap-t intervals of the mean of every column of ``x`` (rows: independent runs).
+
+    The rows are resampled together (one multinomial count vector per resample), so the intervals
+    are those of a curve's points, e.g. the ESE mean per frequency; each column's interval is the
+    studentized one of :func:`mean_interval`, clipped at 0 below.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``2 x columns``: low and high.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    n = x.shape[0]
+    if n < 2:
+        raise ValueError(f"column_mean_intervals: needs at least 2 rows (got {n})")
+    mean = x.mean(axis=0)
+    se = x.std(axis=0, ddof=1) / np.sqrt(n)
+    rng = np.random.default_rng(seed)
+    counts = rng.multinomial(n, np.full(n, 1.0 / n), size=resamples).astype(np.float64)
+    m1 = counts @ x / n
+    m2 = counts @ (x * x) / n
+    se_b = np.sqrt(np.maximum(m2 - m1 * m1, 0.0) * (n / (n - 1)) / n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (m1 - mean) / se_b
+    t[~np.isfinite(t)] = np.nan
+    alpha = (1.0 - confidence) / 2.0
+    with warnings.catch_warnings():  # a constant column (no spread in any resample) is all NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        t_low, t_high = np.nanquantile(t, [alpha, 1.0 - alpha], axis=0)
+    t_low, t_high = np.nan_to_num(t_low), np.nan_to_num(t_high)
+    low = np.where(se > 0, np.maximum(mean - t_high * se, 0.0), mean)
+    high = np.where(se > 0, mean - t_low * se, mean)
+    return np.stack([low, high])
+
+
+def refless_factor(spp: np.ndarray) -> float:
+    """``E[mse] / (tau sigma^2)`` without a reference: ``1 - 2/N + mean(spp) mean(1/spp) / N``.
+
+    With the mean of the N runs as the reference, each run's error is measured against a mean that
+    holds that run (METHOD.md section 4): ``(N - 1) / N`` for equal budgets, lower when budgets
+    differ. Dividing mse by it gives an estimate of ``tau sigma^2`` comparable across N and budgets.
+    """
+    spp = np.asarray(spp, dtype=np.float64)
+    n = spp.size
+    return float(1.0 - 2.0 / n + spp.mean() * np.mean(1.0 / spp) / n)

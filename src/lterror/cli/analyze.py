@@ -15,23 +15,46 @@ def _print_summary(descriptors, out_dir) -> None:
     from rich.table import Table
 
     table = Table(title="lterror: error per second of rendering (METHOD.md section 3)")
-    for col in ("label", "N", "mse", "mse 95% interval", "E(MSE) combined", "bias²"):
+    for col in ("label", "N", "mse", "mse 95% interval", "tail index", "E(MSE) combined", "bias² [95%]"):
         table.add_column(col, justify="left" if col == "label" else "right")
+    notes = []
     for d in descriptors:
         for sub in [d, *d.channels.values()]:
             label = sub.label if sub.channel == "Y" else f"{sub.label} [{sub.channel}]"
             if sub.scene:
                 label = f"{sub.scene}: {label}"
             lo, hi = sub.mse_ci95
-            table.add_row(label, str(sub.n), f"{sub.mse:.4g}", f"{lo:.4g} - {hi:.4g}",
-                          f"{sub.expected_mse_combined:.4g}", "-" if sub.bias2 is None else f"{sub.bias2:.3g}")
+            tail = "-" if sub.tail_index is None else f"{sub.tail_index:.2g} ± {sub.tail_index_se:.1g}"
+            bias = "-" if sub.bias2 is None else f"{sub.bias2:.3g}"
+            if sub.bias2_ci95 is not None:
+                bias += f" [{sub.bias2_ci95[0]:.2g}, {sub.bias2_ci95[1]:.2g}]" + (
+                    " significant" if sub.bias_significant else " not significant")
+            table.add_row(label, str(sub.n), f"{sub.mse:.4g}", f"{lo:.4g} - {hi:.4g}", tail,
+                          f"{sub.expected_mse_combined:.4g}", bias)
+            if sub.channel == "Y":
+                notes += _reliability_notes(sub, label)
     console = Console()
     console.print(table)
+    for note in notes:
+        console.print(note, markup=False)
     dropped = [r["path"] for d in descriptors for r in d.dropped_runs]
     if dropped:
         console.print(f"dropped {len(dropped)} run(s) with non-finite pixels: {', '.join(dropped[:5])}")
     if out_dir is not None:
         console.print(f"descriptors written to {out_dir}")
+
+
+def _reliability_notes(d, label: str) -> list[str]:
+    """What the summary says beside the numbers where their intervals cannot be trusted as stated."""
+    notes = []
+    if d.heavy_tail:
+        notes.append(f"{label}: heavy tail (tail index {d.tail_index:.2g} ± {d.tail_index_se:.1g} < 2): the "
+                     "variance of the per-run MSEs may be infinite, so the intervals are unreliable; the "
+                     "90-100 % band of the ESE is the honest summary")
+    if d.n < 20:
+        notes.append(f"{label}: only N = {d.n} runs: the intervals are approximate (their measured coverage "
+                     "at small N is in docs/statistics.md); render 20 or more runs")
+    return notes
 
 
 @click.command()

@@ -169,15 +169,19 @@ def compare(descriptors: Sequence, *, confidence: float = 0.95, resamples: int =
     """
     from lterror.stats import simultaneous_ratio_intervals
 
+    from lterror.descriptor import check_comparable
+
     descriptors = list(descriptors)
     if not descriptors:
         raise InputError("nothing to compare: no descriptors")
-    mses = [float(d.mse) for d in descriptors]
+    check_comparable(descriptors)
+    # reference-less ensembles of different N or budgets are compared by their corrected mse
+    mses = [float(d.mse_corrected if d.mse_corrected is not None else d.mse) for d in descriptors]
     best_i = int(np.nanargmin(mses))
     best = descriptors[best_i]
     k = len(descriptors)
     if k > 1:
-        runs = [np.asarray(d.mse_per_run, dtype=np.float64) for d in descriptors]
+        runs = [np.asarray(d.mse_per_run, dtype=np.float64) / float(d.refless_factor or 1.0) for d in descriptors]
         if any(r.size < 2 for r in runs):
             raise InputError("a comparison needs at least 2 runs per algorithm (got "
                              + ", ".join(f"{d.name}: {r.size}" for d, r in zip(descriptors, runs)) + ")")

@@ -1,0 +1,72 @@
+"""The statistics a descriptor carries beside METHOD.md's names (issue 12): bias2 with its
+interval, the tail diagnosis, the reference-less correction and the ESE mean's band; and the
+refusal to compare descriptors that are not comparable."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import lterror
+from lterror.errors import InputError
+from lterror.example import ExampleModel
+from lterror.report import compare
+
+MODEL = ExampleModel(width=16, height=16)
+
+
+def _runs(n, seed=1, offset=0.0):
+    return [MODEL.sample(seed * 1000 + i, 4) + offset for i in range(n)], [MODEL.run_seconds(seed * 1000 + i, 4)
+                                                                          for i in range(n)]
+
+
+def test_bias2_interval_is_the_same_from_one_or_two_threads_and_sees_an_offset():
+    runs, secs = _runs(30)
+    one = lterror.analyze(runs, reference=MODEL.mean_image(), spp=4, seconds=secs, workers=1)
+    two = lterror.analyze(runs, reference=MODEL.mean_image(), spp=4, seconds=secs, workers=2)
+    np.testing.assert_allclose(one.bias2_ci95, two.bias2_ci95, rtol=1e-9, atol=1e-15)
+    lo, hi = one.bias2_ci95
+    assert lo < one.bias2 < hi and lo < 0 < hi and one.bias_significant is False
+    biased = lterror.analyze([r + 0.05 for r in runs], reference=MODEL.mean_image(), spp=4, seconds=secs)
+    assert biased.bias_significant is True and biased.bias2_ci95[0] > 0
+    assert lterror.analyze(runs, spp=4, seconds=secs).bias2_ci95 is None  # no reference, no bias
+
+
+def test_new_fields_round_trip(tmp_path):
+    runs, secs = _runs(12)
+    d = lterror.analyze(runs, reference=MODEL.mean_image(), spp=4, seconds=secs, name="pt")
+    back = lterror.load(d.save(tmp_path))
+    for key in ("interval_method", "refless_factor", "mse_corrected", "mse_corrected_ci95", "tail_index",
+                "tail_index_se", "tail_k", "heavy_tail", "bias2_ci95", "bias_significant", "drop_nonfinite_runs"):
+        assert getattr(back, key) == pytest.approx(getattr(d, key)) if isinstance(getattr(d, key), float) \
+            else getattr(back, key) == getattr(d, key), key
+    np.testing.assert_array_equal(back.ese_mean_ci95, d.ese_mean_ci95)
+    lo, hi = d.ese_mean_ci95
+    assert lo.shape == d.ese_mean.shape and np.all(lo <= d.ese_mean) and np.all(d.ese_mean <= hi)
+
+
+def _pair(**changes):
+    runs, secs = _runs(8, seed=2)
+    base = dict(spp=4, seconds=secs)
+    a = lterror.analyze(runs, name="a", **base)
+    b = lterror.analyze(runs[::-1][:7] + [MODEL.sample(99, 4)], name="b", **{**base, **changes})
+    return a, b
+
+
+@pytest.mark.parametrize("changes, words", [
+    (dict(relative=True), "error relative"),
+    (dict(reference=MODEL.mean_image()), "a reference image"),
+    (dict(region="full"), "region full"),
+])
+def test_descriptors_that_differ_are_not_compared(changes, words):
+    a, b = _pair(**changes)
+    with pytest.raises(InputError, match=f"'a' .*'b' .*{words}.*cannot be compared"):
+        compare([a, b])
+
+
+def test_channels_are_not_compared():
+    a, _ = _pair()
+    runs, secs = _runs(8, seed=3)
+    rgb = lterror.analyze(runs, name="b", spp=4, seconds=secs, channels="rgb")
+    with pytest.raises(InputError, match="channel Y.*channel R"):
+        compare([a, rgb.channels["R"]])
