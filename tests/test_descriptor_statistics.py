@@ -70,3 +70,45 @@ def test_channels_are_not_compared():
     rgb = lterror.analyze(runs, name="b", spp=4, seconds=secs, channels="rgb")
     with pytest.raises(InputError, match="channel Y.*channel R"):
         compare([a, rgb.channels["R"]])
+
+
+def _lterror_reference(folder, runs):
+    """A reference as `lterror generate` writes one: the mean of M runs, the variance of that mean
+    per pixel and channel and of its luminance, and the JSON record naming them."""
+    import json
+
+    from lterror.ensemble import luminance
+    from lterror.io.images import write_exr
+
+    stack = np.stack(runs).astype(np.float64)
+    m = len(runs)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_exr(folder / "box.exr", stack.mean(axis=0).astype(np.float32))
+    np.save(folder / "box.variance.npy", stack.var(axis=0, ddof=1) / m)
+    np.save(folder / "box.variance-Y.npy", np.stack([luminance(r) for r in stack]).var(axis=0, ddof=1) / m)
+    (folder / "box.json").write_text(json.dumps({
+        "format": "lterror-reference", "format_version": 1, "scene": "box", "algorithm": "pt", "spp": 4, "runs": m,
+        "mean": "box.exr", "variance": "box.variance.npy", "variance_luminance": "box.variance-Y.npy"}))
+    return folder / "box.exr"
+
+
+def test_the_noise_of_an_lterror_reference_is_subtracted(tmp_path):
+    """A reference of only M = 4 runs at the runs' own budget: its noise is a quarter of the mse.
+    The realised noise differs from its expectation by about sqrt(2 / 256) = 9 % (16x16 pixels):
+    the corrected mse is within 30 % of the share from the mse against the true mean, while the
+    uncorrected one is a whole share away."""
+    ref = _lterror_reference(tmp_path / "references", [MODEL.sample(900 + i, 4) for i in range(4)])
+    runs, secs = _runs(200, seed=7)
+    with pytest.warns(lterror.LterrorWarning, match="reference's own noise is .* of the mse"):
+        noisy = lterror.analyze(runs, reference=ref, spp=4, seconds=secs)
+    true = lterror.analyze(runs, reference=MODEL.mean_image(), spp=4, seconds=secs)
+    share = noisy.reference_noise_mse
+    assert noisy.reference_noise_known is True and share == pytest.approx(0.25 * true.mse, rel=0.3)
+    assert noisy.mse_corrected == pytest.approx(noisy.mse - share)
+    assert abs(noisy.mse_corrected - true.mse) < 0.3 * share < abs(noisy.mse - true.mse)
+    assert noisy.bias2_corrected == pytest.approx(noisy.bias2 - noisy.reference_noise_bias2)
+    assert true.reference_noise_known is False  # an array: its noise is unknown
+    write = lterror.io.images.write_exr
+    write(tmp_path / "mine.exr", MODEL.mean_image().astype(np.float32))
+    own = lterror.analyze(runs[:20], reference=tmp_path / "mine.exr", spp=4, seconds=secs[:20])
+    assert own.reference_noise_known is False and own.reference_noise_mse is None

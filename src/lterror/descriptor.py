@@ -104,6 +104,11 @@ class Descriptor:
     drop_nonfinite_runs : bool
         Whether runs with non-finite pixels were dropped (the figures are then conditional on
         finite runs).
+    reference_noise_known, reference_noise_mse, reference_noise_bias2, bias2_corrected
+        With a reference: whether its own noise is known (a reference rendered by lterror, the mean
+        of M runs, whose per-pixel variance is recorded); if so its expected share of mse (per
+        second) and of bias2, subtracted in ``mse_corrected`` (and its interval) and in
+        ``bias2_corrected`` (and ``bias2_ci95``). A user's own reference file: False, noise unknown.
     channels : dict
         With ``channels="rgb"``: the per-channel descriptors ``{"R": ..., "G": ..., "B": ...}``.
     """
@@ -149,6 +154,10 @@ class Descriptor:
     bias_significant: bool | None = None
     ese_mean_ci95: np.ndarray | None = None
     drop_nonfinite_runs: bool = False
+    reference_noise_known: bool | None = None
+    reference_noise_mse: float | None = None
+    reference_noise_bias2: float | None = None
+    bias2_corrected: float | None = None
     channels: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -215,6 +224,10 @@ class Descriptor:
             bias2_ci95=None if self.bias2_ci95 is None else [float(x) for x in self.bias2_ci95],
             bias_significant=self.bias_significant,
             drop_nonfinite_runs=bool(self.drop_nonfinite_runs),
+            reference_noise_known=self.reference_noise_known,
+            reference_noise_mse=_json_scalar(self.reference_noise_mse),
+            reference_noise_bias2=_json_scalar(self.reference_noise_bias2),
+            bias2_corrected=_json_scalar(self.bias2_corrected),
         )
         return d
 
@@ -423,6 +436,9 @@ def load(path: str | os.PathLike) -> Descriptor:
         bias2_ci95=_pair(meta.get("bias2_ci95")), bias_significant=meta.get("bias_significant"),
         ese_mean_ci95=arrays.get("ese_mean_ci95"),
         drop_nonfinite_runs=bool(meta.get("drop_nonfinite_runs", False)),
+        reference_noise_known=meta.get("reference_noise_known"),
+        reference_noise_mse=meta.get("reference_noise_mse"), reference_noise_bias2=meta.get("reference_noise_bias2"),
+        bias2_corrected=meta.get("bias2_corrected"),
     )
 
 

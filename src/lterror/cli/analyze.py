@@ -51,6 +51,13 @@ def _reliability_notes(d, label: str) -> list[str]:
         notes.append(f"{label}: heavy tail (tail index {d.tail_index:.2g} ± {d.tail_index_se:.1g} < 2): the "
                      "variance of the per-run MSEs may be infinite, so the intervals are unreliable; the "
                      "90-100 % band of the ESE is the honest summary")
+    if d.reference_noise_known is False:
+        notes.append(f"{label}: the reference's own noise is unknown (not a reference rendered by lterror): "
+                     "mse and bias² include it; a study's [[scene]] reference = { algorithm = ..., spp = ..., "
+                     "runs = M }} records it and subtracts it")
+    elif d.reference_noise_mse is not None:
+        notes.append(f"{label}: the reference's own noise ({d.reference_noise_mse:.3g} per second, "
+                     f"{d.reference_noise_mse / d.mse:.1%} of mse) is subtracted in mse_corrected and bias2_corrected")
     if d.n < 20:
         notes.append(f"{label}: only N = {d.n} runs: the intervals are approximate (their measured coverage "
                      "at small N is in docs/statistics.md); render 20 or more runs")
