@@ -256,7 +256,7 @@ def cells(quick: bool, replicates: int) -> list[Cell]:
                 + [Cell("bias", "example model", 20, max(50, R // 4), k=k) for k in (0, 5)]
                 + [Cell("band", "example model", 48, max(50, R // 4))])
     return ([Cell("mean", k, n, R) for k in DISTRIBUTIONS for n in SIZES]
-            + [Cell("mean", "normal", n, R) for n in (2, 3, 4)]
+            + [Cell("mean", k, n, R) for k in ("normal", "lognormal 1") for n in (2, 3, 4)]
             + [Cell("ratio", f"{h} vs {lt}", n, R) for h in ("lognormal 1", "lognormal 1.5", "pareto 2.5")
                for lt in ("normal",) for n in (20, 48, 100)]
             + [Cell("refless", "example model", n, R) for n in (20, 48)]
@@ -274,7 +274,8 @@ def report(results: list[tuple[Cell, dict]]) -> None:
         by.setdefault(cell.table, []).append((cell, res))
     if "mean" in by:
         print("\n### Coverage of mse_ci95 (nominal 0.95); misses with the truth above the interval\n")
-        print("| distribution | N | old (BCa) | new (bootstrap-t) | truth above: old / new | median width: old / new |")
+        print("| distribution | N | old (BCa) | new (bootstrap-t; Student t below N = 4) | truth above: old / new | "
+              "median width: old / new |")
         print("|---|---|---|---|---|---|")
         for c, r in by["mean"]:
             R = c.replicates

@@ -407,7 +407,7 @@ def _statistics(res: dict, *, with_reference: bool, spp: Sequence[float],
     reference rendered by lterror; they are subtracted in ``mse_corrected`` and ``bias2_corrected``.
     """
     from lterror.errors import warn
-    from lterror.stats import column_mean_intervals, refless_factor, tail_index
+    from lterror.stats import column_mean_intervals, mean_interval_method, refless_factor, tail_index
 
     m = res["mse_per_run"]
     low, high = bootstrap_mse_interval(m)
@@ -417,7 +417,7 @@ def _statistics(res: dict, *, with_reference: bool, spp: Sequence[float],
     out = dict(
         expected_mse_combined=res["variance_combined"] + (res["bias2_raw"] if with_reference else 0.0),
         bias2=res["bias2_raw"] if with_reference else None, variance_combined=res["variance_combined"],
-        mse_ci95=(low, high), interval_method="bootstrap-t", refless_factor=factor,
+        mse_ci95=(low, high), interval_method=mean_interval_method(len(m)), refless_factor=factor,
         mse_corrected=(res["mse"] - share_mse) / factor,
         mse_corrected_ci95=((low - share_mse) / factor, (high - share_mse) / factor),
         ese_mean_ci95=column_mean_intervals(res["spectra"]),

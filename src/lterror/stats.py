@@ -114,7 +114,9 @@ def mean_interval(x: np.ndarray, *, confidence: float = 0.95, resamples: int = 4
     1992). It is second-order accurate like BCa, but where per-run MSEs are right-skewed and
     heavy-tailed its upper end reaches further: measured in ``benchmarks/coverage.py``
     (``docs/statistics.md``), it covers the mean of lognormal sigma = 1 values 0.93 of the time at
-    N = 48 where BCa covers 0.91. The lower end is clipped at 0 (an MSE is not negative).
+    N = 48 where BCa covers 0.91. The lower end is clipped at 0 (an MSE is not negative). With
+    N < 4 values, where a bootstrap has almost nothing to resample (at N = 2 every resample is one
+    of the values twice or both), it is Student's t interval (:func:`mean_interval_method`).
 
     Parameters
     ----------
@@ -138,6 +140,11 @@ def mean_interval(x: np.ndarray, *, confidence: float = 0.95, resamples: int = 4
     se = float(x.std(ddof=1) / np.sqrt(x.size))
     if se == 0.0:
         return mean, mean
+    if mean_interval_method(x.size) == "student-t":
+        from scipy.stats import t as student_t  # only here: scipy's import costs a second
+
+        half = float(student_t.ppf(0.5 + confidence / 2.0, x.size - 1)) * se
+        return max(0.0, mean - half), mean + half
     means, ses = _resampled_moments(x, np.random.default_rng(seed), resamples)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (means - mean) / ses
@@ -145,6 +152,13 @@ def mean_interval(x: np.ndarray, *, confidence: float = 0.95, resamples: int = 4
     alpha = (1.0 - confidence) / 2.0
     t_low, t_high = np.quantile(t, [alpha, 1.0 - alpha])
     return max(0.0, mean - float(t_high) * se), mean - float(t_low) * se
+
+
+def mean_interval_method(n: int) -> str:
+    """The method :func:`mean_interval` uses for ``n`` values: ``"student-t"`` below 4 (measured: at
+    N = 2 and 3 it covers 0.95 of normal and 0.88 / 0.86 of lognormal sigma = 1 means where the
+    bootstrap-t covers 0 and 0.86 / 0.80), else ``"bootstrap-t"``."""
+    return "student-t" if n < 4 else "bootstrap-t"
 
 
 def simultaneous_ratio_intervals(samples: Sequence[np.ndarray], *, confidence: float = 0.95,
