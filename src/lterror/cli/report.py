@@ -19,17 +19,35 @@ def plot() -> None:
 @click.option("--out", type=click.Path(path_type=Path), required=True,
               help="Output file; the format follows the suffix: .svg, .pdf or .png.")
 @click.option("--title", default=None, help="Figure title.")
-def plot_ese_cmd(descriptors, out, title):
+@click.option("--ci", is_flag=True,
+              help="Draw the 95 % interval of each ensemble-mean curve (the descriptor's ese_mean_ci95) as a "
+                   "thin band around its line.")
+def plot_ese_cmd(descriptors, out, title, ci):
     """Plot the error spectrum ensemble of one or more DESCRIPTORS (NAME.json or NAME.npz) on shared axes.
 
     Per algorithm: the ensemble mean as a line and the tail, body and head percentile bands in its
-    colour; the legend shows each descriptor's label. Descriptors of different region sizes cannot
-    share a plot.
+    colour; the legend shows each descriptor's label. Descriptors of different region sizes, error
+    kinds (absolute, relative), reference modes (a reference image, the mean of the runs) or channels
+    cannot share a plot.
     """
+    from lterror.descriptor import check_comparable
     from lterror.report._descriptors import load_for_figures
-    from lterror.report.plots import plot_ese
+    from lterror.report.plots import check_ci, check_same_region, plot_ese
 
-    path = plot_ese([load_for_figures(p) for p in descriptors], out=out, title=title)
+    loaded = [load_for_figures(p) for p in descriptors]
+    check_same_region(loaded)
+    for path, d in zip(descriptors[1:], loaded[1:]):
+        try:
+            check_comparable([loaded[0], d])
+        except InputError as exc:
+            raise InputError(f"{descriptors[0]} and {path}: {exc}") from None
+    if ci:
+        for path, d in zip(descriptors, loaded):
+            try:
+                check_ci([d])
+            except InputError as exc:
+                raise InputError(f"{path}: {exc}") from None
+    path = plot_ese(loaded, out=out, title=title, ci=ci)
     click.echo(f"wrote {path}")
 
 

@@ -30,6 +30,8 @@ def check_usable(d, path: str | os.PathLike) -> None:
         (np.ndim(d.frequency) == 1 and bins > 0 and np.shape(d.ese_mean) == (bins,)
          and np.shape(d.ese_bands) == (6, bins),
          f"frequency {np.shape(d.frequency)}, ese_mean {np.shape(d.ese_mean)}, ese_bands {np.shape(d.ese_bands)}"),
+        (getattr(d, "ese_mean_ci95", None) is None or np.shape(d.ese_mean_ci95) == (2, bins),
+         f"ese_mean_ci95 {np.shape(getattr(d, 'ese_mean_ci95', None))} for {bins} bins"),
         (len(sd) == 2 and 0 not in sd and np.shape(d.covariance) == sd,
          f"sdpp {sd}, covariance {np.shape(d.covariance)}"),
         (np.ndim(d.mean_image) == 3 and 0 not in np.shape(d.mean_image), f"mean_image {np.shape(d.mean_image)}"),

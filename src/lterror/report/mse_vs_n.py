@@ -6,14 +6,20 @@ For k = 2..N, from the first k runs:
   depends on the particular runs and wanders;
 - the *proxy* estimate of E(MSE) of that mean, the variance part of METHOD.md section 4,
   ``Vhat_k = 1/(k (k-1) s^2) sum_n sum_pixels (Y_n - Ybar_k)^2``, which converges smoothly;
-- the 1/k line through the full-N estimate, ``Vhat_N N / k``;
+- the 1/k line through the full-N estimate, ``Vhat_N N / k``, for a descriptor with a band that
+  shows the uncertainty of that estimate: the line times ``[mse_ci95[0] / mse, mse_ci95[1] / mse]``,
+  the descriptor's relative mse interval;
 - for the test integrand with known variance, the closed form ``sigma^2 / k``.
+
+A proxy curve has slope -1 by construction (the sample variance of k runs divided by k): it cannot
+reveal another convergence rate; a convergence study (runs at several budgets) does that.
 
 Values are in image units (not per second): this is the MSE of the combined render of k runs.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import dataclass
@@ -54,6 +60,9 @@ class MseVsN:
         ``sigma^2 / k`` where the variance is known (the test integrand).
     title : str
         What was measured.
+    line_band : numpy.ndarray or None
+        ``2 x len(k)``: the uncertainty of the N-run estimate around :attr:`line`, the line times
+        the descriptor's relative 95 % mse interval (:func:`descriptor_curves`); None otherwise.
     """
 
     k: np.ndarray
@@ -62,6 +71,7 @@ class MseVsN:
     line: np.ndarray
     closed_form: np.ndarray | None
     title: str
+    line_band: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -170,8 +180,23 @@ def descriptor_curves(desc, *, reference: str | os.PathLike | None = None,
 
     planes = (run_plane(desc, i, needed_for="MSE versus N") * scale for i in range(len(desc.runs)))
     if refless:
-        return curves_from_runs(planes, None, title=f"{desc.name}, no reference: proxy only")
-    return curves_from_runs(planes, y_ref * scale, title=f"{desc.name}, reference {Path(ref_path).name}")
+        curves = curves_from_runs(planes, None, title=f"{desc.name}, no reference: proxy only")
+    else:
+        curves = curves_from_runs(planes, y_ref * scale, title=f"{desc.name}, reference {Path(ref_path).name}")
+    band = relative_interval(desc)
+    if band is None:
+        return curves
+    return dataclasses.replace(curves, line_band=np.stack([curves.line * band[0], curves.line * band[1]]))
+
+
+def relative_interval(desc) -> tuple[float, float] | None:
+    """``(mse_ci95[0] / mse, mse_ci95[1] / mse)``: the descriptor's mse interval relative to its mse,
+    which scales the 1/k line into the band of the N-run estimate's uncertainty (None for mse 0)."""
+    mse = float(desc.mse)
+    lo, hi = (float(x) for x in desc.mse_ci95)
+    if not (mse > 0 and np.isfinite(lo) and np.isfinite(hi)):
+        return None
+    return lo / mse, hi / mse
 
 
 def mse_vs_n_figure(curves: MseVsN, *, width: float = 5.0, height: float = 3.4):
@@ -191,6 +216,8 @@ def mse_vs_n_figure(curves: MseVsN, *, width: float = 5.0, height: float = 3.4):
         if curves.closed_form is not None:
             ax.loglog(curves.k, curves.closed_form, color=OKABE_ITO[2], linewidth=1.2, linestyle=":",
                       label="closed form σ²/k", gid="mse-closed-form", **dots)
+        if curves.line_band is not None:
+            _draw_band(ax, curves)
         # few points: a tick at each k; else plain numbers at 1-2-5 steps (the default labels minor
         # ticks as 3x10^0 over short ranges)
         ax.xaxis.set_major_locator(FixedLocator(curves.k) if dots else LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
@@ -206,6 +233,28 @@ def mse_vs_n_figure(curves: MseVsN, *, width: float = 5.0, height: float = 3.4):
         if curves.title:
             ax.set_title(plain(f"{curves.title}; N = {curves.n}"), fontsize=8)
     return fig
+
+
+BAND_LABEL = "95 % interval of the N-run estimate (its mse interval, relative)"
+
+
+def _draw_band(ax, curves: MseVsN) -> None:
+    """The uncertainty of the N-run estimate around the 1/k line (gid ``mse-line-band``): a shaded
+    band, or error bars where there are too few points for one. A lower end at 0 (the mse interval
+    is clipped there) reaches down to the bottom of the axes."""
+    low, high = (np.asarray(b, dtype=np.float64) for b in curves.line_band)
+    clipped = not np.all(low > 0)
+    if clipped:
+        bottom, top = ax.get_ylim()
+        low = np.where(low > 0, low, bottom)
+    if len(curves.k) < 2:
+        ax.errorbar(curves.k, curves.line, yerr=[curves.line - low, high - curves.line], fmt="none",
+                    ecolor="0.2", alpha=0.5, capsize=3, linewidth=1.0, label=BAND_LABEL, gid="mse-line-band")
+    else:
+        ax.fill_between(curves.k, low, high, color="0.2", alpha=0.12, linewidth=0, zorder=1,
+                        label=BAND_LABEL, gid="mse-line-band")
+    if clipped:
+        ax.set_ylim(bottom, max(top, float(np.max(high))))
 
 
 def plot_mse_vs_n(curves: MseVsN, *, out: str | os.PathLike) -> Path:

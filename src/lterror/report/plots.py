@@ -51,6 +51,26 @@ def check_same_region(descriptors: Sequence) -> None:
             "runs with the same resolution and region")
 
 
+def check_ci(descriptors: Sequence) -> None:
+    """Refuse ``ci=True`` for a descriptor without ``ese_mean_ci95`` (written before lterror computed
+    it, or of an unfitting shape).
+
+    Raises
+    ------
+    InputError
+        Naming the descriptor and the remedy.
+    """
+    for d in descriptors:
+        ci = getattr(d, "ese_mean_ci95", None)
+        if ci is None:
+            raise InputError(f"{d.name!r}: the descriptor has no ese_mean_ci95 (the interval of the ESE mean, "
+                             "which descriptors written by an earlier lterror lack); re-run `lterror analyze` "
+                             "to compute it, or plot without --ci")
+        if np.shape(ci) != (2, np.size(d.frequency)):
+            raise InputError(f"{d.name!r}: ese_mean_ci95 has shape {np.shape(ci)}, not (2, "
+                             f"{np.size(d.frequency)}) for its frequency bins; re-run `lterror analyze`")
+
+
 def _n_text(descriptors: Sequence) -> str:
     ns = [int(d.n) for d in descriptors]
     if len(set(ns)) == 1:
@@ -59,7 +79,8 @@ def _n_text(descriptors: Sequence) -> str:
 
 
 def ese_figure(descriptors: Sequence, *, colors: Mapping[str, str] | None = None,
-               title: str | None = None, width: float = 5.0, height: float = 3.4):
+               title: str | None = None, ci: bool = False, bands: bool = True, width: float = 5.0,
+               height: float = 3.4):
     """Draw the ESE plot of one or more descriptors on shared axes.
 
     Parameters
@@ -71,6 +92,12 @@ def ese_figure(descriptors: Sequence, *, colors: Mapping[str, str] | None = None
         colours in order.
     title : str, optional
         Axes title.
+    ci : bool, optional
+        Also draw each descriptor's ``ese_mean_ci95`` (the 95 % bootstrap-t interval of the ensemble
+        mean per frequency) as a thin band around its mean line, gid ``ese-ci-i``.
+    bands : bool, optional
+        Draw the percentile bands (False with ``ci``: the mean curves and their intervals alone,
+        which stay readable where the interval is as wide as a band).
     width, height : float, optional
         Figure size in inches (5 x 3.4 fits one column of a two-column paper at 0.7 scale).
 
@@ -83,25 +110,37 @@ def ese_figure(descriptors: Sequence, *, colors: Mapping[str, str] | None = None
     Raises
     ------
     InputError
-        No descriptors, or different region sizes (:func:`check_same_region`).
+        No descriptors, different region sizes (:func:`check_same_region`), descriptors that are not
+        comparable (:func:`lterror.descriptor.check_comparable`: error kind, reference mode, channel
+        or region), or ``ci`` for a descriptor without ``ese_mean_ci95`` (:func:`check_ci`).
     """
+    from lterror.descriptor import check_comparable
+
     descriptors = list(descriptors)
     if not descriptors:
         raise InputError("no descriptors to plot: give at least one NAME.json / NAME.npz")
     check_same_region(descriptors)
+    check_comparable(descriptors)
+    if ci:
+        check_ci(descriptors)
     with style():
         fig, ax = plt.subplots(figsize=(width, height), layout="constrained")
         handles = []
         for i, d in enumerate(descriptors):
             color = colour_for(d.name, colors, i)
             freq = np.asarray(d.frequency, dtype=float)
-            bands = np.asarray(d.ese_bands, dtype=float)
-            for kind, lo, hi, alpha in BANDS:
-                a, b = bands[lo], bands[hi]
+            group_curves = np.asarray(d.ese_bands, dtype=float)
+            for kind, lo, hi, alpha in BANDS if bands else ():
+                a, b = group_curves[lo], group_curves[hi]
                 if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
                     continue  # empty percentile group (N < 10): no band rather than a wrong one
                 ax.fill_between(freq, np.minimum(a, b), np.maximum(a, b), color=color, alpha=alpha,
                                 linewidth=0, gid=f"ese-{kind}-{i}")
+            if ci:
+                low, high = np.asarray(d.ese_mean_ci95, dtype=float)
+                # above the percentile bands, below the line; a band that wide would hide nothing
+                ax.fill_between(freq, low, high, color=color, alpha=0.45 if bands else 0.3, linewidth=0,
+                                zorder=1.5, gid=f"ese-ci-{i}")
             (line,) = ax.plot(freq, np.asarray(d.ese_mean, dtype=float), color=color, linewidth=1.4,
                               label=plain(d.label), gid=f"ese-mean-{i}")
             handles.append(line)
@@ -115,12 +154,15 @@ def ese_figure(descriptors: Sequence, *, colors: Mapping[str, str] | None = None
         ax.set_axisbelow(True)
         if title:
             fig.suptitle(plain(title))  # above the legend, which sits above the axes
+        if bands:
+            what = (f"{_n_text(descriptors)}; bands between the group means of the runs ranked by MSE:\n"
+                    "tail 0-10 to 90-100 %, body 10-20 to 80-90 %, head 20-50 to 50-80 %"
+                    + ("\nshaded around each line: 95 % interval of the ensemble mean" if ci else ""))
+        else:
+            what = (f"{_n_text(descriptors)}; line: the ensemble mean (all runs)"
+                    + (";\nshaded: its 95 % interval (bootstrap-t over the runs, per frequency)" if ci else ""))
         legend = ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.01),
-                           frameon=False, borderaxespad=0.0, handlelength=1.6,
-                           title=f"{_n_text(descriptors)}; bands between the group means of the runs "
-                                 "ranked by MSE:\ntail 0-10 to 90-100 %, body 10-20 to 80-90 %, "
-                                 "head 20-50 to 50-80 %",
-                           alignment="left")
+                           frameon=False, borderaxespad=0.0, handlelength=1.6, title=what, alignment="left")
         legend.get_title().set_fontsize(7.5)
         legend.get_title().set_gid("legend-title")
         for i, text in enumerate(legend.get_texts()):
@@ -129,10 +171,10 @@ def ese_figure(descriptors: Sequence, *, colors: Mapping[str, str] | None = None
 
 
 def plot_ese(descriptors: Sequence, *, out: str | os.PathLike, colors: Mapping[str, str] | None = None,
-             title: str | None = None) -> Path:
+             title: str | None = None, ci: bool = False) -> Path:
     """Write the ESE plot of ``descriptors`` to ``out`` (.svg, .pdf or .png); return its path.
 
-    See :func:`ese_figure` for the parameters.
+    See :func:`ese_figure` for the parameters (``ci=True`` draws the interval of each mean curve).
     """
     figure_format(out)  # refuse a bad suffix before drawing
-    return save_figure(ese_figure(descriptors, colors=colors, title=title), out)
+    return save_figure(ese_figure(descriptors, colors=colors, title=title, ci=ci), out)
