@@ -24,6 +24,10 @@ def test_quick_demo(tmp_path):
     # such as the light tracer's black glass sphere gives a share of 0.3, the threshold is 0.25,
     # chance about 0.05)
     assert "differ significantly" not in html
+    # the tail diagnosis of PSSMLT's per-run MSEs is shown in its row, beside its mse interval
+    table = html.split('<table class="comparison">')[1].split("</table>")[0]
+    row = next(tr for tr in table.split("<tr")[2:] if ">pssmlt<" in tr)
+    assert "tail index" in row, row
     # PSSMLT's settings are recorded per run
     mlt = m.runs(algorithm="pssmlt")
     assert len(mlt) == 8 and all(r["renderer"] == "luxcore" and r["extra"]["sampler"] == "metropolis"

@@ -67,6 +67,18 @@ def study_dir(report_data) -> Path:
 
 
 @pytest.fixture(scope="session")
+def refless_data(report_data) -> dict:
+    """The fixture's two ensembles analysed again without a reference (the mean of the runs stands in
+    for the truth), pt with all 24 runs and the MLT-like one with its first 12, so that their mse are
+    low by different factors (23/24 and 11/12): descriptors in ``refless_data["folder"]``."""
+    root = report_data["root"]
+    folder = root / "refless"
+    pt = lterror.analyze(root / "pt" / "runs", name=PT, scene=SCENE, out=folder)
+    mlt = lterror.analyze(sorted((root / "mlt" / "runs").glob("*.exr"))[:12], name=MLT, scene=SCENE, out=folder)
+    return {"folder": folder, "pt": pt, "mlt": mlt}
+
+
+@pytest.fixture(scope="session")
 def few_runs(tmp_path_factory) -> dict[int, Path]:
     """Folders of one descriptor each, of N = 2 and N = 3 runs (16x16; the runs stay on disk)."""
     root = tmp_path_factory.mktemp("few-runs")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
@@ -53,8 +54,9 @@ def test_report_in_chromium(written, browser, artifacts_dir, report_data):
     # nothing but the page itself and its inline data: no network, no files beside it are needed
     assert [u for u in requests if not u.startswith("data:")] == [written.resolve().as_uri()]
     widths = page.evaluate("Array.from(document.images).map(i => i.complete ? i.naturalWidth : 0)")
-    # per scene: ESE, SDpp, covariance, mean image, per algorithm MSE versus N and an outlier figure
-    assert len(widths) == 8 and all(w > 0 for w in widths), widths
+    # per scene: ESE, the ESE means with their intervals, SDpp, covariance, mean image, per algorithm
+    # MSE versus N and an outlier figure
+    assert len(widths) == 9 and all(w > 0 for w in widths), widths
     rows = page.evaluate("Array.from(document.querySelectorAll('table.comparison tbody tr'))"
                          ".map(r => r.cells[0].innerText.trim())")
     assert sorted(rows) == sorted(["pt", report_data["mlt"].name])
@@ -82,6 +84,15 @@ def test_report_content(written, study_dir):
     section = html.split("<h3>MSE versus N</h3>")[1].split("<h3>")[0]
     assert section.count("against the reference") == 2 and "not shown" not in section
     assert not list(written.parent.rglob(".*.partial"))
+    # beside each mse interval its tail index; the interval of each ESE mean curve in a figure of its own
+    table = html.split('<table class="comparison">')[1].split("</table>")[0]
+    assert table.count("tail index α = ") == 2 and table.count('class="verdict"') == 2
+    assert {p.name for p in figures.rglob("ese-mean.*")} == {"ese-mean.svg", "ese-mean.png"}
+    ids = {el.get("id") for el in ET.parse(next(figures.rglob("ese-mean.svg"))).getroot().iter()}
+    assert {"ese-ci-0", "ese-ci-1", "ese-mean-0", "ese-mean-1"} <= ids and "ese-tail-0" not in ids
+    # MSE versus N: the band of the N-run estimate, and what a proxy curve cannot show
+    assert section.count("grey band around it") == 2 and section.count("slope &minus;1 by construction") == 2
+    assert "a convergence study" in section
 
 
 def test_report_of_a_folder_of_descriptors(report_data, tmp_path):

@@ -6,12 +6,16 @@ file. The same figures are also written beside it (``figures/<scene>/``, SVG and
 PNG) and linked from the page; the report folder records what the report wrote, which is all it
 ever removes or overwrites there (:mod:`lterror.report._output`).
 
-Per scene (and analysis region size): the equal-time comparison table (label values, intervals,
-E(MSE) of the combined render, ratio to the best and the verdict, :mod:`lterror.report.compare`),
-a note for each algorithm whose runs used a quasi-Monte Carlo or Metropolis sampler or a biased
-integrator, for which "per second" does not hold (METHOD.md section 4; from the manifest),
-the ESE plot, SDpp side by side, the covariance images, the mean image and the best, median and
-worst runs. Then the study's settings from its manifest. Every name shown is HTML-escaped.
+Per scene and way of analysing it (descriptors that are not comparable, differing in error kind,
+reference mode, channel or region, :meth:`lterror.descriptor.Descriptor.comparability`, are never in
+one table): the equal-time comparison table (label values, the mse interval with the tail diagnosis
+of the per-run MSEs, E(MSE) of the combined render, bias² with its interval or, without a
+reference, the corrected mse the ranking uses, the ratio to the best and the verdict,
+:mod:`lterror.report.compare`), a note for each algorithm whose runs used a quasi-Monte Carlo or
+Metropolis sampler or a biased integrator, for which "per second" does not hold (METHOD.md section
+4; from the manifest), the ESE plot and the ESE means with their intervals, SDpp side by side, the
+covariance images, the mean image, MSE versus N and the best, median and worst runs. Then the
+study's settings from its manifest. Every name shown is HTML-escaped.
 """
 
 from __future__ import annotations
@@ -49,15 +53,33 @@ def esc(value) -> str:
 
 @dataclass
 class _Section:
+    """The descriptors of one table: one scene, and everything that must agree for their numbers
+    to be compared (:meth:`lterror.descriptor.Descriptor.comparability`: error kind, reference mode,
+    channel, region) plus the region's size."""
+
     scene: str
     channel: str
     size: tuple[int, int]
     descriptors: list = field(default_factory=list)
+    error: str = "absolute"
+    reference: str = "a reference image"
+    region_mode: str | None = None
 
     @property
     def title(self) -> str:
         extra = [] if self.channel == "Y" else [f"channel {self.channel}"]
         return self.scene + (f" ({', '.join(extra)})" if extra else "")
+
+    @property
+    def refless(self) -> bool:
+        return self.reference == "mean of the runs"
+
+
+def _comparable_key(d) -> tuple:
+    """What a table's descriptors share: their :meth:`comparability` and the region's size (which a
+    descriptor without a region dict takes from its images)."""
+    c = d.comparability()
+    return (c["error"], c["reference"], c["channel"], tuple(c["region"]), region_size(d))
 
 
 # -- finding the descriptors ----------------------------------------------------------------------
@@ -125,18 +147,19 @@ def _load_all(source: Path, out: Path) -> tuple[list, Path | None, list[_LeftOut
 
 
 def _newest_per_algorithm(loaded: list[tuple[Path, object]]) -> tuple[list, list[_LeftOut]]:
-    """One descriptor per (scene, algorithm, channel, region size): two would share a table row
+    """One descriptor per (scene, algorithm, channel, region, error kind, reference mode): two would
+    share a table row
     (e.g. ``<scene>--<algorithm>.json`` of an earlier lterror beside ``<scene>/<algorithm>.json``).
     The newest JSON is kept; each other one is left out, naming the one kept."""
     by_key: dict[tuple, list[tuple[Path, object]]] = {}
     for p, d in loaded:
-        key = (getattr(d, "scene", None) or "", d.name, getattr(d, "channel", "Y") or "Y", region_size(d))
+        key = (getattr(d, "scene", None) or "", d.name, *_comparable_key(d))
         by_key.setdefault(key, []).append((p, d))
     kept, dropped = [], []
     for group in by_key.values():
         group.sort(key=lambda pd: pd[0].stat().st_mtime_ns, reverse=True)
         kept.append(group[0][1])
-        dropped += [_LeftOut(p, f"the same scene, algorithm and channel as {group[0][0]}, which is newer")
+        dropped += [_LeftOut(p, f"the same scene, algorithm and channel, analysed the same way, as {group[0][0]}, which is newer")
                     for p, _ in group[1:]]
     return kept, dropped
 
@@ -169,19 +192,31 @@ def _sections(descriptors: Sequence, order: list[tuple[str, str]]) -> list[_Sect
     sections: dict[tuple, _Section] = {}
     for d in sorted(descriptors, key=key):
         scene = getattr(d, "scene", None) or "all descriptors"
-        channel = getattr(d, "channel", "Y") or "Y"
-        size = region_size(d)
-        k = (scene, channel, size)
-        sections.setdefault(k, _Section(scene, channel, size)).descriptors.append(d)
-    # one scene analysed at two region sizes gives two sections: say which is which
-    counts: dict[tuple, int] = {}
+        error, reference, channel, region, size = _comparable_key(d)
+        sections.setdefault((scene, *_comparable_key(d)), _Section(
+            scene, channel, size, error=error, reference=reference, region_mode=region[0])).descriptors.append(d)
+    # one scene analysed in two ways (region sizes, error kinds, ...) gives two sections, never one
+    # table: their titles say what differs
+    by_scene: dict[tuple, list[_Section]] = {}
     for s in sections.values():
-        counts[(s.scene, s.channel)] = counts.get((s.scene, s.channel), 0) + 1
-    out = list(sections.values())
-    for s in out:
-        if counts[(s.scene, s.channel)] > 1:
-            s.scene = f"{s.scene}, {s.size[1]}x{s.size[0]} region"
-    return out
+        by_scene.setdefault((s.scene, s.channel), []).append(s)
+    for group in by_scene.values():
+        if len(group) < 2:
+            continue
+        varies = {what: len({get(s) for s in group}) > 1 for what, get in (
+            ("size", lambda s: s.size), ("mode", lambda s: s.region_mode), ("error", lambda s: s.error),
+            ("reference", lambda s: s.reference))}
+        for s in group:
+            extra = []
+            if varies["size"] or varies["mode"]:
+                mode = f"{s.region_mode} " if varies["mode"] and s.region_mode else ""
+                extra.append(f"{mode}{s.size[1]}x{s.size[0]} region")
+            if varies["error"]:
+                extra.append(f"{s.error} error")
+            if varies["reference"]:
+                extra.append("reference-less" if s.refless else "against a reference")
+            s.scene = ", ".join([s.scene, *extra])
+    return list(sections.values())
 
 
 # -- where "per second" does not hold (METHOD.md section 4) --------------------------------------
@@ -373,12 +408,111 @@ def _level(rows: list[Row]) -> str:
     return f"{rows[0].ratio_confidence * 100:.3g} %"
 
 
-def _table(rows: list[Row], descriptors: Sequence, colors: dict, caveats: dict | None = None) -> str:
+#: below this many runs the report says that the intervals are approximate (their measured coverage
+#: at small N is in docs/statistics.md)
+FEW_RUNS = 20
+HEAVY_TAIL_TEXT = "heavy tail: intervals unreliable, the 90\u2013100 % band of the ESE is the honest summary"
+
+
+def _plus_minus(value: float, se: float) -> str:
+    """``1.6 ± 0.6``: two significant digits, the error rounded to the same decimal place."""
+    if not np.isfinite(value):
+        return "\u221e"
+    decimals = max(0, 1 - int(np.floor(np.log10(abs(value))))) if value != 0 else 1
+    text = f"{value:.{decimals}f}"
+    return text if se is None or not np.isfinite(se) else f"{text} \u00b1 {se:.{decimals}f}"
+
+
+def tail_diagnosis(d) -> list[tuple[str, str]]:
+    """What the report says beside an algorithm's mse interval: ``(css class, text)`` items, the
+    tail index of its per-run MSEs (Hill), and warnings for a heavy tail and for few runs."""
+    n = int(d.n)
+    alpha, se, k = d.tail_index, d.tail_index_se, d.tail_k
+    if alpha is not None and np.isfinite(float(alpha)):
+        out = [("tail", f"tail index \u03b1 = {_plus_minus(float(alpha), None if se is None else float(se))}"
+                        + (f" (Hill, on the {k} largest of {n})" if k else ""))]
+    elif k is not None:  # an estimate was made: alpha is infinite (the largest m_n are all equal)
+        out = [("tail", f"tail index \u03b1 = \u221e (Hill, on the {k} largest of {n}: no tail)")]
+    elif n < 6:
+        out = [("tail", "tail index not estimated (fewer than 6 runs)")]
+    else:
+        out = [("tail", "tail index not in this descriptor (written by an earlier lterror; re-run "
+                        "`lterror analyze`)")]
+    if d.heavy_tail:
+        out.append(("warn heavy-tail", HEAVY_TAIL_TEXT))
+    if n < FEW_RUNS:
+        out.append(("warn few-runs", f"few runs (N = {n}): intervals are approximate"))
+    return out
+
+
+def _diag_html(items: Sequence[tuple[str, str]]) -> str:
+    return "".join(f'<div class="{cls}">{"&#9888; " if cls.startswith("warn") else ""}{esc(text)}</div>'
+                   for cls, text in items)
+
+
+def bias_text(d) -> str | None:
+    """``bias not significant`` / ``bias significant`` (with a reference and at least 3 runs)."""
+    if d.bias_significant is None:
+        return None
+    return "bias significant" if d.bias_significant else "bias not significant"
+
+
+def _noise_subtracted(d) -> bool:
+    """With a reference rendered by lterror: its own noise is known and subtracted in
+    ``mse_corrected`` and ``bias2_corrected`` (and ``bias2_ci95``)."""
+    return bool(getattr(d, "reference_noise_known", None)) and getattr(d, "bias2_corrected", None) is not None
+
+
+def _bias_cell(d) -> str:
+    if d.bias2 is None:
+        return "&ndash;"
+    # bias2_ci95 is about bias2_corrected where the reference's noise was subtracted
+    value = d.bias2_corrected if _noise_subtracted(d) else d.bias2
+    noise = "<br><small>the reference&rsquo;s noise subtracted</small>" if _noise_subtracted(d) else ""
+    if d.bias2_ci95 is None:
+        why = "fewer than 3 runs" if int(d.n) < 3 else "written by an earlier lterror"
+        return f"{_num(value)}{noise}<br><small>no interval ({esc(why)})</small>"
+    return (f"{_num(value)} [{_interval(d.bias2_ci95)}]{noise}"
+            f'<div class="bias">{esc(bias_text(d))}</div>')
+
+
+def _mse_cell(d, refless: bool) -> str:
+    """mse per second with its interval, how it was made where that is not the bootstrap-t, the
+    mse with the reference's own noise subtracted where it is known, and the tail diagnosis."""
+    method = getattr(d, "interval_method", "bootstrap-t")
+    how = {"bootstrap-t": "", "student-t": "Student t interval (fewer than 4 runs)",
+           "BCa": "BCa interval (written by an earlier lterror)"}.get(method, f"{method} interval")
+    out = f"{_num(float(d.mse))} [{_interval(d.mse_ci95)}]" + (f"<br><small>{esc(how)}</small>" if how else "")
+    if not refless and _noise_subtracted(d) and d.mse_corrected is not None:
+        ci = d.mse_corrected_ci95
+        out += (f'<div class="corrected">the reference&rsquo;s noise subtracted: {_num(float(d.mse_corrected))}'
+                + (f" [{_interval(ci)}]" if ci is not None else "") + "</div>")
+    return out + _diag_html(tail_diagnosis(d))
+
+
+def _corrected_cell(d) -> str:
+    if d.mse_corrected is None:
+        return "&ndash;<br><small>not in this descriptor (re-run <code>lterror analyze</code>)</small>"
+    ci = d.mse_corrected_ci95
+    return (f"{_num(float(d.mse_corrected))}" + (f" [{_interval(ci)}]" if ci is not None else "")
+            + f"<br><small>factor f = {esc(f'{float(d.refless_factor):.4g}')}</small>")
+
+
+def _dropped(d) -> int:
+    return len(d.dropped_runs or [])
+
+
+def _table(rows: list[Row], descriptors: Sequence, colors: dict, caveats: dict | None = None, *,
+           refless: bool = False) -> str:
     by_name = {d.name: d for d in descriptors}
-    head = ("<tr><th>algorithm</th><th>label</th><th>N</th><th>mse per second<br>[95 % interval]</th>"
+    ratio_head = "corrected mse / best" if refless else "mse / best"
+    fourth = ("<th>mse corrected<br>[95 % interval], factor</th>" if refless
+              else "<th>bias&sup2;<br>[95 % interval]</th>")
+    head = ("<tr><th>algorithm</th><th>label</th><th>N</th><th>mse per second<br>[95 % interval]"
+            "<br><small>tail of the per-run MSEs</small></th>"
             "<th>RMSE &plusmn; s</th><th>spp &times; &tau;</th>"
-            "<th>E(MSE) of the mean of N runs</th><th>bias&sup2;</th>"
-            f"<th>mse / best<br>[{esc(_level(rows))} simultaneous interval]</th><th>verdict</th></tr>")
+            f"<th>E(MSE) of the mean of N runs</th>{fourth}"
+            f"<th>{ratio_head}<br>[{esc(_level(rows))} simultaneous interval]</th><th>verdict</th></tr>")
     body = []
     for r in rows:
         d = by_name[r.name]
@@ -392,20 +526,83 @@ def _table(rows: list[Row], descriptors: Sequence, colors: dict, caveats: dict |
         cls = ' class="best"' if r.is_best else (' class="worse"' if r.significant else "")
         mark = ('<sup class="caveat-mark" title="per second does not hold: see the note below">&dagger;</sup>'
                 if r.name in (caveats or {}) else "")
+        n_text = str(r.n) + (f"<br><small>{_dropped(d)} dropped</small>" if _dropped(d) else "")
+        # the descriptor's own mse and interval (Row.mse of the best is what it is ranked by)
+        mse = _mse_cell(d, refless)
+        fourth = _corrected_cell(d) if refless else _bias_cell(d)
         body.append(
-            f"<tr{cls}><td>{swatch}{esc(r.name)}{mark}</td><td><code>{esc(r.label)}</code></td><td>{r.n}</td>"
-            f"<td>{_num(r.mse)} [{_interval(r.mse_ci95)}]</td>"
+            f"<tr{cls}><td>{swatch}{esc(r.name)}{mark}</td><td><code>{esc(r.label)}</code></td><td>{n_text}</td>"
+            f'<td class="mse">{mse}</td>'
             f"<td>{_num(float(d.rmse))} &plusmn; {_num(float(d.rmse_std))}</td><td>{budget}</td>"
-            f"<td>{combined}</td><td>{_num(d.bias2)}</td><td>{ratio}</td>"
+            f"<td>{combined}</td><td>{fourth}</td><td>{ratio}</td>"
             f"<td class=\"verdict\">{esc(r.verdict)}</td></tr>")
     return f'<table class="comparison"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table>'
+
+
+def _table_notes(ds: Sequence, refless: bool) -> list[str]:
+    """The notes below a section's table: what the tail index, the bias interval and the
+    corrected mse are, and runs dropped for non-finite pixels."""
+    notes = []
+    heavy = [d.name for d in ds if d.heavy_tail]
+    few = sorted({int(d.n) for d in ds if int(d.n) < FEW_RUNS})
+    text = ("Tail index: Hill&rsquo;s estimate &alpha; of the upper tail of the per-run MSEs m<sub>n</sub> "
+            "(P(m &gt; x) ~ x<sup>&minus;&alpha;</sup>, fitted to the largest values), &plusmn; its standard "
+            "error. Below &alpha; = 2 the variance of m<sub>n</sub> may be infinite: no interval built from "
+            "their spread, neither the mse interval nor a ratio interval, can then be trusted.")
+    if heavy:
+        text += (f" Heavy-tailed here: {esc(', '.join(heavy))}; their 90&ndash;100 % band of the ESE "
+                 "and their worst run below show what single runs can do.")
+    if few:
+        text += (f" With fewer than {FEW_RUNS} runs (here N = {esc(', '.join(map(str, few)))}) the intervals "
+                 "cover less often than they say (the coverage measured at small N is in docs/statistics.md).")
+    notes.append(f'<p class="note{" warning" if heavy or few else ""} tail-note">{text}</p>')
+    if refless:
+        notes.append(
+            '<p class="note refless">Without a reference, the mean of the runs stands in for the truth: '
+            "mse is then low by the factor f = 1 &minus; 2/N + mean(spp)&middot;mean(1/spp)/N (which is "
+            "(N&minus;1)/N for equal budgets), and the per-run MSEs are weakly dependent through the mean. "
+            "The column &ldquo;mse corrected&rdquo; is mse / f with its interval; the ranking, the ratios and "
+            "the verdicts use it, so that ensembles of different N or budgets are compared fairly.</p>")
+    else:
+        if any(_noise_subtracted(d) for d in ds):
+            notes.append(
+                '<p class="note noise">The reference was rendered by lterror (the mean of many runs) and its own '
+                "noise is known: its expected share is subtracted from mse (&ldquo;the reference&rsquo;s noise "
+                "subtracted&rdquo;) and from bias&sup2;; the ranking, the ratios and the verdicts use the "
+                "mse with it subtracted.</p>")
+        unknown = [d.name for d in ds if getattr(d, "reference_noise_known", None) is False]
+        if unknown:
+            notes.append(
+                f'<p class="note noise">The reference&rsquo;s own noise is unknown for {esc(", ".join(unknown))} (a '
+                "reference file not rendered by lterror): its mse and bias&sup2; include whatever noise the "
+                "reference has.</p>")
+    if not refless and any(d.bias2 is not None for d in ds):
+        notes.append(
+            '<p class="note bias">bias&sup2; is the squared bias of the mean of the runs against the reference '
+            "(METHOD.md section 4), with a 95 % interval (delete-a-group jackknife over ten groups of runs); "
+            "&ldquo;bias significant&rdquo; when the interval excludes 0. It can be negative: it is an unbiased "
+            "estimate of a square.</p>")
+    for d in ds:
+        if d.drop_nonfinite_runs or d.dropped_runs:
+            k = _dropped(d)
+            runs = "".join(f"<li>{esc(r.get('path', r) if isinstance(r, dict) else r)}</li>"
+                           for r in (d.dropped_runs or []))
+            what = (f"{k} run{'s' if k != 1 else ''} with non-finite pixels {'were' if k != 1 else 'was'} dropped"
+                    if k else "no run had non-finite pixels")
+            notes.append(
+                f'<div class="note warning dropped"><p>{esc(d.name)}: analysed with '
+                f"<code>--drop-nonfinite-runs</code> ({esc(what)}): its figures, intervals and verdict are "
+                "conditional on finite runs; a run with NaN or Inf pixels is a failure its numbers do not "
+                f"count.</p>{f'<ul>{runs}</ul>' if runs else ''}</div>")
+    return notes
 
 
 def _section_figures(sec: _Section, idx: int) -> dict[str, tuple[str, tuple[str, ...]]]:
     """Each figure of a section: key -> (base path relative to the report folder, formats). The one
     place that names the report's figure files (also what the report folder is checked against)."""
     folder = f"figures/{idx:02d}-{slugify(sec.scene)}" + ("" if sec.channel == "Y" else f"/{sec.channel}")
-    figs = {"ese": (f"{folder}/ese", (".svg", ".pdf", ".png")), "sdpp": (f"{folder}/sdpp", (".png", ".pdf")),
+    figs = {"ese": (f"{folder}/ese", (".svg", ".pdf", ".png")), "ese-mean": (f"{folder}/ese-mean", (".svg", ".png")),
+            "sdpp": (f"{folder}/sdpp", (".png", ".pdf")),
             "covariance": (f"{folder}/covariance", (".png", ".pdf")), "mean": (f"{folder}/mean", (".png",))}
     for i, d in enumerate(sec.descriptors):
         figs[f"mse-vs-n-{i}"] = (f"{folder}/mse-vs-n-{i:02d}-{slugify(d.name)}", (".png", ".svg"))
@@ -439,20 +636,12 @@ def _section_html(sec: _Section, folder: ReportFolder, colors: dict, idx: int,
                  f'N = {esc(", ".join(sorted({str(d.n) for d in ds})))} runs.</p>')
     rows = compare(ds)
     caveats = per_second_notes(ds, settings or {})
-    parts.append(_table(rows, ds, colors, caveats))
+    parts.append(_table(rows, ds, colors, caveats, refless=sec.refless))
     for name, note in caveats.items():
         parts.append(f'<p class="note warning per-second">&dagger; {esc(note)}</p>')
     for note in agreement_notes(ds):
         parts.append(f'<p class="note warning">{esc(note)}</p>')
-    if any(str(d.reference) == "mean" for d in ds):
-        parts.append('<p class="note">Without a reference, the mean of the runs stands in for the truth: '
-                     "mse is then low by the factor (N&minus;1)/N and the per-run MSEs are weakly dependent "
-                     "through the mean.</p>")
-    dropped = [(d.name, r) for d in ds for r in (d.dropped_runs or [])]
-    if dropped:
-        items = "".join(f"<li>{esc(n)}: {esc(r.get('path', r) if isinstance(r, dict) else r)}</li>"
-                        for n, r in dropped)
-        parts.append(f'<p class="note">Runs excluded for non-finite pixels:</p><ul>{items}</ul>')
+    parts += _table_notes(ds, sec.refless)
 
     svg, pdf, png = save(ese_figure(ds, colors=colors), "ese")
     parts.append('<h3>Error spectrum ensemble</h3>')
@@ -462,6 +651,23 @@ def _section_html(sec: _Section, folder: ReportFolder, colors: dict, idx: int,
                          "(tail 0&ndash;100 %, body 10&ndash;90 %, head 20&ndash;80 %). A flat curve is white "
                          "noise; power at low frequencies is correlated (blotchy) error; a wide upper tail "
                          "means outlier runs.", (pdf, png)))
+    # the interval of each mean curve in a figure of its own: drawn over the percentile bands it
+    # would be a fourth shade of the same colour, as wide as the head band for heavy-tailed runs
+    without = [d.name for d in ds if getattr(d, "ese_mean_ci95", None) is None]
+    if without:
+        warn(f"{sec.title}: the interval of the ESE mean is not shown for {', '.join(without)} (its descriptor "
+             "has no ese_mean_ci95; re-run `lterror analyze`)")
+        parts.append(f'<p class="note">The 95 % interval of the ESE mean is not shown: '
+                     f"{esc(', '.join(without))} {'has' if len(without) == 1 else 'have'} no ese_mean_ci95 "
+                     "(written by an earlier lterror; re-run <code>lterror analyze</code>).</p>")
+    else:
+        svg, png = save(ese_figure(ds, colors=colors, ci=True, bands=False), "ese-mean")
+        parts.append(_figure(svg, out, f"ESE mean with its interval of {sec.title}",
+                             "The ensemble means alone, each with its 95 % interval per frequency (a studentized "
+                             "bootstrap over the runs; the intervals of different frequencies do not hold "
+                             "together): where two algorithms' intervals do not overlap, their mean error power "
+                             "at that frequency differs. The same as <code>lterror plot ese --ci</code>, without "
+                             "the percentile bands.", (png,)))
 
     parts.append("<h3>Per-pixel standard deviation</h3><div class=\"row\">")
     sd = save(_images.sdpp_figure(ds), "sdpp")
@@ -491,10 +697,15 @@ def _section_html(sec: _Section, folder: ReportFolder, colors: dict, idx: int,
             continue
         truth = ("; the thin line is the MSE of that mean against the reference, which depends on the "
                  "particular runs" if curves.naive is not None else "")
+        band = ("; the grey band around it is the uncertainty of that N-run estimate (the line times the "
+                "relative 95 % mse interval)" if curves.line_band is not None else "")
         parts.append(_figure(paths[0], out, f"MSE versus N of {d.name}",
                              f"{esc(d.name)}: the proxy estimate of the expected MSE of the mean of the "
                              f"first k runs (image units, from those k runs alone){truth}. Independent runs "
-                             "follow the dashed 1/k line; a step up is an outlier run entering the mean.",
+                             f"follow the dashed 1/k line through the estimate at N{band}; a step up is an "
+                             "outlier run entering the mean. A proxy curve has slope &minus;1 by construction "
+                             "(the spread of k runs divided by k): it cannot reveal another convergence rate; "
+                             "a convergence study (runs at several budgets) does that.",
                              paths[1:]))
     parts.append("</div>")
 
@@ -549,7 +760,9 @@ p.note, .caveat, div.note { color: #333; background: #f6f6f2;
 table { border-collapse: collapse; margin: 0.6em 0; font-size: 13px; }
 th, td { border-bottom: 1px solid #e3e3e3; padding: 0.35em 0.6em; text-align: left; vertical-align: top; }
 th { background: #f4f4f4; font-weight: 600; } tr.best td { background: #eef6fb; }
-td code { font-size: 12px; } td.verdict { min-width: 15em; }
+td code { font-size: 12px; } td.verdict { min-width: 15em; } td.mse { min-width: 13em; }
+td .tail, td .bias, td .corrected { color: #555; font-size: 12px; margin-top: 0.2em; }
+td .warn { color: #A33C00; font-weight: 600; font-size: 12px; margin-top: 0.2em; }
 .swatch { display: inline-block; width: 0.9em; height: 0.9em; margin-right: 0.4em; vertical-align: -0.1em;
           border-radius: 2px; }
 figure { margin: 0.6em 0 1.2em; } figure img { max-width: 100%; height: auto; display: block; }
