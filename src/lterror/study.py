@@ -13,7 +13,8 @@ A study is a TOML file (the contract; it may grow but not change)::
     name = "caustic"             # a built-in scene; other keys are its parameters ...
     # builtin = "box"            # ... (the built-in's name when `name` is a different label)
     # file = "scenes/x.xml"      # ... or a renderer's own scene file (relative to the study file)
-    # reference = "ref.exr"      # optional reference image
+    # reference = "ref.exr"      # optional reference image, or one lterror renders itself:
+    # reference = { algorithm = "pt", spp = 1024, runs = 8 }   # the mean of 8 runs at 1024 spp
 
     [[algorithm]]
     name = "pt"                  # label used in outputs and reports
@@ -50,8 +51,9 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["AlgorithmSpec", "SceneSpec", "Study", "load_study", "parse_study", "MAX_RUNS", "MAX_PAIRS",
-           "MAX_THREADS", "MAX_WORKERS", "MAX_SIDE", "MAX_COUNT", "MAX_SECONDS"]
+__all__ = ["AlgorithmSpec", "ReferenceSpec", "SceneSpec", "Study", "load_study", "parse_study", "MAX_RUNS",
+           "MAX_PAIRS", "MAX_THREADS", "MAX_WORKERS", "MAX_SIDE", "MAX_COUNT", "MAX_SECONDS",
+           "MAX_REFERENCE_RUNS"]
 
 #: limits of the seed layout (see :func:`lterror.runner.derive_seed`)
 MAX_RUNS = 1 << 20
@@ -67,12 +69,42 @@ MAX_SIDE = 16384
 MAX_COUNT = 2**31 - 1
 #: target_seconds and timeout (about 11.6 days)
 MAX_SECONDS = 1e6
+#: runs of a reference lterror renders itself (``[[scene]] reference = { ..., runs = M }``)
+MAX_REFERENCE_RUNS = 4096
 
 TOP_KEYS = {"name", "seed", "runs", "resolution", "threads", "retries", "scene", "algorithm", "description"}
 SCENE_KEYS = {"name", "builtin", "file", "reference"}
+#: keys of a ``[[scene]] reference = { ... }`` table (a reference lterror renders)
+REFERENCE_KEYS = {"algorithm", "spp", "runs", "timeout"}
 #: keys every [[algorithm]] table may have; a backend adds its own (RenderBackend.option_keys)
 ALGORITHM_KEYS = {"name", "renderer", "integrator", "sampler", "max_depth", "spp", "target_seconds",
                   "timeout", "description"}
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """A reference lterror renders itself: ``[[scene]] reference = { algorithm, spp, runs }``.
+
+    The mean of ``runs`` independent runs of the study's algorithm ``algorithm`` (its renderer and
+    settings) at ``spp`` samples per pixel, whose per-pixel noise variance is therefore known
+    (see :mod:`lterror.runner`). ``timeout`` (seconds per reference run) replaces the algorithm's
+    own when given.
+    """
+
+    algorithm: str
+    spp: int
+    runs: int
+    timeout: float | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        """What identifies the reference's runs (stored in the manifest, compared on resume)."""
+        d: dict[str, Any] = {"algorithm": self.algorithm, "spp": self.spp, "runs": self.runs}
+        if self.timeout is not None:
+            d["timeout"] = self.timeout
+        return d
+
+    def describe(self, scene: str) -> str:
+        return f"reference of {scene}: {self.runs} runs at {self.spp} spp ({self.algorithm})"
 
 
 @dataclass(frozen=True)
@@ -81,6 +113,8 @@ class SceneSpec:
 
     ``builtin`` is the built-in scene's name (None for a ``file`` scene); ``params`` its
     parameters; ``file`` and ``reference`` are absolute paths (resolved against the study file).
+    ``rendered_reference`` is set instead of ``reference`` when the table asks lterror to render
+    the reference (``reference = { algorithm = ..., spp = ..., runs = ... }``).
     """
 
     name: str
@@ -89,6 +123,7 @@ class SceneSpec:
     params: dict[str, Any] = field(default_factory=dict)
     file: Path | None = None
     reference: Path | None = None
+    rendered_reference: ReferenceSpec | None = None
 
     def load(self, *, resolution: tuple[int, int] | None = None):
         """The scene object a backend's ``prepare`` takes: a built-in Scene or the file's Path."""
@@ -152,9 +187,25 @@ class Study:
         """(width, height) the scene is rendered at: the study's override or the scene's own."""
         return self.resolution if self.resolution is not None else scene.default_resolution()
 
+    def algorithm(self, name: str) -> AlgorithmSpec:
+        """The ``[[algorithm]]`` labelled ``name``."""
+        for a in self.algorithms:
+            if a.name == name:
+                return a
+        raise KeyError(name)
+
+    def references(self) -> dict[str, dict[str, Any]]:
+        """The references lterror renders, by scene label: ``{scene: ReferenceSpec.as_dict()}``.
+
+        Not part of :meth:`identity` (adding one to a study does not change its runs); the runner
+        compares them with the ones its manifest holds instead (a changed one is refused, a larger
+        ``runs`` extends it)."""
+        return {s.name: s.rendered_reference.as_dict() for s in self.scenes if s.rendered_reference is not None}
+
     def identity(self) -> dict[str, Any]:
         """What must not change on resume: the parsed study without ``runs``, ``retries`` and
-        references (which do not affect the runs), plus a hash of every scene file's content."""
+        references (which do not affect the runs; a rendered reference's table is checked on its
+        own, see :meth:`references`), plus a hash of every scene file's content."""
         data = json.loads(json.dumps(self.data, default=str))
         for key in ("runs", "retries", "description"):
             data.pop(key, None)
@@ -229,6 +280,7 @@ def parse_study(text: str, *, source: str | Path | None = None) -> Study:
     if len(scenes) * len(algorithms) > MAX_PAIRS:
         raise StudyError(f"{where}: {len(scenes)} scenes x {len(algorithms)} algorithms is more than "
                          f"{MAX_PAIRS} pairs; split the study")
+    scenes = _resolve_references(v, scenes, algorithms, threads)
     for i, a in enumerate(algorithms):
         for s in scenes:
             if a.renderer == "command" and s.file is None:
@@ -273,11 +325,104 @@ def _parse_scene(v: "_Validator", t: dict[str, Any], i: int, base: Path) -> Scen
         params = {k: val for k, val in t.items() if k not in SCENE_KEYS}
         _check_builtin(v, at, builtin_name, params, "builtin" if builtin is not None else "name")
         fpath = None
-    reference = _path(v, t, "reference", at, base) if "reference" in t else None
-    if reference is not None and not reference.is_file():
-        raise StudyError(f"{v.where}: {at}.reference = {t['reference']!r}: no such file ({reference})")
+    reference, rendered = None, None
+    if isinstance(t.get("reference"), dict):
+        rendered = _parse_reference(v, t["reference"], f"{at}.reference")
+    elif "reference" in t:
+        if not isinstance(t["reference"], str):
+            raise StudyError(f"{v.where}: {at}.reference = {t['reference']!r} must be a path string (an image) "
+                             "or a table { algorithm = \"...\", spp = ..., runs = ... } (a reference lterror "
+                             "renders: the mean of `runs` runs of that algorithm at `spp`)")
+        reference = _path(v, t, "reference", at, base)
+        if not reference.is_file():
+            raise StudyError(f"{v.where}: {at}.reference = {t['reference']!r}: no such file ({reference})")
     return SceneSpec(name=name, slug=slugify(name), builtin=builtin_name, params=params, file=fpath,
-                     reference=reference)
+                     reference=reference, rendered_reference=rendered)
+
+
+def _parse_reference(v: "_Validator", t: dict[str, Any], at: str) -> ReferenceSpec:
+    """The shape of a ``reference = { algorithm, spp, runs }`` table (the algorithm is checked
+    against the study's in :func:`_resolve_references`)."""
+    for key in t:
+        if key not in REFERENCE_KEYS:
+            raise StudyError(f"{v.where}: {at}.{key} is not a known key; allowed keys in a reference table: "
+                             f"{', '.join(sorted(REFERENCE_KEYS))}")
+    algorithm = v.string(t, "algorithm", at, required=True)
+    if "spp" not in t:
+        raise StudyError(f"{v.where}: {at}.spp is missing; give the reference runs' samples per pixel, an "
+                         f"integer >= 1 and <= {MAX_COUNT}")
+    spp = v.integer(t, "spp", at, minimum=1, maximum=MAX_COUNT)
+    if "runs" not in t:
+        raise StudyError(f"{v.where}: {at}.runs is missing; give the number of reference runs, an integer "
+                         f">= 2 and <= {MAX_REFERENCE_RUNS} (their mean is the reference, their spread its "
+                         "noise)")
+    runs = t["runs"]
+    if isinstance(runs, bool) or not isinstance(runs, int) or not 2 <= runs <= MAX_REFERENCE_RUNS:
+        raise StudyError(f"{v.where}: {at}.runs = {runs!r} must be an integer >= 2 and <= {MAX_REFERENCE_RUNS} "
+                         "(the reference's noise variance is estimated from the spread of its runs, which "
+                         "needs at least 2)")
+    timeout = v.seconds(t, "timeout", at, why="the longest a reference run may render; default: the "
+                        "algorithm's timeout")
+    return ReferenceSpec(algorithm=algorithm, spp=spp, runs=int(runs), timeout=timeout)
+
+
+def _resolve_references(v: "_Validator", scenes: tuple[SceneSpec, ...], algorithms: tuple[AlgorithmSpec, ...],
+                        threads: int) -> tuple[SceneSpec, ...]:
+    """Check every rendered reference against the study: its algorithm exists and takes its spp,
+    its seeds fit the layout, its files do not collide with another scene's."""
+    from lterror.render import get_backend
+
+    refs = [(i, s) for i, s in enumerate(scenes) if s.rendered_reference is not None]
+    if not refs:
+        return scenes
+    names = [a.name for a in algorithms]
+    for i, s in refs:
+        r = s.rendered_reference
+        at = f"scene[{i}].reference"
+        if r.algorithm not in names:
+            raise StudyError(f"{v.where}: {at}.algorithm = {r.algorithm!r} is not an [[algorithm]] of this study; "
+                             f"allowed values: {', '.join(repr(n) for n in names)}")
+        a = algorithms[names.index(r.algorithm)]
+        options = reference_options(a, r)
+        try:
+            get_backend(a.renderer).validate(dict(options), threads=threads)
+        except StudyError as exc:
+            raise StudyError(f"{v.where}: {at}: algorithm {a.name!r} cannot render the reference at spp = "
+                             f"{r.spp}: {exc}") from None
+    # seeds: reference run idx of scene i is derive_seed(seed, P + i, idx), P = the number of pairs
+    pairs = len(scenes) * len(algorithms)
+    last = max(i for i, _ in refs)
+    if pairs + last >= MAX_PAIRS:
+        raise StudyError(f"{v.where}: scene[{last}].reference: {len(scenes)} scenes x {len(algorithms)} "
+                         f"algorithms plus the rendered references need {pairs + last + 1} seed blocks, more "
+                         f"than the {MAX_PAIRS} of the seed layout; split the study")
+    owner: dict[str, str] = {}
+    for i, s in refs:
+        for name in (s.slug, *reference_files(s.slug).values()):
+            if name in owner and owner[name] != s.name:
+                raise StudyError(f"{v.where}: scene[{i}].reference: the reference files of scene {s.name!r} "
+                                 f"and of scene {owner[name]!r} would share the name references/{name}; rename "
+                                 "one of the scenes")
+            owner[name] = s.name
+    return scenes
+
+
+def reference_options(algorithm: AlgorithmSpec, reference: ReferenceSpec) -> dict[str, Any]:
+    """The ``[[algorithm]]`` table a rendered reference's runs use: the algorithm's, with the
+    reference's ``spp`` as its budget (``target_seconds`` dropped) and its ``timeout`` if given."""
+    options = {k: val for k, val in algorithm.options.items() if k != "target_seconds"}
+    options["spp"] = reference.spp
+    if reference.timeout is not None:
+        options["timeout"] = reference.timeout
+    return options
+
+
+def reference_files(slug: str) -> dict[str, str]:
+    """The files a rendered reference of the scene ``slug`` is written to, relative to
+    ``DIR/references``: ``mean`` (EXR), ``variance`` (.npy, per channel), ``variance_luminance``
+    (.npy, of the luminance) and ``meta`` (.json)."""
+    return {"mean": f"{slug}.exr", "variance": f"{slug}.variance.npy",
+            "variance_luminance": f"{slug}.variance-Y.npy", "meta": f"{slug}.json"}
 
 
 def builtin_scene_names() -> list[str]:
