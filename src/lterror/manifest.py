@@ -10,10 +10,21 @@ Tables
     ``attempts``, ``extra`` (JSON), ``scene_slug``, ``algorithm_slug``, ``bytes`` (the size of a
     done run's file, checked on resume; NULL in manifests made before it was recorded).
 ``pairs``
-    Every (scene, algorithm) of the study in study order, with its folder and budget.
+    Every (scene, algorithm) of the study in study order, with its folder and budget, and
+    ``reference``: the scene's reference image (absolute, or relative to DIR for a reference
+    lterror rendered: ``references/<scene slug>.exr``, set once that file is written).
+``reference_runs``
+    The runs of the references lterror renders itself (``[[scene]] reference = { algorithm, spp,
+    runs }``), one row per (scene, idx), with the columns of ``runs`` (``algorithm`` is the
+    algorithm they were rendered with). They are not runs of any pair: :meth:`Manifest.runs` does
+    not return them (:meth:`Manifest.reference_runs` does), so the analysis never counts them. No
+    seed occurs twice across ``runs`` and ``reference_runs``. Manifests made before this table
+    existed are read as having no reference runs.
 ``study``
     Key/value: ``text`` (the study file's content), ``identity`` (JSON of what may not change on
-    resume), ``source`` (the file's path), ``runs``, ``created``, ``updated``.
+    resume), ``source`` (the file's path), ``runs``, ``created``, ``updated``, ``references``
+    (JSON: ``{scene: {algorithm, spp, runs[, timeout]}}`` of every rendered reference the study
+    had, compared on resume).
 ``calibration``
     One row per calibrated (scene, algorithm): the target, the chosen spp, its measured seconds,
     every measurement, the concurrency it was measured under.
@@ -49,7 +60,7 @@ from lterror.naming import pair_path, slugify
 __all__ = ["MANIFEST_NAME", "Manifest", "find_study_manifest"]
 
 MANIFEST_NAME = "manifest.sqlite"
-SCHEMA_VERSION = 2  # 2: runs.bytes
+SCHEMA_VERSION = 3  # 2: runs.bytes; 3: reference_runs
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -68,6 +79,16 @@ CREATE TABLE IF NOT EXISTS pairs (
     renderer TEXT, spp INTEGER, target_seconds REAL, reference TEXT,
     UNIQUE (scene, algorithm)
 );
+CREATE TABLE IF NOT EXISTS reference_runs (
+    scene TEXT NOT NULL, algorithm TEXT NOT NULL, idx INTEGER NOT NULL,
+    seed INTEGER NOT NULL, spp INTEGER, seconds REAL, path TEXT NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ('done', 'failed')),
+    renderer TEXT, renderer_version TEXT, host TEXT, timestamp TEXT,
+    threads INTEGER, cpu_seconds REAL, error TEXT, attempts INTEGER NOT NULL DEFAULT 1,
+    extra TEXT, scene_slug TEXT, algorithm_slug TEXT, bytes INTEGER,
+    PRIMARY KEY (scene, idx)
+);
+CREATE UNIQUE INDEX IF NOT EXISTS reference_runs_seed ON reference_runs (seed);
 CREATE TABLE IF NOT EXISTS study (key TEXT PRIMARY KEY, value TEXT);
 CREATE TABLE IF NOT EXISTS calibration (
     scene TEXT NOT NULL, algorithm TEXT NOT NULL, target_seconds REAL NOT NULL,
@@ -243,6 +264,37 @@ class Manifest:
             rows.append(d)
         return rows
 
+    def reference_runs(self, scene: str | None = None, status: str | None = "done") -> list[dict[str, Any]]:
+        """Rows of ``reference_runs`` (the runs of references lterror renders) as dicts, ordered by
+        scene and idx; ``scene`` matches the label or its slug, ``status`` None gives every row.
+        A manifest made before reference runs existed has none."""
+        if not self._has_table("reference_runs"):
+            return []
+        where, args = [], []
+        if scene is not None:
+            where.append("(scene = ? OR scene_slug = ?)")
+            args += [scene, scene]
+        if status is not None:
+            where.append("status = ?")
+            args.append(status)
+        sql = "SELECT * FROM reference_runs" + (" WHERE " + " AND ".join(where) if where else "")
+        sql += " ORDER BY scene, idx"
+        rows = []
+        for r in self._db.execute(sql, args):
+            d = dict(r)
+            d["extra"] = json.loads(d["extra"]) if d.get("extra") else {}
+            rows.append(d)
+        return rows
+
+    def _has_table(self, name: str) -> bool:
+        return self._db.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?",
+                                (name,)).fetchone() is not None
+
+    def references(self) -> dict[str, dict[str, Any]]:
+        """The rendered references this study has had, by scene: ``{scene: {algorithm, spp, runs}}``."""
+        text = self.study_value("references")
+        return json.loads(text) if text else {}
+
     def pairs(self) -> list[tuple[str, str]]:
         """(scene, algorithm) labels of the study, in study order (pairs with runs if no study info)."""
         rows = self._db.execute("SELECT scene, algorithm FROM pairs ORDER BY position").fetchall()
@@ -319,14 +371,44 @@ class Manifest:
         A ``done`` row keeps the attempt count and clears the error; ``failed`` increments it.
         ``bytes`` is the size of a done run's file (what a resume checks).
         """
+        return self._record("runs", scene=scene, algorithm=algorithm, idx=idx, seed=seed, path=path,
+                            status=status, spp=spp, seconds=seconds, renderer=renderer,
+                            renderer_version=renderer_version, threads=threads, cpu_seconds=cpu_seconds,
+                            error=error, extra=extra, host=host, bytes=bytes)
+
+    def record_reference_run(self, *, scene: str, algorithm: str, idx: int, seed: int, path: str, status: str,
+                             spp: int | None = None, seconds: float | None = None, renderer: str | None = None,
+                             renderer_version: str | None = None, threads: int | None = None,
+                             cpu_seconds: float | None = None, error: str | None = None,
+                             extra: dict[str, Any] | None = None, host: str | None = None,
+                             bytes: int | None = None) -> int:
+        """:meth:`record_run` for run ``idx`` of ``scene``'s rendered reference (``algorithm``: the
+        algorithm it is rendered with); returns its attempt count."""
+        return self._record("reference_runs", scene=scene, algorithm=algorithm, idx=idx, seed=seed, path=path,
+                            status=status, spp=spp, seconds=seconds, renderer=renderer,
+                            renderer_version=renderer_version, threads=threads, cpu_seconds=cpu_seconds,
+                            error=error, extra=extra, host=host, bytes=bytes)
+
+    def _record(self, table: str, *, scene: str, algorithm: str, idx: int, seed: int, path: str, status: str,
+                spp, seconds, renderer, renderer_version, threads, cpu_seconds, error, extra, host,
+                bytes) -> int:
         if status not in ("done", "failed"):
             raise ValueError(f"status must be 'done' or 'failed', not {status!r}")
+        reference = table == "reference_runs"
+        key_where = "scene = ? AND idx = ?" if reference else "scene = ? AND algorithm = ? AND idx = ?"
+        key_args = (scene, idx) if reference else (scene, algorithm, idx)
+        what = f"reference run {scene}/{idx}" if reference else f"run {scene}/{algorithm}/{idx}"
+        other = "runs" if reference else "reference_runs"
         with self._tx():
-            old = self._db.execute("SELECT attempts, seed, status FROM runs WHERE scene = ? AND "
-                                   "algorithm = ? AND idx = ?", (scene, algorithm, idx)).fetchone()
+            old = self._db.execute(f"SELECT attempts, seed, status FROM {table} WHERE {key_where}",
+                                   key_args).fetchone()
             if old is not None and old["seed"] != seed:
-                raise StudyError(f"{self.path}: run {scene}/{algorithm}/{idx} was rendered with seed "
+                raise StudyError(f"{self.path}: {what} was rendered with seed "
                                  f"{old['seed']}, not {seed}; the manifest does not belong to this study")
+            if self._db.execute(f"SELECT 1 FROM {other} WHERE seed = ?", (seed,)).fetchone() is not None:
+                raise StudyError(f"{self.path}: seed {seed} of {what} is already the seed of a "
+                                 f"{'study run' if reference else 'reference run'}; the manifest does not "
+                                 "belong to this study")
             attempts = (old["attempts"] if old is not None else 0) + 1
             row = dict(scene=scene, algorithm=algorithm, idx=idx, seed=seed, spp=spp, seconds=seconds,
                        path=path, status=status, renderer=renderer, renderer_version=renderer_version,
@@ -337,9 +419,11 @@ class Manifest:
                        bytes=bytes if status == "done" else None)
             # an upsert on the key, not INSERT OR REPLACE, which would silently delete another run
             # holding the same seed instead of refusing it
-            updates = ", ".join(f"{c} = excluded.{c}" for c in _RUN_COLUMNS[3:])
-            self._db.execute(f"INSERT INTO runs ({', '.join(_RUN_COLUMNS)}) VALUES "
-                             f"({', '.join('?' * len(_RUN_COLUMNS))}) ON CONFLICT (scene, algorithm, idx) "
+            conflict = "(scene, idx)" if reference else "(scene, algorithm, idx)"
+            updates = ", ".join(f"{c} = excluded.{c}" for c in _RUN_COLUMNS if c not in ("scene", "idx")
+                                and (reference or c != "algorithm"))
+            self._db.execute(f"INSERT INTO {table} ({', '.join(_RUN_COLUMNS)}) VALUES "
+                             f"({', '.join('?' * len(_RUN_COLUMNS))}) ON CONFLICT {conflict} "
                              f"DO UPDATE SET {updates}", [row[c] for c in _RUN_COLUMNS])
         return attempts
 
@@ -349,6 +433,25 @@ class Manifest:
         with self._tx():
             self._db.execute("UPDATE runs SET status = 'failed', error = ?, bytes = NULL "
                              "WHERE scene = ? AND algorithm = ? AND idx = ?", (reason, scene, algorithm, idx))
+
+    def forget_reference_run(self, scene: str, idx: int, reason: str = "output file missing") -> None:
+        """:meth:`forget_run` for run ``idx`` of ``scene``'s rendered reference."""
+        with self._tx():
+            self._db.execute("UPDATE reference_runs SET status = 'failed', error = ?, bytes = NULL "
+                             "WHERE scene = ? AND idx = ?", (reason, scene, idx))
+
+    def set_references(self, references: dict[str, dict[str, Any]]) -> None:
+        """Store the rendered references' tables (``{scene: {algorithm, spp, runs}}``), merged into
+        those stored before: a scene's entry stays once its runs may exist."""
+        merged = {**self.references(), **references}
+        with self._tx():
+            self._db.execute("INSERT OR REPLACE INTO study (key, value) VALUES ('references', ?)",
+                             (json.dumps(merged, sort_keys=True),))
+
+    def set_scene_reference(self, scene: str, reference: str | None) -> None:
+        """Set ``pairs.reference`` of every pair of ``scene`` (a rendered reference once written)."""
+        with self._tx():
+            self._db.execute("UPDATE pairs SET reference = ? WHERE scene = ?", (reference, scene))
 
     def save_calibration(self, *, scene: str, algorithm: str, target_seconds: float, spp: int,
                          seconds: float, measurements: list[dict[str, Any]], workers: int, threads: int,
