@@ -4,6 +4,8 @@ Layout of the study directory ``DIR``::
 
     DIR/manifest.sqlite                               see lterror.manifest
     DIR/runs/<scene>/<algorithm>/<idx:05d>_seed<seed>.exr
+    DIR/references/<scene>/<idx:05d>_seed<seed>.exr     the runs of a reference lterror renders
+    DIR/references/<scene>.{exr,variance.npy,variance-Y.npy,json}  that reference: mean, variance, record
 
 Seeds
 -----
@@ -30,6 +32,28 @@ except a larger ``runs``. One ``generate`` at a time per DIR (a lock file, never
 a symbolic link). A ``runs/`` folder or a pair folder that is a symbolic link is refused: lterror
 writes and sweeps only inside DIR. A full disk stops the study with a
 :class:`~lterror.errors.StudyError` (the runs done so far are kept; run it again with more space).
+
+References lterror renders
+--------------------------
+A scene with ``reference = { algorithm = "pt", spp = 1024, runs = 8 }`` gets a reference whose
+own noise is known: ``runs`` (M) independent runs of that ``[[algorithm]]`` (its renderer and
+settings, ``spp`` as the budget) rendered by the same workers as their own jobs, stored as
+``DIR/references/<scene>/<idx:05d>_seed<seed>.exr`` and recorded in the manifest's
+``reference_runs`` table (not runs of any pair: the analysis does not count them), resumable,
+checked, retried with the same seed and bounded by the algorithm's ``timeout`` (or the table's)
+exactly like the runs. Run ``idx`` of the reference of the ``i``-th scene gets
+``derive_seed(study_seed, P + i, idx)`` (:func:`reference_seed`) with ``P`` the number of
+(scene, algorithm) pairs: a block of the seed layout after every pair's, so no reference seed is
+a run's. Once all M are done (in the same ``generate``, or a later one that finds the files
+below missing or stale), the reference is written atomically, accumulated in float64:
+``DIR/references/<scene>.exr`` (the mean, RGB float32), ``<scene>.variance.npy`` (float64
+``(H, W, C)``: the per-pixel variance of that mean, the unbiased sample variance of the M runs
+over M), ``<scene>.variance-Y.npy`` (float64 ``(H, W)``: the same for the luminance, whose
+variance the channels' alone do not give) and ``<scene>.json`` (what it is: algorithm, spp,
+runs, seeds, seconds, renderer, and the file names; written last), and the scene's pairs get ``reference =
+"references/<scene>.exr"`` in the manifest, which ``lterror analyze DIR`` then uses. On resume a
+changed ``algorithm`` or ``spp`` of the table is refused; a larger ``runs`` extends it (the seeds
+do not depend on M).
 
 Budget calibration
 ------------------
@@ -60,10 +84,11 @@ from typing import Any, Iterator
 
 from lterror.errors import RenderError, StudyError
 from lterror.executors import Executor, Job, LocalExecutor, Outcome, Task, default_workers
-from lterror.manifest import Manifest
-from lterror.study import MAX_PAIRS, MAX_RUNS, MAX_WORKERS, Study, load_study
+from lterror.manifest import Manifest, now_utc
+from lterror.study import (MAX_PAIRS, MAX_RUNS, MAX_WORKERS, Study, load_study, reference_files,
+                           reference_options)
 
-__all__ = ["GenerateSummary", "derive_seed", "generate", "run_filename", "calibrate"]
+__all__ = ["GenerateSummary", "derive_seed", "reference_seed", "generate", "run_filename", "calibrate"]
 
 _RUN_BITS = 20
 _SEED_BITS = 31
@@ -112,6 +137,13 @@ class GenerateSummary:
     (``scene``, ``algorithm``, ``target_seconds``, ``spp``, ``seconds``, ``cached``,
     ``measurements``); ``damaged`` the done runs found missing or damaged on resume and rendered
     again (dicts with ``scene``, ``algorithm``, ``idx``, ``seed``, ``problem``).
+
+    ``references`` has one dict per reference lterror renders (``[[scene]] reference = {...}``):
+    ``scene``, ``algorithm``, ``spp``, ``runs``, ``done``, ``rendered`` (now), ``skipped``,
+    ``mean`` (its EXR relative to DIR once written, else None) and ``written`` (now). Reference
+    runs are not counted in ``total``/``done``/``rendered``/``skipped`` (those are the study's
+    runs); those that failed after all retries are in ``failed`` with ``"reference": True``
+    (``algorithm`` is the one they are rendered with), damaged ones in ``damaged`` likewise.
     """
 
     out: Path
@@ -124,13 +156,15 @@ class GenerateSummary:
     calibrations: list[dict[str, Any]] = field(default_factory=list)
     swept: list[Path] = field(default_factory=list)
     damaged: list[dict[str, Any]] = field(default_factory=list)
+    references: list[dict[str, Any]] = field(default_factory=list)
     verified: bool = False
     workers: int = 0
     seconds: float = 0.0
 
     @property
     def ok(self) -> bool:
-        return not self.failed and self.done == self.total
+        return (not self.failed and self.done == self.total
+                and all(r["done"] == r["runs"] and r["mean"] is not None for r in self.references))
 
     def format(self) -> str:
         lines = [f"study {self.study!r}: {self.done}/{self.total} runs done in {self.out} "
@@ -140,7 +174,7 @@ class GenerateSummary:
             lines.append(f"swept {len(self.swept)} partial file(s) left by an interrupted run")
         if self.damaged:
             lines.append(_damage_note(self.damaged, self.verified))
-            lines += [f"  {d['scene']}/{d['algorithm']} #{d['idx']} (seed {d['seed']}): {d['problem']}"
+            lines += [f"  {_run_label(d)} #{d['idx']} (seed {d['seed']}): {d['problem']}"
                       for d in self.damaged[:10]]
             if len(self.damaged) > 10:
                 lines.append(f"  ... and {len(self.damaged) - 10} more")
@@ -148,6 +182,15 @@ class GenerateSummary:
             lines.append(f"calibrated {c['scene']}/{c['algorithm']}: target {c['target_seconds']:g} s -> "
                          f"{c['spp']} spp ({c['seconds']:.3f} s measured"
                          + (", cached)" if c["cached"] else f", {len(c['measurements'])} measurements)"))
+        for r in self.references:
+            line = (f"reference of {r['scene']}: {r['runs']} runs at {r['spp']} spp ({r['algorithm']}), "
+                    f"{r['done']} done ({r['rendered']} rendered now)")
+            if r["mean"] is not None and r["done"] == r["runs"]:
+                line += (f" -> {r['mean']} (mean; " + ("written now" if r["written"] else "up to date")
+                         + ", with its per-pixel variance and a .json beside it)")
+            elif r["mean"] is not None:
+                line += f"; {r['mean']} is still the mean of fewer runs"
+            lines.append(line)
         if self.failed:
             lines.append(f"{len(self.failed)} run(s) failed after all retries (run `lterror generate` again "
                          "to retry them with the same seeds):")
@@ -156,11 +199,15 @@ class GenerateSummary:
                 msg = err[0] if err else ""
                 if len(err) > 1:
                     msg += " ... " + err[-1].strip()
-                lines.append(f"  {f['scene']}/{f['algorithm']} #{f['idx']} (seed {f['seed']}, "
+                lines.append(f"  {_run_label(f)} #{f['idx']} (seed {f['seed']}, "
                              f"{f['attempts']} attempts): {msg}")
             if len(self.failed) > 20:
                 lines.append(f"  ... and {len(self.failed) - 20} more (see the manifest's runs table)")
         return "\n".join(lines)
+
+
+def _run_label(d: dict[str, Any]) -> str:
+    return f"reference of {d['scene']} ({d['algorithm']})" if d.get("reference") else f"{d['scene']}/{d['algorithm']}"
 
 
 def _damage_note(damaged: list[dict[str, Any]], verified: bool) -> str:
@@ -346,6 +393,22 @@ def _check_resume(man: Manifest, study: Study) -> None:
     if study.runs < old_runs:
         raise StudyError(f"{man.root}: runs = {study.runs} is smaller than the {old_runs} this study already "
                          f"has; runs may only grow on resume (set runs = {old_runs} or more, or use another --out)")
+    stored = man.references()
+    for i, s in enumerate(study.scenes):
+        new, old = s.rendered_reference, stored.get(s.name)
+        if new is None or old is None:
+            continue  # a reference added to a study, or one not rendered any more (its runs are kept)
+        at = f"scene[{i}].reference"
+        for key in ("algorithm", "spp"):
+            if old.get(key) != getattr(new, key):
+                raise StudyError(f"{man.root}: {at}.{key} = {getattr(new, key)!r}, but the reference runs of "
+                                 f"{s.name!r} in this study were rendered with {key} = {old.get(key)!r}; a rendered "
+                                 f"reference's table may change on resume only in a larger `runs`. Restore "
+                                 f"{key} = {old.get(key)!r}, or use another --out folder")
+        if new.runs < int(old.get("runs", 0)):
+            raise StudyError(f"{man.root}: {at}.runs = {new.runs} is smaller than the {old['runs']} reference runs "
+                             f"of {s.name!r} this study already has; they may only grow on resume (set runs = "
+                             f"{old['runs']} or more, or use another --out)")
 
 
 def _pair_key(pos: int) -> str:
@@ -410,14 +473,23 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
 
     _check_resume(man, study)
     pairs = study.pairs()
-    _refuse_links(out, [man.relative_folder(s.name, a.name) for s, a in pairs])
+    refs = _rendered_references(study)
+    _refuse_links(out, [man.relative_folder(s.name, a.name) for s, a in pairs]
+                  + [f"{REFERENCES_FOLDER}/{r.scene.slug}" for r in refs])
     resolutions = {s.name: study.resolution_for(s) for s in study.scenes}
+    # a rendered reference is the scene's reference once its files are written (and stay usable)
+    usable = {r.scene.name: _reference_usable(out, r, resolutions[r.scene.name]) for r in refs}
+    scene_reference = {s.name: (str(s.reference) if s.reference else
+                                _reference_relpath(s) if usable.get(s.name) else None) for s in study.scenes}
     man.set_study(text=study.text, identity=study.identity(), runs=study.runs,
                   source=str(study.path) if study.path else None,
                   pairs=[{"scene": s.name, "algorithm": a.name, "folder": man.relative_folder(s.name, a.name),
                           "renderer": a.renderer, "spp": a.spp, "target_seconds": a.target_seconds,
-                          "reference": str(s.reference) if s.reference else None} for s, a in pairs])
-    swept = sweep_partials(out / "runs") if (out / "runs").is_dir() else []
+                          "reference": scene_reference[s.name]} for s, a in pairs])
+    if refs:
+        man.set_references(study.references())
+    swept = [p for folder in ("runs", REFERENCES_FOLDER) if (out / folder).is_dir()
+             for p in sweep_partials(out / folder)]
 
     # what is left to do, per pair, with each index's own seed
     todo: dict[int, list[tuple[int, int]]] = {}
@@ -433,10 +505,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
                 raise StudyError(f"{man.path}: run {s.name}/{a.name} #{idx} has seed {r['seed']}, not {seed}; "
                                  "this manifest was not made from this study; use another --out")
             if r is not None and r["status"] == "done":
-                path = out / r["path"]
-                problem = _exr_problem(path, r.get("bytes"), resolutions[s.name])
-                if problem is None and verify:
-                    problem = _decode_problem(path)
+                problem = _run_problem(out / r["path"], r.get("bytes"), resolutions[s.name], verify)
                 if problem is None:
                     skipped += 1
                     continue
@@ -446,10 +515,32 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
             left.append((idx, seed))
         if left:
             todo[pos] = left
+    # the same for the runs of the references lterror renders (not runs of any pair)
+    for r in refs:
+        s = r.scene
+        rows = {row["idx"]: row for row in man.reference_runs(scene=s.name, status=None)}
+        for idx, seed in enumerate(r.seeds):
+            row = rows.get(idx)
+            if row is not None and row["seed"] != seed:
+                raise StudyError(f"{man.path}: reference run {s.name} #{idx} has seed {row['seed']}, not {seed}; "
+                                 "this manifest was not made from this study; use another --out")
+            if row is not None and row["status"] == "done":
+                problem = _run_problem(out / row["path"], row.get("bytes"), resolutions[s.name], verify)
+                if problem is None:
+                    r.skipped += 1
+                    continue
+                man.forget_reference_run(s.name, idx, reason=f"{row['path']}: {problem}")
+                damaged.append({"scene": s.name, "algorithm": r.algorithm.name, "idx": idx, "seed": seed,
+                                "problem": problem, "reference": True})
+            r.todo.append((idx, seed))
     total = study.runs * len(pairs)
-    n_todo = sum(len(v) for v in todo.values())
+    n_todo = sum(len(v) for v in todo.values()) + sum(len(r.todo) for r in refs)
     summary = GenerateSummary(out=out, study=study.name, total=total, done=skipped, rendered=0,
                               skipped=skipped, swept=swept, damaged=damaged, verified=verify)
+    for r in refs:  # all its runs rendered before: write its files if they are missing or stale
+        if not r.todo and not _reference_usable(out, r, resolutions[r.scene.name], complete=True):
+            _write_reference(out, man, study, r, summary)
+    summary.references = [r.report() for r in refs]
     if not n_todo:
         summary.calibrations = [_cached_calibration(man, s, a) for s, a in pairs if a.target_seconds]
         summary.seconds = time.perf_counter() - t_start
@@ -459,13 +550,20 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
     own = executor is None
     ex = executor if executor is not None else LocalExecutor(min(k, n_todo))
     summary.workers = ex.n_workers
-    bar = _Progress(total, skipped, enabled=progress)
+    bar = _Progress(total, skipped, enabled=progress,
+                    references=(sum(r.spec.runs for r in refs), sum(r.skipped for r in refs)) if refs else None)
     if damaged:
         bar.note(_damage_note(damaged, verify))
+    for r in refs:
+        bar.note(f"{r.spec.describe(r.scene.name)}: {r.skipped} done, {len(r.todo)} to render")
     try:
         for pos, (s, a) in enumerate(pairs):
             ex.register(Job(key=_pair_key(pos), renderer=a.renderer, scene=s, algorithm=a.options,
                             resolution=resolutions[s.name], threads=study.threads))
+        for r in refs:
+            ex.register(Job(key=r.job, renderer=r.algorithm.renderer, scene=r.scene,
+                            algorithm=reference_options(r.algorithm, r.spec), resolution=resolutions[r.scene.name],
+                            threads=study.threads))
         # budgets: fixed, cached, or calibrated now (before any run, under the runs' concurrency)
         budgets: dict[int, int] = {}
         for pos, (s, a) in enumerate(pairs):
@@ -489,7 +587,13 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
                 budgets[pos] = cal["spp"]
                 man.set_pair_spp(s.name, a.name, cal["spp"])
 
-        attempts: dict[tuple[int, int], int] = {}
+        # the reference runs first: they are the long ones, so the workers end together
+        for i, r in enumerate(refs):
+            folder = out / REFERENCES_FOLDER / r.scene.slug
+            folder.mkdir(parents=True, exist_ok=True)
+            for idx, seed in r.todo:
+                ex.submit(Task(job=r.job, seed=seed, spp=r.spec.spp, out=str(folder / run_filename(idx, seed)),
+                               tag=("reference", i, idx)))
         for pos, left in todo.items():
             s, a = pairs[pos]
             folder = out / man.relative_folder(s.name, a.name)
@@ -497,42 +601,246 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
             for idx, seed in left:
                 ex.submit(Task(job=_pair_key(pos), seed=seed, spp=budgets[pos],
                                out=str(folder / run_filename(idx, seed)), tag=(pos, idx)))
+        attempts: dict[tuple, int] = {}
         for o in ex.as_completed():
-            pos, idx = o.task.tag
-            s, a = pairs[pos]
             path = Path(o.task.out)
             rel = path.relative_to(out).as_posix()
-            common = dict(scene=s.name, algorithm=a.name, idx=idx, seed=o.task.seed, path=rel,
-                          renderer=a.renderer, renderer_version=o.version)
             if o.disk_full:  # not the run's fault: every further run would fail the same way
                 raise StudyError(f"{path}: the disk is full ({o.error.splitlines()[0]}); free disk space and run "
                                  f"`lterror generate` again (the {summary.done} runs done are kept)")
             size = path.stat().st_size if o.ok and path.is_file() else None
             if o.ok and size is None:  # the row is done only once the file exists
                 o.ok, o.error = False, f"the worker reported success but {rel} does not exist"
+            reference = o.task.tag[0] == "reference"
+            if reference:
+                r = refs[o.task.tag[1]]
+                idx = o.task.tag[2]
+                s, a = r.scene, r.algorithm
+                record = functools.partial(man.record_reference_run, scene=s.name, algorithm=a.name, idx=idx,
+                                           seed=o.task.seed, path=rel, renderer=a.renderer,
+                                           renderer_version=o.version)
+            else:
+                pos, idx = o.task.tag
+                s, a = pairs[pos]
+                record = functools.partial(man.record_run, scene=s.name, algorithm=a.name, idx=idx,
+                                           seed=o.task.seed, path=rel, renderer=a.renderer,
+                                           renderer_version=o.version)
             if o.ok:
-                man.record_run(status="done", spp=o.spp, seconds=o.seconds, threads=o.threads, bytes=size,
-                               cpu_seconds=o.cpu_seconds, extra={**o.extra, "worker": o.worker}, **common)
-                summary.rendered += 1
-                summary.done += 1
-                bar.advance(ok=True)
+                record(status="done", spp=o.spp, seconds=o.seconds, threads=o.threads, bytes=size,
+                       cpu_seconds=o.cpu_seconds, extra={**o.extra, "worker": o.worker})
+                bar.advance(ok=True, reference=reference)
+                if not reference:
+                    summary.rendered += 1
+                    summary.done += 1
+                    continue
+                r.rendered += 1
+                if r.rendered + r.skipped == r.spec.runs:  # the last of its runs: the reference is ready
+                    _write_reference(out, man, study, r, summary)
+                    if r.mean is not None:
+                        bar.note(f"{r.spec.describe(s.name)}: written to {r.mean}")
                 continue
-            n = man.record_run(status="failed", spp=o.task.spp, error=o.error, threads=study.threads,
-                               extra={"worker": o.worker}, **common)
-            attempts[(pos, idx)] = attempts.get((pos, idx), 0) + 1
-            if attempts[(pos, idx)] <= study.retries:
+            n = record(status="failed", spp=o.task.spp, error=o.error, threads=study.threads,
+                       extra={"worker": o.worker})
+            attempts[o.task.tag] = attempts.get(o.task.tag, 0) + 1
+            if attempts[o.task.tag] <= study.retries:
                 ex.submit(o.task)  # the same seed: a new one would hide exactly the bad runs
-                bar.advance(ok=False, retry=True)
+                bar.advance(ok=False, retry=True, reference=reference)
             else:
                 summary.failed.append({"scene": s.name, "algorithm": a.name, "idx": idx, "seed": o.task.seed,
-                                       "attempts": n, "error": o.error})
-                bar.advance(ok=False)
+                                       "attempts": n, "error": o.error, **({"reference": True} if reference else {})})
+                bar.advance(ok=False, reference=reference)
     finally:
         bar.close()
         if own:
             ex.close()
+    summary.references = [r.report() for r in refs]
     summary.seconds = time.perf_counter() - t_start
     return summary
+
+
+def _run_problem(path: Path, size: int | None, resolution: tuple[int, int] | None, verify: bool) -> str | None:
+    problem = _exr_problem(path, size, resolution)
+    if problem is None and verify:
+        problem = _decode_problem(path)
+    return problem
+
+
+# ---------------------------------------------------------------------------------------------
+# references lterror renders itself: [[scene]] reference = { algorithm, spp, runs }
+
+
+REFERENCES_FOLDER = "references"
+REFERENCE_FORMAT = "lterror-reference"
+REFERENCE_FORMAT_VERSION = 1
+
+
+def reference_seed(study_seed: int, n_pairs: int, scene_index: int, idx: int) -> int:
+    """The seed of run ``idx`` of the rendered reference of the ``scene_index``-th scene: the
+    seed layout's block ``n_pairs + scene_index``, after every pair's, so it is no run's seed."""
+    return derive_seed(study_seed, n_pairs + scene_index, idx)
+
+
+@dataclass
+class _Reference:
+    """One rendered reference while ``generate`` works on it."""
+
+    index: int
+    scene: Any
+    algorithm: Any
+    spec: Any
+    seeds: list[int]
+    todo: list[tuple[int, int]] = field(default_factory=list)
+    skipped: int = 0
+    rendered: int = 0
+    mean: str | None = None  # relative to DIR, once written (or found usable)
+    written: bool = False
+
+    @property
+    def job(self) -> str:
+        return f"reference{self.index}"
+
+    def report(self) -> dict[str, Any]:
+        return {"scene": self.scene.name, "algorithm": self.algorithm.name, "spp": self.spec.spp,
+                "runs": self.spec.runs, "done": self.skipped + self.rendered, "rendered": self.rendered,
+                "skipped": self.skipped, "mean": self.mean, "written": self.written}
+
+
+def _rendered_references(study: Study) -> list[_Reference]:
+    n_pairs = len(study.pairs())
+    return [_Reference(index=i, scene=s, algorithm=study.algorithm(s.rendered_reference.algorithm),
+                       spec=s.rendered_reference,
+                       seeds=[reference_seed(study.seed, n_pairs, i, idx) for idx in range(s.rendered_reference.runs)])
+            for i, s in enumerate(study.scenes) if s.rendered_reference is not None]
+
+
+def _reference_relpath(scene) -> str:
+    return f"{REFERENCES_FOLDER}/{reference_files(scene.slug)['mean']}"
+
+
+def _reference_usable(out: Path, r: _Reference, resolution, *, complete: bool = False) -> bool:
+    """Whether the reference's files exist and belong to this reference: its algorithm and spp, seeds
+    that are its first runs' (all ``runs`` of them with ``complete``), a sound mean, a variance file
+    of the mean's shape. Sets ``r.mean`` when they do."""
+    import json
+
+    import numpy as np
+
+    folder = out / REFERENCES_FOLDER
+    names = reference_files(r.scene.slug)
+    try:
+        meta = json.loads((folder / names["meta"]).read_text(encoding="utf-8"))
+        n = int(meta["runs"])
+        ok = (meta.get("format") == REFERENCE_FORMAT and meta.get("format_version") == REFERENCE_FORMAT_VERSION
+              and meta.get("algorithm") == r.algorithm.name and int(meta.get("spp")) == r.spec.spp
+              and 2 <= n <= len(r.seeds) and list(meta.get("seeds")) == r.seeds[:n]
+              and meta.get("mean") == names["mean"] and meta.get("variance") == names["variance"]
+              and meta.get("variance_luminance") == names["variance_luminance"]
+              and (n == len(r.seeds) or not complete))
+        if ok:
+            ok = _exr_problem(folder / names["mean"], None, resolution) is None
+        if ok:
+            variance = np.load(folder / names["variance"], mmap_mode="r")
+            lum = np.load(folder / names["variance_luminance"], mmap_mode="r")
+            ok = (variance.ndim == 3 and variance.dtype == lum.dtype == np.float64
+                  and lum.shape == variance.shape[:2] == tuple(meta["shape"][:2])
+                  and (resolution is None or variance.shape[:2] == (resolution[1], resolution[0])))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        ok = False
+    if ok:
+        r.mean = _reference_relpath(r.scene)
+    return bool(ok)
+
+
+def _write_reference(out: Path, man: Manifest, study: Study, r: _Reference, summary: GenerateSummary) -> None:
+    """The mean of the reference's runs, the per-pixel variance of that mean and what it is, written
+    atomically beside each other, then made the scene's reference in the manifest.
+
+    Accumulated in float64, two passes: ``mean = sum(x) / M``, ``variance = sum((x - mean)**2) /
+    (M - 1) / M`` (the unbiased sample variance of the runs, over M: the variance of their mean),
+    per channel and for the luminance ``Y`` (:func:`lterror.ensemble.luminance`; the channels'
+    noise is correlated, so Y's variance is not a sum of theirs).
+    A run that does not decode is turned back into a failed run (rendered again, with its seed,
+    by the next ``generate``) and the reference is not written.
+    """
+    import json
+
+    import numpy as np
+
+    from lterror.ensemble import luminance
+    from lterror.errors import InputError
+    from lterror.io import read_image, write_exr
+    from lterror.io.atomic import atomic_path, atomic_write_text
+
+    s = r.scene
+    rows = {row["idx"]: row for row in man.reference_runs(scene=s.name, status="done")}
+    rows = [rows.get(idx) for idx in range(r.spec.runs)]
+    if any(row is None or row["seed"] != r.seeds[i] for i, row in enumerate(rows)):
+        return  # not all done (cannot happen when called), or not this study's: leave it
+    m = len(rows)
+
+    def read(row) -> np.ndarray | None:
+        try:
+            return read_image(out / row["path"]).astype(np.float64)
+        except InputError as exc:
+            man.forget_reference_run(s.name, row["idx"], reason=f"{row['path']}: does not decode: {exc}")
+            summary.failed.append({"scene": s.name, "algorithm": r.algorithm.name, "idx": row["idx"],
+                                   "seed": row["seed"], "attempts": row["attempts"], "reference": True,
+                                   "error": f"{row['path']} does not decode ({exc}); the next `lterror generate` "
+                                            "renders it again with its seed"})
+            return None
+
+    total = None
+    for row in rows:
+        x = read(row)
+        if x is None:
+            return
+        if total is not None and x.shape != total.shape:
+            raise StudyError(f"{out / row['path']}: {x.shape[1]}x{x.shape[0]}x{x.shape[2]} pixels, but the "
+                             f"reference's first run has {total.shape[1]}x{total.shape[0]}x{total.shape[2]}; "
+                             "the renderer does not render a fixed size")
+        total = x if total is None else total + x
+    mean = total / m
+    mean_y = luminance(mean)  # the mean of the runs' luminances (Y is linear)
+    squares, squares_y = np.zeros_like(mean), np.zeros_like(mean_y)
+    for row in rows:
+        x = read(row)
+        if x is None:
+            return
+        squares += (x - mean) ** 2
+        squares_y += (luminance(x) - mean_y) ** 2
+    variance = squares / (m - 1) / m
+    variance_y = squares_y / (m - 1) / m
+
+    folder = out / REFERENCES_FOLDER
+    names = reference_files(s.slug)
+    versions = sorted({row["renderer_version"] for row in rows if row.get("renderer_version")})
+    meta = {
+        "format": REFERENCE_FORMAT, "format_version": REFERENCE_FORMAT_VERSION,
+        "study": study.name, "scene": s.name, "algorithm": r.algorithm.name, "spp": r.spec.spp, "runs": m,
+        "seeds": [int(row["seed"]) for row in rows], "seconds": [row["seconds"] for row in rows],
+        "spp_rendered": [row["spp"] for row in rows],
+        "run_paths": [row["path"] for row in rows],
+        "mean": names["mean"], "variance": names["variance"], "variance_luminance": names["variance_luminance"],
+        "variance_of": "the mean: the unbiased sample variance of the runs (divided by runs - 1), divided by runs; "
+                       "per channel (variance, H x W x C) and of the luminance Y = 0.212671 R + 0.715160 G + "
+                       "0.072169 B (variance_luminance, H x W)",
+        "shape": list(mean.shape),
+        "renderer": r.algorithm.renderer,
+        "renderer_version": versions[0] if len(versions) == 1 else (versions or None),
+        "timestamp": now_utc(),
+    }
+    # the record goes first and comes back last: a kill in between leaves no record claiming that
+    # the files are of other runs (a reference without its record is written again on resume)
+    man.set_scene_reference(s.name, None)
+    (folder / names["meta"]).unlink(missing_ok=True)
+    write_exr(folder / names["mean"], mean.astype(np.float32))
+    for key, array in (("variance", variance), ("variance_luminance", variance_y)):
+        with atomic_path(folder / names[key]) as tmp, open(tmp, "wb") as fh:
+            np.save(fh, array)
+    atomic_write_text(folder / names["meta"], json.dumps(meta, indent=2) + "\n")  # last: the files are complete
+    r.mean = _reference_relpath(s)
+    r.written = True
+    man.set_scene_reference(s.name, r.mean)
 
 
 def _cached_calibration(man: Manifest, s, a) -> dict[str, Any] | None:
@@ -608,9 +916,10 @@ def calibrate(ex: Executor, job: str, target: float, *, label: str = "",
 class _Progress:
     """A rich progress bar on stderr (runs done, failures, ETA), or nothing."""
 
-    def __init__(self, total: int, done: int, *, enabled: bool):
+    def __init__(self, total: int, done: int, *, enabled: bool, references: tuple[int, int] | None = None):
         self.enabled = enabled
         self.failures = 0
+        self.reference_failures = 0
         if not enabled:
             return
         from rich.console import Console
@@ -618,17 +927,27 @@ class _Progress:
                                    TimeRemainingColumn)
 
         self.console = Console(stderr=True)
-        self.progress = Progress(TextColumn("runs"), BarColumn(), MofNCompleteColumn(),
+        self.progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                                  TextColumn("[red]{task.fields[failures]} failed"), TimeElapsedColumn(),
                                  TextColumn("ETA"), TimeRemainingColumn(), console=self.console)
         self.progress.start()
         self.task = self.progress.add_task("runs", total=total, completed=done, failures=0)
+        # the references' runs (not runs of any pair) have a bar of their own
+        self.reference_task = (None if references is None else
+                               self.progress.add_task("reference runs", total=references[0],
+                                                      completed=references[1], failures=0))
 
     def note(self, text: str) -> None:
         if self.enabled:
             self.progress.console.print(text)
 
-    def advance(self, *, ok: bool, retry: bool = False) -> None:
+    def advance(self, *, ok: bool, retry: bool = False, reference: bool = False) -> None:
+        if reference:
+            if not ok and not retry:
+                self.reference_failures += 1
+            if self.enabled and self.reference_task is not None:
+                self.progress.update(self.reference_task, advance=1 if ok else 0, failures=self.reference_failures)
+            return
         if not ok and not retry:
             self.failures += 1
         if self.enabled:

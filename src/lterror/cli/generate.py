@@ -28,7 +28,9 @@ def generate(study_file, out, workers, no_progress, verify):
 
     Writes DIR/runs/<scene>/<algorithm>/<idx>_seed<seed>.exr and DIR/manifest.sqlite; resumes an
     interrupted study (only unfinished runs, each with its own seed; a done run whose file is missing
-    or damaged is rendered again). Then `lterror analyze DIR`.
+    or damaged is rendered again). A scene with `reference = { algorithm, spp, runs }` also gets its
+    reference rendered: the runs in DIR/references/<scene>/, their mean and its noise variance in
+    DIR/references/<scene>.{exr,variance.npy,variance-Y.npy,json}. Then `lterror analyze DIR`.
     """
     from lterror.runner import generate as run
     from lterror.study import load_study
