@@ -447,7 +447,8 @@ def reference_noise(reference, shape: tuple[int, int], planes: Sequence[str], cr
     Such a reference ``NAME.exr`` has ``NAME.json`` beside it (format ``lterror-reference``) naming
     ``NAME.variance.npy`` (the variance of the mean per pixel and channel, ``H x W x C``) and
     ``NAME.variance-Y.npy`` (that of its luminance, ``H x W``: the channels' noise is correlated, so
-    the luminance's cannot be derived from theirs).
+    the luminance's cannot be derived from theirs), or says ``"exact": true`` (a known truth, such
+    as the example model's mean: no noise).
     """
     import json
 
@@ -464,6 +465,8 @@ def reference_noise(reference, shape: tuple[int, int], planes: Sequence[str], cr
     if not isinstance(meta, dict) or meta.get("format") != REFERENCE_RECORD_FORMAT:
         return None
     rows, cols = crop
+    if meta.get("exact") is True:  # a known truth (the example model's mean): no noise at all
+        return {ch: np.zeros((rows.stop - rows.start, cols.stop - cols.start)) for ch in planes}
     out = {}
     try:
         for ch in planes:

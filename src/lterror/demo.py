@@ -119,17 +119,28 @@ def run_demo(*, out: str | os.PathLike = DEFAULT_OUT, quick: bool = False, worke
 
 
 def comparison_table(descriptors):
-    """A rich table of the descriptors, best (lowest per-second MSE) first."""
+    """A rich table per scene: each algorithm's mse, its interval and tail index, and the verdict of
+    :func:`lterror.report.compare.compare` (simultaneous intervals, ties named), best first."""
     from rich.table import Table
 
+    from lterror.report.compare import compare
+
     table = Table(title="equal-time comparison: error of one second of rendering (lower is better)")
-    for col in ("scene", "algorithm", "N", "spp", "s/run", "MSE/s", "95% interval", "RMSE ± s.d."):
-        table.add_column(col, justify="left" if col in ("scene", "algorithm") else "right")
-    best = min(d.mse for d in descriptors) if descriptors else 1.0
-    for d in sorted(descriptors, key=lambda d: (str(getattr(d, "scene", "")), d.mse)):
-        lo, hi = d.mse_ci95
-        ratio = "" if d.mse == best else f" ({d.mse / best:.2g}x)"
-        table.add_row(str(getattr(d, "scene", "") or ""), str(getattr(d, "algorithm", None) or d.name),
-                      str(d.n), f"{d.mean_spp:.4g}", f"{d.time_per_sample * d.mean_spp:.3g}",
-                      f"{d.mse:.4g}{ratio}", f"{lo:.4g} - {hi:.4g}", f"{d.rmse:.3g} ± {d.rmse_std:.2g}")
+    for col in ("scene", "algorithm", "N", "spp", "s/run", "MSE/s", "95% interval", "tail index", "verdict"):
+        table.add_column(col, justify="left" if col in ("scene", "algorithm", "verdict") else "right")
+    by_scene: dict[str, list] = {}
+    for d in descriptors:
+        by_scene.setdefault(str(getattr(d, "scene", "") or ""), []).append(d)
+    for scene, ds in sorted(by_scene.items()):
+        rows = {r.name: r for r in compare(ds)}
+        for d in sorted(ds, key=lambda d: rows[d.name].ratio):
+            lo, hi = d.mse_ci95
+            row = rows[d.name]
+            tail = "-" if d.tail_index is None else f"{d.tail_index:.2g} ± {d.tail_index_se:.1g}"
+            if d.heavy_tail:
+                tail += " heavy: intervals unreliable"
+            ratio = "" if row.is_best else f" ({row.ratio:.2g}x)"
+            table.add_row(scene, str(getattr(d, "algorithm", None) or d.name), str(d.n), f"{d.mean_spp:.4g}",
+                          f"{d.time_per_sample * d.mean_spp:.3g}", f"{d.mse:.4g}{ratio}", f"{lo:.4g} - {hi:.4g}",
+                          tail, row.verdict)
     return table

@@ -141,7 +141,8 @@ def write_example(out: str | os.PathLike, *, runs: int = 64, spp: int = 4, seed:
     """Write a synthetic ensemble: ``OUT/runs/*.exr`` with ``OUT/runs/manifest.csv``, ``OUT/reference.exr``
     (the true mean) and ``OUT/truth.json`` (the model and its true per-second ``mse``).
 
-    Returns the runs folder. Seeds are ``seed * 100000 + index``.
+    Returns the runs folder. Seeds are ``seed * 100000 + index``. ``OUT/reference.json`` records that
+    the reference is exact (its noise is 0), so the analysis knows its noise.
     """
     model = model or ExampleModel()
     out = Path(out)
@@ -156,6 +157,9 @@ def write_example(out: str | os.PathLike, *, runs: int = 64, spp: int = 4, seed:
         records.append(Run(path, spp, model.run_seconds(s, spp), s))
     write_runset_manifest(rdir, records)
     write_exr(out / "reference.exr", model.mean_image())
+    # the model's true mean: a reference whose noise is known to be 0 (see analysis.reference_noise)
+    atomic_write_text(out / "reference.json", json.dumps({"format": "lterror-reference", "format_version": 1,
+                                                          "exact": True, "mean": "reference.exr"}) + "\n")
     tau = float(np.mean([r.seconds / r.spp for r in records]))
     truth = {
         "synthetic": True,

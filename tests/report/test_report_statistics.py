@@ -214,8 +214,9 @@ def test_report_of_the_example_names_the_statistics(study_dir, tmp_path, quick_f
 
 def test_a_reference_of_known_noise_shows_the_values_it_is_subtracted_from(report_data):
     pt = report_data["pt"]
-    assert pt.reference_noise_known is False  # a reference file lterror did not render
-    unknown = "".join(_table_notes([pt], refless=False))
+    assert pt.reference_noise_known is True and pt.reference_noise_mse == 0.0  # the example's exact truth
+    unknown = "".join(_table_notes([_variant(pt, reference_noise_known=False, reference_noise_mse=None,
+                                             reference_noise_bias2=None)], refless=False))
     assert "noise is unknown for pt" in unknown
     known = _variant(pt, reference_noise_known=True, reference_noise_mse=0.1 * pt.mse, reference_noise_bias2=1e-6,
                      mse_corrected=0.9 * pt.mse, mse_corrected_ci95=(0.85 * pt.mse, 0.95 * pt.mse),

@@ -45,7 +45,7 @@ class Row:
     n : int
         Number of runs.
     mse : float
-        Time-normalised mse (per second).
+        Time-normalised mse (per second), as in the descriptor (``ratio`` is of ``mse_corrected``).
     mse_ci95 : tuple of float
         95 % interval of ``mse``.
     expected_mse_combined : float
@@ -210,7 +210,7 @@ def compare(descriptors: Sequence, *, confidence: float = 0.95, resamples: int =
     else:
         text = (f"lowest mse, but not significantly below {', '.join(tied)} ({pct}, all pairs together): "
                 "tied for the lowest error")
-    rows[best_i] = Row(name=best.name, label=best.label, n=int(best.n), mse=mses[best_i], mse_ci95=_mse_ci(best),
+    rows[best_i] = Row(name=best.name, label=best.label, n=int(best.n), mse=float(best.mse), mse_ci95=_mse_ci(best),
                        expected_mse_combined=float(best.expected_mse_combined), ratio=1.0, ratio_ci95=(1.0, 1.0),
                        ratio_confidence=confidence, significant=False, verdict=text, is_best=True)
     return rows
