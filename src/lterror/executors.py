@@ -76,6 +76,10 @@ class Job:
     algorithm: dict[str, Any]
     resolution: tuple[int, int] | None
     threads: int
+    #: False where a render's seconds are recorded but never compared (a study's reference runs):
+    #: then no untimed render at each new budget first, which for a high-budget reference would
+    #: cost a whole extra reference render per worker
+    timed: bool = True
 
 
 @dataclass(frozen=True)
@@ -242,7 +246,7 @@ class _WorkerState:
             return Outcome(task, False, error=f"loading the scene failed: {_format_error(exc)}",
                            worker=worker)
         try:
-            if backend.warm_per_budget and task.spp not in self.warm[task.job]:
+            if backend.warm_per_budget and self.jobs[task.job].timed and task.spp not in self.warm[task.job]:
                 starting()
                 backend.render(seed=task.seed, spp=task.spp)
                 self.warm[task.job].add(task.spp)

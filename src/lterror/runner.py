@@ -563,7 +563,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
         for r in refs:
             ex.register(Job(key=r.job, renderer=r.algorithm.renderer, scene=r.scene,
                             algorithm=reference_options(r.algorithm, r.spec), resolution=resolutions[r.scene.name],
-                            threads=study.threads))
+                            threads=study.threads, timed=False))
         # budgets: fixed, cached, or calibrated now (before any run, under the runs' concurrency)
         budgets: dict[int, int] = {}
         for pos, (s, a) in enumerate(pairs):
