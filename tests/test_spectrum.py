@@ -46,15 +46,26 @@ def test_operator_from_disk_cache_equals_fresh_build(tmp_path, monkeypatch):
     radial_operator.cache_clear()
 
 
-def test_power_spectrum_parseval():
-    e = np.random.default_rng(1).standard_normal((12, 20))
-    op = annular_operator(12, 20)
-    half = op.power_spectrum(e)
+@pytest.mark.parametrize("h, w", [(12, 20), (9, 15), (16, 16)])
+def test_power_spectrum_parseval(h, w):
+    """``power_spectrum`` is the half spectrum ``|rfft2(e)|**2``: every entry equals the full
+    spectrum's at the same frequency, and (Parseval) the full spectrum it stands for, with the
+    mirrored columns counted twice, has mean ``h w mean(e**2)``."""
+    e = np.random.default_rng(h * w).standard_normal((h, w))
+    op = annular_operator(h, w)
+    half = op.power_spectrum(e).reshape(h, w // 2 + 1)
     full = np.abs(np.fft.fft2(e)) ** 2
-    # every full-spectrum entry is represented once in the bins' weights
+    np.testing.assert_allclose(half, full[:, : w // 2 + 1], rtol=1e-12, atol=1e-12 * full.max())
+    # columns 1 .. ceil(w/2) - 1 stand for themselves and their mirror image; column 0 and (even w)
+    # column w/2 are their own mirrors
+    weight = np.full(w // 2 + 1, 2.0)
+    weight[0] = 1.0
+    if w % 2 == 0:
+        weight[-1] = 1.0
+    assert (half * weight).sum() / (h * w) == pytest.approx(h * w * np.mean(e ** 2), rel=1e-12)
+    # the operator's rows average over bins: weights of each bin sum to one
     assert op.matrix.sum() == pytest.approx(op.bins)
-    assert full.mean() == pytest.approx(12 * 20 * np.mean(e ** 2))
-    assert half.shape == (12 * 11,)
+    np.testing.assert_allclose(op.power_spectrum(e, workers=2), op.power_spectrum(e), rtol=0, atol=0)
 
 
 def test_annular_operator_bins_are_grid_averages():
