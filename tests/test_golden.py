@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import lterror
+from lterror.ensemble import luminance
+from lterror.io import read_image
+from lterror.spectrum import radial_operator
 
 CASES = ["ensemble64", "mixed48", "nonsquare"]
 MODES = ["refless_absolute", "refless_relative", "reference_absolute", "reference_relative"]
@@ -54,7 +59,33 @@ def test_golden_covariance_mean_is_mse_variance(golden_dir):
 
 
 def test_golden_parseval(golden_dir):
-    """Mean of the unnormalised power spectrum is s^2 m_n; DC bin of the radial average is P(0,0)."""
-    d = lterror.analyze(golden_dir / "ensemble64" / "renders", reference=golden_dir / "ensemble64" / "reference.exr")
-    assert d.frequency[0] == 0 and d.frequency[1] == pytest.approx(1 / 64)
-    assert len(d.frequency) == 32 and d.ese_bands.shape == (6, 32)
+    """Parseval on the golden runs: the mean over all frequencies of run n's unnormalised error power
+    spectrum ``P_n = |FFT2(E_n)|**2`` is ``s**2 m_n``, with ``m_n`` the descriptor's per-run MSE
+    (whose mean is the authors' mse); the DC bin of the radial average is ``P_n(0, 0)``, so
+    ``ese_mean[0]`` is the mean of ``P_n(0, 0)``. ``E_n`` is computed here from the run files."""
+    base = golden_dir / "ensemble64"
+    d = lterror.analyze(base / "renders", reference=base / "reference.exr")
+    expected = np.load(base / "expected" / "reference_absolute.npz")
+    s = d.region["height"]
+    assert d.region["width"] == s == 64
+    assert d.frequency[0] == 0 and d.frequency[1] == pytest.approx(1 / s)
+    assert len(d.frequency) == s // 2 and d.ese_bands.shape == (6, s // 2)
+    rows = slice(d.region["top"], d.region["top"] + s)
+    cols = slice(d.region["left"], d.region["left"] + s)
+    y_ref = luminance(read_image(base / "reference.exr"))[rows, cols]
+    op = radial_operator(s)
+    # the half spectrum's columns 1 .. s/2 - 1 stand for themselves and their mirror image
+    weight = np.full(s // 2 + 1, 2.0)
+    weight[[0, -1]] = 1.0
+    mean_power, dc = [], []
+    for run in d.runs:
+        e = (luminance(read_image(Path(run["path"])))[rows, cols] - y_ref) * np.sqrt(d.time_per_sample * run["spp"])
+        half = op.power_spectrum(e).reshape(s, s // 2 + 1)
+        full = np.abs(np.fft.fft2(e)) ** 2
+        assert (half * weight).sum() == pytest.approx(full.sum(), rel=1e-12)
+        mean_power.append(full.mean())
+        dc.append(half[0, 0])
+    assert len(mean_power) == d.n
+    np.testing.assert_allclose(mean_power, s ** 2 * np.asarray(d.mse_per_run), rtol=1e-9)
+    assert np.mean(mean_power) / s ** 2 == pytest.approx(float(expected["mse"]), rel=RTOL)
+    assert d.ese_mean[0] == pytest.approx(np.mean(dc), rel=1e-9)
