@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -40,7 +41,7 @@ def ensemble():
 def test_save_and_load_round_trip_with_every_key(tmp_path, ensemble):
     model, runs = ensemble
     d = lterror.analyze(runs, reference=model.mean_image(), spp=4, seconds=[0.2 + 0.01 * i for i in range(12)],
-                        name="PT <i>", out=tmp_path)
+                        name="PT <i>", channels="rgb", out=tmp_path)
     npz = np.load(tmp_path / "pt-i.npz")
     for key in ARRAY_KEYS + ("n", "mse", "mse_variance", "rmse", "rmse_std", "time_per_sample", "mean_spp",
                              "expected_mse_combined", "bias2"):
@@ -56,10 +57,36 @@ def test_save_and_load_round_trip_with_every_key(tmp_path, ensemble):
     assert [r["seconds"] for r in meta["runs"]] == pytest.approx([0.2 + 0.01 * i for i in range(12)])
     assert d.mse_ci95[0] <= d.mse <= d.mse_ci95[1]
     back = lterror.load(tmp_path / "pt-i.json")
-    for key in ARRAY_KEYS:
-        np.testing.assert_array_equal(getattr(back, key), getattr(d, key))
-    assert back.label == d.label and back.mse == d.mse and back.bias2 == d.bias2
-    assert back.mean_image.shape == (24, 40, 3)
+    _assert_same_descriptor(back, d)
+    assert back.label == d.label and back.mean_image.shape == (24, 40, 3)
+    # the per-channel descriptors `save` writes beside it round-trip field by field when loaded
+    # from their own files; `load` of the luminance file does not attach them (yet: issue 11 s. 1)
+    assert sorted(d.channels) == ["B", "G", "R"]
+    for ch, sub in d.channels.items():
+        _assert_same_descriptor(lterror.load(tmp_path / f"pt-i-{ch}.json"), sub)
+    if back.channels:
+        assert sorted(back.channels) == sorted(d.channels)
+        for ch, sub in d.channels.items():
+            _assert_same_descriptor(back.channels[ch], sub)
+
+
+def _assert_same_descriptor(back, d) -> None:
+    """Every dataclass field of ``back`` equals ``d``'s (arrays exactly, NaN where NaN), except
+    ``channels``, which the caller compares."""
+    names = [f.name for f in dataclasses.fields(d) if f.name != "channels"]
+    assert len(names) > 40  # all of them, not a handful
+    for key in names:
+        a, b = getattr(back, key), getattr(d, key)
+        if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+            assert a is not None and b is not None, key
+            a, b = np.asarray(a), np.asarray(b)
+            assert a.shape == b.shape and a.dtype == b.dtype, (key, a.shape, b.shape, a.dtype, b.dtype)
+            np.testing.assert_array_equal(a, b, err_msg=key)
+        else:
+            assert type(a) is type(b) or (isinstance(a, (int, float)) and isinstance(b, (int, float))
+                                          and not isinstance(a, bool) and not isinstance(b, bool)), \
+                (key, type(a), type(b))
+            assert a == b, (key, a, b)
 
 
 def test_empty_groups_are_nan_in_npz_and_null_in_json(tmp_path):
