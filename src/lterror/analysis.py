@@ -281,7 +281,7 @@ def analyze(
                 ctx = {ch: ErrorContext(refs[ch], relative, operator) for ch in planes}
                 groups = BIAS_GROUPS if reference is not None else 0
                 for part in partials:
-                    part.errors = {ch: ErrorAccumulator(ctx[ch], groups=groups) for ch in planes}
+                    part.errors = {ch: ErrorAccumulator(ctx[ch], groups=groups, curves=ch == "Y") for ch in planes}
                 return ctx
 
             def merge_errors() -> None:
@@ -380,6 +380,7 @@ def analyze(
             **_statistics(res, with_reference=reference is not None, spp=[r.spp for r in kept_runs],
                           noise=None if ref_noise is None else _noise_share(ref_noise[ch], ref_planes[ch], relative,
                                                                             tau, mean_spp)),
+            **(_run_errors(kept_runs, res["mse_per_run"], contexts[ch], (rows, cols), ch, tau) if ch == "Y" else {}),
         )
     desc = descs["Y"]
     desc.channels = {ch: descs[ch] for ch in planes[1:]}
@@ -397,6 +398,20 @@ def _as_runs(runs, *, reference, spp, seconds) -> list[Run]:
     exclude = [reference] if isinstance(reference, (str, os.PathLike)) else []
     paths = collect_run_paths(runs, exclude=exclude)
     return resolve_runs(paths, spp=spp, seconds=seconds)
+
+
+def _run_errors(runs: Sequence[Run], m: np.ndarray, context: ErrorContext, crop, ch: str, tau: float) -> dict:
+    """The best, median and worst run's time-normalised error image (float32, the region), so that
+    the report shows them without the runs; the three are decoded once more (the median is known
+    only at the end)."""
+    rows, cols = crop
+    order = np.argsort(m, kind="stable")
+    picks = [int(order[0]), int(order[(m.size - 1) // 2]), int(order[-1])]
+    images = []
+    for i in picks:
+        pixels = np.asarray(runs[i].read(), dtype=np.float64)[rows, cols]
+        images.append(context.error(plane(pixels, ch), runs[i].spp) * math.sqrt(tau))
+    return {"run_errors": np.stack(images).astype(np.float32), "run_errors_index": np.array(picks)}
 
 
 def _statistics(res: dict, *, with_reference: bool, spp: Sequence[float],
@@ -421,6 +436,8 @@ def _statistics(res: dict, *, with_reference: bool, spp: Sequence[float],
         mse_corrected=(res["mse"] - share_mse) / factor,
         mse_corrected_ci95=((low - share_mse) / factor, (high - share_mse) / factor),
         ese_mean_ci95=column_mean_intervals(res["spectra"]),
+        **{k: res[k] for k in ("mse_vs_n_k", "mse_vs_n_proxy") if k in res},
+        mse_vs_n_naive=res.get("mse_vs_n_naive") if with_reference else None,
         reference_noise_known=noise is not None if with_reference else None,
     )
     if noise is not None:

@@ -24,7 +24,8 @@ from lterror.io.atomic import atomic_write_bytes, atomic_write_text
 #: arrays of the NPZ, in the order of METHOD.md section 6
 ARRAY_KEYS = ("frequency", "ese_mean", "ese_bands", "sdpp", "covariance", "mse_per_run", "mean_image")
 #: arrays lterror adds beside METHOD.md's (present when computed)
-OPTIONAL_ARRAY_KEYS = ("ese_mean_ci95",)
+OPTIONAL_ARRAY_KEYS = ("ese_mean_ci95", "mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_n_naive", "run_errors",
+                       "run_errors_index")
 #: scalars stored in both the NPZ and the JSON
 SCALAR_KEYS = ("n", "mse", "mse_variance", "rmse", "rmse_std", "time_per_sample", "mean_spp",
                "expected_mse_combined", "bias2")
@@ -109,6 +110,14 @@ class Descriptor:
         of M runs, whose per-pixel variance is recorded); if so its expected share of mse (per
         second) and of bias2, subtracted in ``mse_corrected`` (and its interval) and in
         ``bias2_corrected`` (and ``bias2_ci95``). A user's own reference file: False, noise unknown.
+    mse_vs_n_k, mse_vs_n_proxy, mse_vs_n_naive : numpy.ndarray or None
+        The MSE-versus-N curves of the Y descriptor, in input order, at k = 2, 3, 4, 6, 8, 11, 16,
+        ... (a factor sqrt(2) apart) and N: the proxy V_hat_k of the first k runs and, with a
+        reference, the MSE of their mean against it (``mse_vs_n_naive``; None without one). In
+        image units. The report draws them without the runs.
+    run_errors, run_errors_index : numpy.ndarray or None
+        ``3 x region`` float32: the time-normalised error images E_n of the best, median and worst
+        run by m_n, and those runs' indices (input order).
     channels : dict
         With ``channels="rgb"``: the per-channel descriptors ``{"R": ..., "G": ..., "B": ...}``.
     """
@@ -158,6 +167,11 @@ class Descriptor:
     reference_noise_mse: float | None = None
     reference_noise_bias2: float | None = None
     bias2_corrected: float | None = None
+    mse_vs_n_k: np.ndarray | None = None
+    mse_vs_n_proxy: np.ndarray | None = None
+    mse_vs_n_naive: np.ndarray | None = None
+    run_errors: np.ndarray | None = None
+    run_errors_index: np.ndarray | None = None
     channels: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -435,6 +449,9 @@ def load(path: str | os.PathLike) -> Descriptor:
         heavy_tail=bool(meta.get("heavy_tail", False)),
         bias2_ci95=_pair(meta.get("bias2_ci95")), bias_significant=meta.get("bias_significant"),
         ese_mean_ci95=arrays.get("ese_mean_ci95"),
+        mse_vs_n_k=arrays.get("mse_vs_n_k"), mse_vs_n_proxy=arrays.get("mse_vs_n_proxy"),
+        mse_vs_n_naive=arrays.get("mse_vs_n_naive") if bias2 is not None else None,
+        run_errors=arrays.get("run_errors"), run_errors_index=arrays.get("run_errors_index"),
         drop_nonfinite_runs=bool(meta.get("drop_nonfinite_runs", False)),
         reference_noise_known=meta.get("reference_noise_known"),
         reference_noise_mse=meta.get("reference_noise_mse"), reference_noise_bias2=meta.get("reference_noise_bias2"),

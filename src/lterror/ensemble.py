@@ -127,6 +127,26 @@ class ErrorContext:
         return e
 
 
+def curve_bin(index: int) -> int:
+    """The MSE-versus-N bin of run ``index`` (0-based, input order): bin ``b`` ends at the ``b``-th
+    point of the grid 2, 3, 4, 6, 8, 11, 16, 23, 32, ... (``round(2**(j/2))``, a factor sqrt(2)
+    apart, every k up to 4), so the curves cost about 2 log2(N) per-pixel sums, not N."""
+    k = index + 1
+    if k <= 2:
+        return 0
+    j = max(0, int(math.floor(2.0 * math.log2(k))) - 2)
+    while _curve_point(j) < k:
+        j += 1
+    while j > 0 and _curve_point(j - 1) >= k:
+        j -= 1
+    return j
+
+
+def _curve_point(j: int) -> int:
+    """The j-th point of the grid of :func:`curve_bin` (j = 0: 2), strictly increasing."""
+    return max(j + 2, int(round(2.0 ** ((j + 2) / 2.0))))
+
+
 #: two-sided 95 % Student t quantiles for 1..9 degrees of freedom (the bias2 jackknife's groups - 1)
 _T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 
@@ -149,6 +169,8 @@ class ErrorAccumulator:
     #: with a reference: runs are split into this many groups by index (index mod groups), whose
     #: shifted sums give the delete-a-group jackknife interval of bias2; 0 without one
     groups: int = 0
+    #: keep the per-bin shifted sums from which the MSE-versus-N curves follow (the Y channel)
+    curves: bool = False
     shift: float | None = None
     sum_e2: np.ndarray | None = None
     sum_e2_mu: np.ndarray | None = None
@@ -158,6 +180,8 @@ class ErrorAccumulator:
     group_sum_d: np.ndarray | None = None
     group_sum_d2: np.ndarray | None = None
     group_count: np.ndarray | None = None
+    bin_sum_d: dict[int, np.ndarray] = field(default_factory=dict)
+    bin_sum_d2: dict[int, np.ndarray] = field(default_factory=dict)
     run_mse: dict[int, float] = field(default_factory=dict)
     run_spectrum: dict[int, np.ndarray] = field(default_factory=dict)
 
@@ -200,11 +224,18 @@ class ErrorAccumulator:
             g = index % self.groups
             self.group_sum_d[g] += d
             self.group_count[g] += 1
+        if self.curves:
+            b = curve_bin(index)
+            if b not in self.bin_sum_d:
+                self.bin_sum_d[b], self.bin_sum_d2[b] = np.zeros_like(d), np.zeros_like(d)
+            self.bin_sum_d[b] += d
         self.run_spectrum[index] = ctx.operator.radial_average(e)
         np.multiply(d, d, out=d)
         self.sum_d2 += d
         if self.groups:
             self.group_sum_d2[g] += d
+        if self.curves:
+            self.bin_sum_d2[b] += d
         np.multiply(e, e, out=e)
         mu = float(e.mean())
         self.run_mse[index] = mu
@@ -238,6 +269,15 @@ class ErrorAccumulator:
             self.group_sum_d2 += other.group_sum_d2 + 2.0 * c * other.group_sum_d + counts * c * c
             self.group_sum_d += other.group_sum_d + counts * c
             self.group_count += other.group_count
+        for b, other_d in other.bin_sum_d.items():
+            n_b = sum(1 for i in other.run_mse if curve_bin(i) == b)
+            moved_d2 = other.bin_sum_d2[b] + 2.0 * c * other_d + n_b * c * c
+            moved_d = other_d + n_b * c
+            if b in self.bin_sum_d:
+                self.bin_sum_d[b] += moved_d
+                self.bin_sum_d2[b] += moved_d2
+            else:
+                self.bin_sum_d[b], self.bin_sum_d2[b] = moved_d, moved_d2
         self.run_mse.update(other.run_mse)
         self.run_spectrum.update(other.run_spectrum)
         return self
@@ -283,7 +323,40 @@ class ErrorAccumulator:
             "bias2_raw": bias2,
             "bias2_ci95": self._bias2_interval(),
             "spectra": spectra,
+            **self._curves(),
         }
+
+    def _curves(self) -> dict:
+        """The MSE-versus-N curves in input order, at the ends of the curve bins (and at N).
+
+        ``mse_vs_n_k`` (runs averaged), ``mse_vs_n_proxy`` (the variance part V_hat_k of the
+        first k runs, METHOD.md section 4) and ``mse_vs_n_naive`` (the MSE of their mean against
+        the reference; meaningful only when the reference is not the mean of these runs).
+        """
+        if not self.curves or not self.bin_sum_d:
+            return {}
+        inv2 = None if self.context.inverse is None else self.context.inverse * self.context.inverse
+        kept = sorted(self.run_mse)
+        s1 = np.zeros_like(self.shift_d)
+        s2 = np.zeros_like(self.shift_d)
+        ks, proxy, naive = [], [], []
+        for b in sorted(self.bin_sum_d):
+            s1 += self.bin_sum_d[b]
+            s2 += self.bin_sum_d2[b]
+            k = sum(1 for i in kept if curve_bin(i) <= b)
+            if k < 2:
+                continue
+            spread = s2 - s1 * s1 / k
+            bias = self.shift_d + s1 / k
+            if inv2 is not None:
+                spread, bias2 = spread * inv2, bias * bias * inv2
+            else:
+                bias2 = bias * bias
+            ks.append(k)
+            proxy.append(float(spread.mean()) / (k * (k - 1)))
+            naive.append(float(bias2.mean()))
+        return {"mse_vs_n_k": np.array(ks, dtype=np.float64), "mse_vs_n_proxy": np.array(proxy),
+                "mse_vs_n_naive": np.array(naive)}
 
     def _combined(self, sum_d: np.ndarray, sum_d2: np.ndarray, n: int) -> tuple[float, float]:
         """(V_hat, bias2) of METHOD.md section 4 from shifted sums of ``n`` runs' ``d``."""

@@ -83,6 +83,8 @@ def test_missing_run_file_names_the_run_and_what_needs_it(report_data, tmp_path)
 
     d = copy.deepcopy(report_data["pt"])
     d.runs[3]["path"] = str(tmp_path / "gone.exr")
+    assert descriptor_curves(d).k[-1] == d.n  # stored by the analysis: no run is read
+    d.mse_vs_n_k = None  # a descriptor written before the curves were stored: its runs are read
     with pytest.raises(InputError, match=r"gone\.exr: run 3 of 'pt' not found; MSE versus N needs the run files"):
         descriptor_curves(d)
     with pytest.raises(InputError, match=r"gone\.exr: run 3 .*the error image of a single run needs"):

@@ -59,10 +59,15 @@ def test_two_descriptors_of_one_algorithm_keep_the_newer(small_folder, quick_fig
 
 
 def test_figures_that_need_missing_runs_are_warned_about(small_folder, quick_figures):
-    meta = json.loads((small_folder / "small.json").read_text())
-    for r in meta["runs"]:
+    """A descriptor written before the analysis stored the curves and the single runs' error
+    images needs its runs for those figures."""
+    from lterror import load
+
+    d = load(small_folder / "small.json")
+    d.mse_vs_n_k = d.mse_vs_n_proxy = d.mse_vs_n_naive = d.run_errors = d.run_errors_index = None
+    for r in d.runs:
         r["path"] = "/nonexistent/" + Path(r["path"]).name
-    (small_folder / "small.json").write_text(json.dumps(meta))
+    d.save(small_folder, stem="small")
     with pytest.warns(LterrorWarning) as record:
         html = report(small_folder).read_text()
     messages = _messages(record)

@@ -201,17 +201,24 @@ def outlier_runs(desc) -> list[tuple[str, int]]:
 def outlier_figure(desc, *, reference: str | os.PathLike | None = None, vmax: float | None = None):
     """Error images E_n of the best, median and worst run (by m_n), on one symmetric scale.
 
-    The runs are read from the paths the descriptor lists; the reference is the descriptor's (its
-    own or the mean image), so that the error shown is the one the descriptor measured.
+    The analysis stores these three images in the descriptor (``run_errors``); for a descriptor
+    without them (or with another ``reference``) the runs are read from the paths it lists. The
+    reference is the descriptor's (its own or the mean image), so that the error shown is the one
+    the descriptor measured.
 
     Raises
     ------
     InputError
         A run file is missing or differs in size.
     """
-    y_ref = reference_plane(desc, reference)
     picks = outlier_runs(desc)
-    errors = [error_image(desc, i, y_ref) for _, i in picks]
+    stored = getattr(desc, "run_errors", None)
+    if reference is None and stored is not None and \
+            [int(i) for i in getattr(desc, "run_errors_index", [])] == [i for _, i in picks]:
+        errors = [np.asarray(e, dtype=np.float64) for e in stored]  # stored by the analysis: no run read
+    else:
+        y_ref = reference_plane(desc, reference)
+        errors = [error_image(desc, i, y_ref) for _, i in picks]
     top = vmax if vmax is not None else _robust_max(errors, absolute=True)
     m = np.asarray(desc.mse_per_run, dtype=float)
     with style():

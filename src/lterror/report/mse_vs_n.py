@@ -155,7 +155,9 @@ def descriptor_curves(desc, *, reference: str | os.PathLike | None = None,
     Parameters
     ----------
     desc : Descriptor
-        Its runs are read again, one at a time, in the descriptor's order.
+        The curves the analysis stored in it (``mse_vs_n_*``, at k = 2, 3, 4, 6, 8, 11, ...); for a
+        descriptor without them, or with another ``reference``, its runs are read again, one at a
+        time, in the descriptor's order (every k).
     reference : path-like, optional
         The truth; default the descriptor's own reference.
     proxy_only : bool, optional
@@ -174,6 +176,9 @@ def descriptor_curves(desc, *, reference: str | os.PathLike | None = None,
         raise InputError(f"descriptor {desc.name!r} was computed without a reference; MSE versus N "
                          "compares with the truth: pass --reference REF.exr (for the example "
                          "ensemble, its known truth image), or --proxy-only for the proxy curve alone")
+    stored = _stored_curves(desc, proxy_only=proxy_only or refless) if reference is None else None
+    if stored is not None:
+        return stored
     y_ref = reference_plane(desc, None if refless else ref_path)
     relative = getattr(desc, "error", "absolute") == "relative"
     scale = 1.0 / (y_ref + RELATIVE_EPSILON) if relative else 1.0
@@ -183,6 +188,26 @@ def descriptor_curves(desc, *, reference: str | os.PathLike | None = None,
         curves = curves_from_runs(planes, None, title=f"{desc.name}, no reference: proxy only")
     else:
         curves = curves_from_runs(planes, y_ref * scale, title=f"{desc.name}, reference {Path(ref_path).name}")
+    band = relative_interval(desc)
+    if band is None:
+        return curves
+    return dataclasses.replace(curves, line_band=np.stack([curves.line * band[0], curves.line * band[1]]))
+
+
+def _stored_curves(desc, *, proxy_only: bool) -> MseVsN | None:
+    """The curves the analysis stored in the descriptor (``mse_vs_n_*``: no run is read), or None
+    for a descriptor written before they were."""
+    k = getattr(desc, "mse_vs_n_k", None)
+    proxy = getattr(desc, "mse_vs_n_proxy", None)
+    naive = None if proxy_only else getattr(desc, "mse_vs_n_naive", None)
+    if k is None or proxy is None or (not proxy_only and naive is None) or len(k) == 0:
+        return None
+    k = np.asarray(k, dtype=np.float64)
+    proxy = np.asarray(proxy, dtype=np.float64)
+    title = (f"{desc.name}, no reference: proxy only" if proxy_only and str(desc.reference) == "mean"
+             else f"{desc.name}, reference {Path(str(desc.reference)).name}")
+    curves = MseVsN(k=k, naive=None if naive is None else np.asarray(naive, dtype=np.float64), proxy=proxy,
+                    line=proxy[-1] * k[-1] / k, closed_form=None, title=title)
     band = relative_interval(desc)
     if band is None:
         return curves
