@@ -27,16 +27,67 @@ def done_count(out: Path) -> int:
         return 0
 
 
-def generate_and_kill(toml: Path, out: Path, *, after: int, timeout: float = 90) -> int:
-    """Run `lterror generate` in a process, SIGKILL it once ``after`` runs are done; the done count."""
+#: a `command` renderer that shuts a study's end: it waits until its gate file exists, then writes
+#: an RGB PFM of noise from its seed (argv: seed, spp (unused), out, width, height, gate)
+GATE_SCRIPT = """
+import os, random, struct, sys, time
+seed, out, w, h, gate = int(sys.argv[1]), sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), sys.argv[6]
+deadline = time.monotonic() + 600
+while not os.path.exists(gate):
+    if time.monotonic() > deadline:
+        sys.exit("the gate was never opened")
+    time.sleep(0.02)
+rng = random.Random(seed)
+with open(out, "wb") as fh:
+    fh.write(b"PF\\n%d %d\\n-1.0\\n" % (w, h) + struct.pack("<%df" % (3 * w * h), *(rng.random() for _ in range(3 * w * h))))
+"""
+
+
+def gate_algorithm(folder: Path, name: str = "gate") -> tuple[str, Path]:
+    """An ``[[algorithm]]`` table (TOML) whose runs wait for a gate file, and that file's path.
+
+    Put it last in a study: its runs are submitted after every other algorithm's, so while the gate
+    is shut the study cannot end (with K workers at most K gated runs are in progress), and
+    :func:`generate_and_kill` cannot miss the moment to kill. Its scene must be a file (``command``
+    renders no built-in scene); the script ignores it."""
+    script = folder / "gate_renderer.py"
+    script.write_text(GATE_SCRIPT)
+    gate = folder / "gate.open"
+    table = f"""
+[[algorithm]]
+name = "{name}"
+renderer = "command"
+output = "pfm"
+spp = 1
+command = ["{sys.executable}", "-S", "{script}", "{{seed}}", "{{spp}}", "{{out}}", "{{width}}", "{{height}}", "{gate}"]
+"""
+    return table, gate
+
+
+def generate_and_kill(toml: Path, out: Path, *, after: int, gate: Path | None = None, timeout: float = 90) -> int:
+    """Run `lterror generate` in a process, SIGKILL it once ``after`` runs are done; the done count.
+
+    With ``gate`` (from :func:`gate_algorithm`, whose table is the study's last) the study cannot
+    end before the kill, however slowly this process polls: the kill comes after the deterministic
+    event "``after`` runs are done", and before the gated runs; the gate is opened afterwards (so a
+    resume renders them). Without a gate the study may end before a poll sees ``after`` runs done
+    on a loaded machine (then the assertion here fails)."""
     proc = subprocess.Popen([LTERROR, "generate", str(toml), "--out", str(out), "--workers", "2",
                              "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and proc.poll() is None and done_count(out) < after:
-        time.sleep(0.05)
-    assert proc.poll() is None, proc.stderr.read().decode()
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    deadline = time.monotonic() + (timeout if gate is None else max(timeout, 600))
+    try:
+        while time.monotonic() < deadline and proc.poll() is None and done_count(out) < after:
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.stderr.read().decode()
+        assert done_count(out) >= after, f"fewer than {after} runs done after {timeout} s"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if gate is not None:
+            gate.touch()
     return done_count(out)  # a worker may have finished one more before the kill landed
 
 

@@ -12,7 +12,7 @@ from lterror.errors import StudyError
 from lterror.io import read_image
 from lterror.manifest import Manifest
 from lterror.runner import derive_seed, generate
-from study_checks import check_complete, generate_and_kill
+from study_checks import check_complete, gate_algorithm, generate_and_kill
 
 
 STUDY = """
@@ -22,6 +22,7 @@ runs = {runs}
 resolution = [32, 32]
 [[scene]]
 name = "cornell"
+file = "cornell.xml"
 [[algorithm]]
 name = "pt"
 renderer = "mitsuba"
@@ -40,23 +41,43 @@ def test_seeds_are_unique_stable_and_fit_int32():
     seeds = [derive_seed(1, p, i) for p in range(64) for i in range(4000)]
     assert len(set(seeds)) == len(seeds)
     assert min(seeds) >= 0 and max(seeds) < 2**31
-    assert derive_seed(1, 3, 17) == derive_seed(1, 3, 17) != derive_seed(2, 3, 17)
+    # stable: pinned values (a resume, another process or another machine must derive the same
+    # seeds, or a study's runs would change); another study seed gives other seeds
+    assert [derive_seed(1, 3, 17), derive_seed(1, 0, 0), derive_seed(2019, 1, 7)] == [1689337154, 386788323, 1398218338]
+    assert derive_seed(2, 3, 17) == 1885076086
     with pytest.raises(ValueError):
         derive_seed(1, 0, 2**20)
 
 
+ALGORITHMS = ("pt", "pt strat", "gate")
+
+
 def _check_complete(out: Path, runs: int) -> list[dict]:
-    return check_complete(out, algorithms=("pt", "pt strat"), runs=runs, study_seed=11, shape=(32, 32, 3))
+    return check_complete(out, algorithms=ALGORITHMS, runs=runs, study_seed=11, shape=(32, 32, 3))
 
 
 def test_sigkill_then_resume_then_extend(tmp_path):
+    """SIGKILL of `lterror generate` once 3 runs are done (Mitsuba renders in flight on two
+    workers), resume, lose a file, extend. The built-in cornell exported as a Mitsuba file, so that
+    a gated `command` algorithm (last) can share it: the study cannot end before the kill."""
+    from lterror.render.mitsuba import write_mitsuba_xml
+    from lterror.scenes import builtin_scene
+
+    write_mitsuba_xml(builtin_scene("cornell"), tmp_path / "cornell.xml", resolution=(32, 32))
+    gate_table, gate = gate_algorithm(tmp_path)
+
+    def study(runs: int, spp: int) -> str:
+        return STUDY.format(runs=runs, spp=spp) + gate_table
+
     toml = tmp_path / "study.toml"
-    toml.write_text(STUDY.format(runs=8, spp=256))
+    toml.write_text(study(8, 256))
     out = tmp_path / "out"
-    done = generate_and_kill(toml, out, after=3)
-    assert 3 <= done < 16
+    total = 8 * len(ALGORITHMS)
+    done = generate_and_kill(toml, out, after=3, gate=gate)
+    # at least the 3 waited for; at most the Mitsuba runs, as the gated ones could not end
+    assert 3 <= done <= 16, done
     summary = generate(toml, out=out, progress=False, workers=2)
-    assert summary.ok and summary.skipped >= done and summary.rendered == 16 - summary.skipped
+    assert summary.ok and summary.skipped == done and summary.rendered == total - done, summary.format()
     rows = _check_complete(out, 8)
 
     # nothing left: a second resume renders nothing; a lost file is rendered again, bit-identically
@@ -64,19 +85,19 @@ def test_sigkill_then_resume_then_extend(tmp_path):
     before = read_image(victim)
     victim.unlink()
     again = generate(toml, out=out, progress=False, workers=1)
-    assert again.rendered == 1 and again.skipped == 15
+    assert again.rendered == 1 and again.skipped == total - 1
     assert np.array_equal(read_image(victim), before)
 
     # a larger `runs` extends the study and keeps the old seeds; anything else changed is refused
-    toml.write_text(STUDY.format(runs=10, spp=256))
+    toml.write_text(study(10, 256))
     ext = generate(toml, out=out, progress=False, workers=2)
-    assert ext.rendered == 4 and ext.ok
+    assert ext.rendered == 2 * len(ALGORITHMS) and ext.ok
     rows2 = _check_complete(out, 10)
     assert {(r["algorithm"], r["idx"], r["seed"]) for r in rows} <= {(r["algorithm"], r["idx"], r["seed"]) for r in rows2}
-    toml.write_text(STUDY.format(runs=10, spp=64))
+    toml.write_text(study(10, 64))
     with pytest.raises(StudyError, match="study file changed.*algorithm"):
         generate(toml, out=out, progress=False)
-    toml.write_text(STUDY.format(runs=6, spp=256))
+    toml.write_text(study(6, 256))
     with pytest.raises(StudyError, match="runs = 6 is smaller than the 10"):
         generate(toml, out=out, progress=False)
 
@@ -152,15 +173,53 @@ target_seconds = 0.5
     summary = generate(toml, out=tmp_path / "out", workers=2, progress=False)
     assert summary.ok
     (cal,) = summary.calibrations
-    assert not cal["cached"] and len(cal["measurements"]) <= 10
+    assert not cal["cached"]
+    _assert_calibration_followed_its_rule(cal, target=0.5)
     m = Manifest(tmp_path / "out")
     stored = m.calibration("cornell", "pt")
     assert stored["spp"] == cal["spp"] and stored["workers"] == 2
-    seconds = [r["seconds"] for r in m.runs()]
-    assert all(r["spp"] == cal["spp"] for r in m.runs())
-    # the runs, rendered under the calibration's concurrency, take about the target
-    assert abs(np.median(seconds) - 0.5) <= 0.25 * 0.5, seconds
+    assert stored["measurements"] == cal["measurements"]
+    assert len(m.runs()) == 4 and all(r["spp"] == cal["spp"] for r in m.runs())
     assert generate(toml, out=tmp_path / "out", progress=False).calibrations[0]["cached"]
+
+
+def _assert_calibration_followed_its_rule(cal: dict, *, target: float) -> None:
+    """What :func:`lterror.runner.calibrate` guarantees whatever the clock shows (a loaded machine
+    makes the times, and so the measurements, differ from run to run): each measurement's time is
+    the median over the workers; the search replayed on the recorded times asks for exactly the
+    recorded budgets and stops where the real one stopped (its own stopping rule, at most
+    ``_MAX_CALIBRATION_MEASUREMENTS``); the chosen spp is the measured one closest to the target in
+    log time."""
+    import math
+    import statistics
+
+    from lterror import runner
+    from lterror.executors import Outcome
+
+    ms = cal["measurements"]
+    assert 1 <= len(ms) <= runner._MAX_CALIBRATION_MEASUREMENTS
+    assert ms[0]["spp"] == 1  # the search starts at 1 spp (the path tracer renders what it is asked)
+    for m in ms:
+        assert len(m["all"]) == 2 and m["seconds"] == statistics.median(m["all"]), m
+
+    class Replay:
+        """An executor that answers the i-th broadcast with the i-th recorded measurement."""
+
+        def __init__(self):
+            self.asked: list[int] = []
+
+        def broadcast(self, task):
+            i = len(self.asked)
+            self.asked.append(task.spp)
+            assert i < len(ms), f"the replayed search asks for a measurement #{i + 1} the real one did not make"
+            return [Outcome(task, True, seconds=t, spp=ms[i]["spp"], version="replay") for t in ms[i]["all"]]
+
+    ex = Replay()
+    again = runner.calibrate(ex, "job", target)
+    assert again["measurements"] == ms and len(ex.asked) == len(ms)
+    assert again["spp"] == cal["spp"] and again["seconds"] == cal["seconds"]
+    best = min(ms, key=lambda m: abs(math.log(m["seconds"] / target)))
+    assert (cal["spp"], cal["seconds"]) == (best["spp"], best["seconds"])
 
 
 def test_runs_have_independent_errors(tiny_study):
