@@ -1,9 +1,11 @@
 # Two entry points for a fresh clone: `make demo` (the main job) and `make test` (the whole suite).
 # Both run scripts/setup.sh first, which creates .venv and installs what the project needs.
+# `make check` is the fast lane while working: the suite without the tests marked slow (about a
+# minute); CI and a change's last run use `make test`.
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test check bench clean
 
 setup:
 	@bash scripts/setup.sh "$(VENV)"
@@ -13,6 +15,9 @@ demo: setup
 
 test: setup
 	$(BIN)/python -m pytest -q
+
+check: setup
+	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: setup
 	$(BIN)/python benchmarks/analyze.py
