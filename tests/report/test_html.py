@@ -4,6 +4,7 @@ table has a row per algorithm, names are escaped; plus the report's content with
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -67,7 +68,7 @@ def test_report_in_chromium(written, browser, artifacts_dir, report_data):
     page.close()
 
 
-def test_report_content(written, study_dir):
+def test_report_content(written, study_dir, report_data):
     html = written.read_text()
     assert "<script" not in html.lower()
     assert "box &lt;script&gt;alert(&#x27;scene&#x27;)&lt;/script&gt;" in html
@@ -76,7 +77,15 @@ def test_report_content(written, study_dir):
     assert "example-model 0.1.0" in html and "100000-100023" in html
     # the per-second caveat of METHOD.md section 4 and the verdict
     assert "quasi-Monte Carlo" in html and "Markov chains" in html
-    assert ("pt has lower error than mlt" in html) or ("no significant difference between pt and mlt" in html)
+    # the fixture's data and the bootstrap's seed are fixed: pt's error (white noise 0.5) is about
+    # 1/74 of the MLT-like one's (blotches and a firefly in every run), interval 0.0097-0.019
+    ratio = report_data["pt"].mse / report_data["mlt"].mse
+    assert ratio < 0.05
+    shown = re.search(r"pt has lower error than mlt &lt;script&gt;alert\(1\)&lt;/script&gt; &amp; co: "
+                      r"ratio ([0-9.]+), 95 % interval ([0-9.]+)-([0-9.]+)", html)
+    assert shown is not None
+    assert float(shown[1]) == pytest.approx(ratio, rel=0.05) and float(shown[2]) < ratio < float(shown[3]) < 0.05
+    assert "no significant difference between pt and mlt" not in html
     figures = written.parent / "figures"
     assert {p.name for p in figures.rglob("ese.*")} == {"ese.svg", "ese.pdf", "ese.png"}
     # MSE versus N of both algorithms, against the descriptors' reference (the model's truth)
