@@ -37,7 +37,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -281,25 +280,29 @@ def parse_study(text: str, *, source: str | Path | None = None) -> Study:
         raise StudyError(f"{where}: {len(scenes)} scenes x {len(algorithms)} algorithms is more than "
                          f"{MAX_PAIRS} pairs; split the study")
     scenes = _resolve_references(v, scenes, algorithms, threads)
-    for i, a in enumerate(algorithms):
-        for s in scenes:
-            if a.renderer == "command" and s.file is None:
-                raise StudyError(f"{where}: algorithm[{i}] ({a.name!r}) uses renderer = \"command\", which "
-                                 f"needs a scene file, but scene {s.name!r} is a built-in scene; give that "
-                                 "scene a `file` the command's renderer reads")
-            if a.renderer == "command" and resolution is None and _uses_size(a.options):
-                raise StudyError(f"{where}: algorithm[{i}].command uses {{width}}/{{height}} but the study "
-                                 "sets no resolution; add resolution = [width, height]")
+    _check_pairs(v, scenes, algorithms, resolution)
     return Study(name=name, seed=seed, runs=runs, scenes=scenes, algorithms=algorithms,
                  resolution=resolution, threads=threads, retries=retries, text=text,
                  path=Path(source).resolve() if source is not None else None, data=data)
 
 
-def _uses_size(options: dict[str, Any]) -> bool:
-    from lterror.render.command import _fields  # the template's own parser: "{{width}}" is literal
+def _check_pairs(v: "_Validator", scenes: tuple[SceneSpec, ...], algorithms: tuple[AlgorithmSpec, ...],
+                 resolution: tuple[int, int] | None) -> None:
+    """What a backend needs of every scene and of the study (a scene file, a resolution), as the
+    backend declares it (:attr:`RenderBackend.requires_scene_file`, :meth:`RenderBackend.uses_resolution`)."""
+    from lterror.render import get_backend
 
-    cmd = options.get("command") or []
-    return any(isinstance(a, str) and {"width", "height"} & set(_fields(a)) for a in cmd)
+    for i, a in enumerate(algorithms):
+        backend = get_backend(a.renderer)
+        for s in scenes:
+            if backend.requires_scene_file and s.file is None:
+                raise StudyError(f"{v.where}: algorithm[{i}] ({a.name!r}) uses renderer = \"{a.renderer}\", which "
+                                 f"needs a scene file, but scene {s.name!r} is a built-in scene; give that "
+                                 "scene a `file` the renderer reads")
+        key = backend.uses_resolution(a.options)
+        if key is not None and resolution is None:
+            raise StudyError(f"{v.where}: algorithm[{i}].{key} uses the study's resolution ({{width}}/{{height}}) "
+                             "but the study sets no resolution; add resolution = [width, height]")
 
 
 def _parse_scene(v: "_Validator", t: dict[str, Any], i: int, base: Path) -> SceneSpec:
@@ -482,12 +485,8 @@ def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int, threads: int) -
     try:
         backend.validate(dict(t), threads=threads)
     except StudyError as exc:
-        msg = str(exc)
-        m = re.match(r"(\w+)\s*(=|:|\s)", msg)
-        if m and m.group(1) in t:
-            msg = f"{at}.{msg}"  # the backend named the key: make it "algorithm[i].key = ..."
-        else:
-            msg = f"{at}: {msg}"
+        key = getattr(exc, "key", None)  # an OptionError names its key; its message starts with it
+        msg = f"{at}.{exc}" if key is not None and key in t else f"{at}: {exc}"
         raise StudyError(f"{v.where}: {msg} (algorithm {name!r})") from None
     return AlgorithmSpec(name=name, slug=slugify(name), renderer=renderer, options=dict(t), spp=spp,
                          target_seconds=target)

@@ -1,5 +1,6 @@
 """The report says where "per second" does not hold (METHOD.md section 4): quasi-Monte Carlo and
-Metropolis samplers, biased integrators, found in the manifest's run records or the study file."""
+Markov chain samplers, biased (consistent) integrators, as the backends' facts say (recorded in the
+manifest's runs, or derived from old runs' settings or the study file)."""
 
 from __future__ import annotations
 
@@ -12,29 +13,57 @@ import lterror
 from lterror.analysis import analyze_study
 from lterror.manifest import Manifest
 from lterror.report import report
+from lterror.render import get_backend
 from lterror.report.html import per_second_reasons
 
 MARK = '<sup class="caveat-mark"'
 
 
-@pytest.mark.parametrize("integrators,samplers,words", [
-    (["path"], ["independent"], []),
-    (["ptracer"], ["independent"], []),
-    (["bdpt"], ["random"], []),
-    (["path"], ["ldsampler"], ["ldsampler sampler (stratified or quasi-Monte Carlo"]),
-    (["path"], ["stratified"], ["stratified sampler"]),
-    (["path"], ["multijitter"], ["multijitter sampler"]),
-    (["path"], ["orthogonal"], ["orthogonal sampler"]),
-    (["path"], ["sobol"], ["sobol sampler"]),
-    (["bdpt"], ["metropolis"], ["Markov chain"]),
-    (["vcm"], ["random"], ["vcm integrator is biased"]),
-    (["vcm"], ["sobol"], ["sobol sampler", "vcm integrator is biased"]),
+@pytest.mark.parametrize("renderer,table,words", [
+    ("mitsuba", {}, []),
+    ("mitsuba", {"integrator": "ptracer"}, []),
+    ("luxcore", {"integrator": "bdpt"}, []),
+    ("mitsuba", {"sampler": "ldsampler"}, ["ldsampler sampler (stratified or quasi-Monte Carlo"]),
+    ("mitsuba", {"sampler": "stratified"}, ["stratified sampler"]),
+    ("mitsuba", {"sampler": "multijitter"}, ["multijitter sampler"]),
+    ("mitsuba", {"sampler": "orthogonal"}, ["orthogonal sampler"]),
+    ("luxcore", {"sampler": "sobol"}, ["sobol sampler"]),
+    ("luxcore", {"integrator": "bdpt", "sampler": "metropolis"}, ["Markov chain"]),
+    ("luxcore", {"integrator": "vcm"}, ["vcm integrator is biased"]),
+    ("luxcore", {"integrator": "vcm", "sampler": "sobol"}, ["sobol sampler", "vcm integrator is biased"]),
+    ("command", {"command": ["r"]}, []),  # unknown facts: no note
+    ("command", {"command": ["r"], "sampler": "halton", "sampler_kind": "qmc"}, ["halton sampler"]),
+    ("command", {"command": ["r"], "integrator": "sppm", "consistent_biased": True}, ["sppm integrator is biased"]),
 ])
-def test_reasons(integrators, samplers, words):
-    reasons = per_second_reasons(integrators=integrators, samplers=samplers)
+def test_reasons_from_the_backends_facts(renderer, table, words):
+    facts = get_backend(renderer).facts(table)
+    assert set(facts) == {"integrator", "sampler", "sampler_kind", "consistent_biased"}
+    reasons = per_second_reasons([facts])
     assert len(reasons) == len(words)
     for reason, word in zip(reasons, words):
         assert word in reason
+
+
+def test_reasons_read_facts_never_names():
+    """A sampler called "sobol" that a backend says draws independent samples gets no note; one
+    of any name that is a Markov chain does."""
+    assert per_second_reasons([{"integrator": "vcm", "sampler": "sobol", "sampler_kind": "independent",
+                                "consistent_biased": False}]) == []
+    (reason,) = per_second_reasons([{"integrator": "x", "sampler": "walk", "sampler_kind": "markov_chain"}])
+    assert "walk sampler (a Markov chain)" in reason
+
+
+def test_runs_record_the_facts_in_their_extra(report_data, tmp_path):
+    """New manifests: the facts in a run's extra are what the report reads, whatever the study
+    table says."""
+    study = _study(report_data, tmp_path / "s", text='name = "x"\n[[algorithm]]\nname = "pt"\nrenderer = '
+                   '"luxcore"\nintegrator = "vcm"\n',
+                   extras={"pt": {"integrator": "pt", "sampler": "s", "sampler_kind": "independent",
+                                  "consistent_biased": False},
+                           "mlt": {"integrator": "pt", "sampler": "chain", "sampler_kind": "markov_chain",
+                                   "consistent_biased": False}})
+    notes = _notes(report(study).read_text())
+    assert len(notes) == 1 and "chain sampler (a Markov chain)" in notes[0]
 
 
 def _study(report_data, root: Path, *, text: str, extras: dict) -> Path:

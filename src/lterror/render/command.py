@@ -54,9 +54,9 @@ from typing import Any
 
 import numpy as np
 
-from lterror.errors import RenderError, StudyError
+from lterror.errors import RenderError
 from lterror.io.atomic import pid_alive
-from lterror.render.base import RenderBackend, RenderResult
+from lterror.render.base import SAMPLER_KINDS, Option, OptionError, RenderBackend, RenderResult
 
 __all__ = ["CommandBackend", "PLACEHOLDERS", "expand"]
 
@@ -94,7 +94,19 @@ class CommandBackend(RenderBackend):
     """Run a command-line renderer once per run (see the module docstring)."""
 
     name = "command"
-    option_keys = frozenset({"command", "output", "env", "cwd"})  # timeout: a key of every algorithm
+    # timeout, integrator, sampler: keys of every algorithm (the last two only label a command's runs)
+    options = (
+        Option("command", "strings", None, "the argument list, with placeholders "
+               + ", ".join("{" + p + "}" for p in PLACEHOLDERS), default_doc="required"),
+        Option("output", "choice", "exr", "the image format the renderer writes at {out}", choices=("exr", "pfm")),
+        Option("env", "table", None, "extra environment variables", default_doc="none"),
+        Option("cwd", "string", None, "working directory (an existing folder)", default_doc="the scene file's folder"),
+        Option("sampler_kind", "choice", None, "what the renderer's samples are, for the report's per-second "
+               "notes", choices=SAMPLER_KINDS, default_doc="unknown"),
+        Option("consistent_biased", "boolean", None, "whether the renderer's estimator is biased but consistent "
+               "(photon mapping, vertex merging), for the report's per-second notes", default_doc="unknown"),
+    )
+    requires_scene_file = True
     #: every run is a new process: an untimed render per new budget (see executors) warms nothing
     warm_per_budget = False
 
@@ -102,47 +114,60 @@ class CommandBackend(RenderBackend):
     def validate(cls, algorithm: dict[str, Any], *, threads: int = 1) -> None:
         cmd = algorithm.get("command")
         if cmd is None:
-            raise StudyError('command is missing; give the renderer\'s argument list, e.g. command = '
+            raise OptionError("command", 'command is missing; give the renderer\'s argument list, e.g. command = '
                              '["pbrt", "--seed", "{seed}", "--spp", "{spp}", "--outfile", "{out}", "{scene}"]')
         if not isinstance(cmd, list) or not cmd or not all(isinstance(a, str) for a in cmd):
-            raise StudyError(f"command = {cmd!r} must be a non-empty list of strings (one per argument; it "
+            raise OptionError("command", f"command = {cmd!r} must be a non-empty list of strings (one per argument; it "
                              "is not run through a shell)")
         used = set()
         for arg in cmd:
             for f in _fields(arg):
                 if f not in PLACEHOLDERS:
-                    raise StudyError(f"command: unknown placeholder {{{f}}} in {arg!r}; allowed values: "
+                    raise OptionError("command", f"command: unknown placeholder {{{f}}} in {arg!r}; allowed values: "
                                      + ", ".join("{" + p + "}" for p in PLACEHOLDERS)
                                      + " (write {{ and }} for literal braces)")
                 used.add(f)
         for needed in ("out", "seed"):
             if needed not in used:
-                raise StudyError(f"command must contain {{{needed}}}: "
+                raise OptionError("command", f"command must contain {{{needed}}}: "
                                  + ("the renderer has to write the image where lterror reads it"
                                     if needed == "out" else
                                     "every run needs its own seed, or all runs are the same image"))
         if "spp" not in used:
-            raise StudyError("command must contain {spp}: the run's budget has to reach the renderer")
+            raise OptionError("command", "command must contain {spp}: the run's budget has to reach the renderer")
         program = expand(cmd[0], {p: "" for p in PLACEHOLDERS})
         if shutil.which(program) is None:
             if not Path(program).is_file():
-                raise StudyError(f"command[0] = {cmd[0]!r} is not an executable on PATH; give its full path")
+                raise OptionError("command", f"command[0] = {cmd[0]!r} is not an executable on PATH; give its full path")
             if not os.access(program, os.X_OK):
-                raise StudyError(f"command[0] = {cmd[0]!r} is not executable; make it so (chmod +x) or run it "
+                raise OptionError("command", f"command[0] = {cmd[0]!r} is not executable; make it so (chmod +x) or run it "
                                  "through its interpreter, e.g. command = [\"bash\", \"render.sh\", ...]")
-        out = algorithm.get("output", "exr")
-        if out not in ("exr", "pfm"):
-            raise StudyError(f"output = {out!r} is not known; allowed values: exr, pfm")
+        cls.check_options(algorithm, ("output", "sampler_kind", "consistent_biased"))
         env = algorithm.get("env", {})
-        if not isinstance(env, dict) or not all(isinstance(v, str) for v in env.values()):
-            raise StudyError(f"env = {env!r} must be a table of strings")
+        if not cls.option("env").accepts(env):
+            raise OptionError("env", f"env = {env!r} must be a table of strings")
         cwd = algorithm.get("cwd")
         if cwd is not None:
-            if not isinstance(cwd, str) or not cwd:
-                raise StudyError(f"cwd = {cwd!r} must be the path of a folder (a string)")
+            if not cls.option("cwd").accepts(cwd):
+                raise OptionError("cwd", f"cwd = {cwd!r} must be the path of a folder (a string)")
             if not Path(cwd).expanduser().is_dir():
-                raise StudyError(f"cwd = {cwd!r} is not an existing folder ({Path(cwd).expanduser().absolute()}); "
+                raise OptionError("cwd", f"cwd = {cwd!r} is not an existing folder ({Path(cwd).expanduser().absolute()}); "
                                  "create it or fix the path (relative paths start where lterror runs)")
+
+    @classmethod
+    def facts(cls, algorithm: dict[str, Any]) -> dict[str, Any]:
+        """The table's own ``integrator``/``sampler`` labels, and ``sampler_kind`` and
+        ``consistent_biased`` as the table declares them (``None``: unknown; lterror cannot tell
+        what a command renders)."""
+        return {"integrator": algorithm.get("integrator"), "sampler": algorithm.get("sampler"),
+                "sampler_kind": algorithm.get("sampler_kind"), "consistent_biased": algorithm.get("consistent_biased")}
+
+    @classmethod
+    def uses_resolution(cls, algorithm: dict[str, Any]) -> str | None:
+        cmd = algorithm.get("command") or []
+        # the template's own parser: "{{width}}" is literal
+        used = any(isinstance(a, str) and {"width", "height"} & set(_fields(a)) for a in cmd)
+        return "command" if used else None
 
     @classmethod
     def version(cls) -> str:
@@ -154,6 +179,7 @@ class CommandBackend(RenderBackend):
             raise RenderError("the command renderer needs a scene file ([[scene]] file = ...), not a "
                               "built-in scene")
         self.validate(algorithm)
+        self.algorithm = dict(algorithm)
         self.scene = Path(scene)
         self.template = list(algorithm["command"])
         self.output = algorithm.get("output", "exr")
@@ -253,7 +279,9 @@ class CommandBackend(RenderBackend):
         if not np.all(np.isfinite(image)):
             bad = int(np.count_nonzero(~np.isfinite(image)))
             raise RenderError(f"{argv[0]} wrote an image with {bad} NaN or infinite values (seed {seed})")
-        extra = {"program": self.program}
+        # the facts the table declares (a command's are unknown unless it does)
+        extra = {k: v for k, v in self.facts(self.algorithm).items() if v is not None}
+        extra["program"] = self.program
         if self.env.get("DRJIT_LIBLLVM_PATH"):
             extra["drjit_libllvm_path"] = self.env["DRJIT_LIBLLVM_PATH"]
         return RenderResult(image=image, seconds=seconds, cpu_seconds=cpu, threads=self.threads, spp=spp,

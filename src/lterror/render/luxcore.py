@@ -41,7 +41,6 @@ import dataclasses
 import glob
 import importlib.machinery
 import importlib.util
-import math
 import os
 import threading
 import time
@@ -50,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from lterror.errors import RenderError, StudyError
-from lterror.render.base import RenderBackend, RenderResult, check_scene
+from lterror.render.base import Option, OptionError, RenderBackend, RenderResult, check_scene
 from lterror.scenes.model import Material, Scene
 
 ENGINES = {"path": "PATHCPU", "bdpt": "BIDIRCPU", "vcm": "BIDIRVMCPU", "lighttracer": "LIGHTCPU"}
@@ -77,17 +76,46 @@ SEED_SPACE = 2**32 - 1
 #: LuxCore's depth for max_depth = -1 (unlimited): long enough that nothing measurable is cut
 UNLIMITED_DEPTH = 1024
 
-METROPOLIS_KEYS = ("large_step_rate", "max_consecutive_reject", "image_mutation_rate", "burnin_samples",
-                   "burnin_in_seconds", "cooldown_check", "burnin_max_samples")
-VCM_KEYS = ("start_radius", "alpha", "light_paths")
-DEFAULTS: dict[str, Any] = {
+#: every key of a luxcore [[algorithm]] table, declared once (LuxCoreBackend.options)
+OPTIONS: tuple[Option, ...] = (
+    Option("integrator", "choice", "path", "path (PATHCPU), bdpt (BIDIRCPU), vcm (BIDIRVMCPU: vertex connection "
+           "and merging, biased but consistent), lighttracer (LIGHTCPU)", choices=INTEGRATORS),
+    Option("sampler", "choice", "random", "random, sobol (low discrepancy) or metropolis (PSSMLT)", choices=SAMPLERS),
+    Option("max_depth", "integer", None, "longest path, in Mitsuba's segments", minimum=2, also=(-1,),
+           default_doc="the scene's"),
+    Option("spp", "integer", None, "samples per pixel (or target_seconds)", minimum=1),
+    Option("rr_depth", "integer", 3, "LuxCore's Russian-roulette start depth", minimum=1, applies="integrator = path"),
     # LuxCore's own defaults, except the burn-in, which is lterror's
-    "large_step_rate": 0.4, "max_consecutive_reject": 512, "image_mutation_rate": 0.1,
-    "burnin_samples": DEFAULT_BURNIN_SAMPLES, "burnin_in_seconds": True, "cooldown_check": True,
-    "burnin_max_samples": DEFAULT_BURNIN_MAX_SAMPLES,
-    "start_radius": 0.003, "alpha": 0.95, "light_paths": 16384,
-    "rr_depth": 3,
-}
+    Option("large_step_rate", "number", 0.4, "PSSMLT's large-mutation probability", minimum=0, maximum=1,
+           applies="sampler = metropolis"),
+    Option("max_consecutive_reject", "integer", 512, "rejections before a forced accept", minimum=1,
+           applies="sampler = metropolis"),
+    Option("image_mutation_rate", "number", 0.1, "image-space mutation size", minimum=0, maximum=1,
+           applies="sampler = metropolis"),
+    Option("burnin_samples", "integer", DEFAULT_BURNIN_SAMPLES, "samples rendered and discarded before each run "
+           f"(at least {METROPOLIS_COOLDOWN_SAMPLES:_} unless large_step_rate = 0.5)".replace("_", " "), minimum=0,
+           hint="samples, not spp", applies="sampler = metropolis"),
+    Option("burnin_in_seconds", "boolean", True, "whether a run's seconds include its burn-in",
+           applies="sampler = metropolis"),
+    Option("cooldown_check", "boolean", True, "extend the burn-in until a same-seed twin chain shows LuxCore's "
+           "cooldown is over (needs threads = 1)", applies="sampler = metropolis"),
+    Option("burnin_max_samples", "integer", DEFAULT_BURNIN_MAX_SAMPLES, "where the cooldown check gives up "
+           "(>= burnin_samples)", minimum=0, applies="sampler = metropolis"),
+    Option("start_radius", "number", 0.003, "bidirvm.startradius.scale", minimum=0, open=True,
+           hint="a fraction of the scene's size", applies="integrator = vcm"),
+    Option("alpha", "number", 0.95, "radius reduction per pass", minimum=0, maximum=1, open=True,
+           applies="integrator = vcm"),
+    Option("light_paths", "integer", 16384, "light paths per pass", minimum=1, applies="integrator = vcm"),
+)
+_BY_KEY = {o.key: o for o in OPTIONS}
+METROPOLIS_KEYS = tuple(o.key for o in OPTIONS if o.applies == "sampler = metropolis")
+VCM_KEYS = tuple(o.key for o in OPTIONS if o.applies == "integrator = vcm")
+#: the defaults of the options that have one (integrator and sampler aside)
+DEFAULTS: dict[str, Any] = {o.key: o.default for o in OPTIONS
+                            if o.default is not None and o.key not in ("integrator", "sampler")}
+#: samplers by kind (LuxCoreBackend.facts); vcm's vertex merging is biased but consistent
+SAMPLER_KIND = {"random": "independent", "sobol": "qmc", "metropolis": "markov_chain"}
+CONSISTENT_BIASED = {"path": False, "bdpt": False, "vcm": True, "lighttracer": False}
 
 
 # ------------------------------------------------------------------------------------------
@@ -161,13 +189,8 @@ def _is_int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
-def _is_num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _bad(key: str, value: Any, allowed: str, why: str = "") -> StudyError:
-    why = f" ({why})" if why else ""
-    return StudyError(f"{key} = {value!r} is not allowed for the luxcore renderer{why}; allowed values: {allowed}")
+def _check(key: str, value: Any, why: str = "") -> Any:
+    return _BY_KEY[key].check(value, "luxcore", why)
 
 
 def settings(algorithm: dict[str, Any]) -> dict[str, Any]:
@@ -175,74 +198,64 @@ def settings(algorithm: dict[str, Any]) -> dict[str, Any]:
 
     Only keys that apply to the chosen integrator and sampler appear; this dict is what every
     :class:`RenderResult` carries in ``extra`` (and the runner records in the manifest).
+    Raises :class:`OptionError` naming the key.
     """
-    integrator = algorithm.get("integrator", "path")
-    sampler = algorithm.get("sampler", "random")
-    if integrator not in ENGINES:
-        raise _bad("integrator", integrator, ", ".join(INTEGRATORS))
-    if sampler not in SAMPLERS:
-        raise _bad("sampler", sampler, ", ".join(SAMPLERS))
+    integrator = _check("integrator", algorithm.get("integrator", "path"))
+    sampler = _check("sampler", algorithm.get("sampler", "random"))
     if integrator == "vcm" and sampler == "metropolis":
-        raise StudyError("integrator = 'vcm' with sampler = 'metropolis' is refused for the luxcore renderer: "
-                         "LuxCore's BIDIRVMCPU renders 24-40 % too bright with it; allowed samplers for vcm: "
-                         "random, sobol")
+        raise OptionError("integrator", "integrator = 'vcm' with sampler = 'metropolis' is refused for the luxcore "
+                          "renderer: LuxCore's BIDIRVMCPU renders 24-40 % too bright with it; allowed samplers for "
+                          "vcm: random, sobol")
     out: dict[str, Any] = {"engine": ENGINES[integrator], "integrator": integrator, "sampler": sampler}
     for key in METROPOLIS_KEYS:
         if key in algorithm and sampler != "metropolis":
-            raise StudyError(f"{key} applies to sampler = 'metropolis' only (this algorithm has sampler = "
-                             f"{sampler!r}); remove it or use the metropolis sampler")
+            raise OptionError(key, f"{key} applies to sampler = 'metropolis' only (this algorithm has sampler = "
+                                   f"{sampler!r}); remove it or use the metropolis sampler")
     for key in VCM_KEYS:
         if key in algorithm and integrator != "vcm":
-            raise StudyError(f"{key} applies to integrator = 'vcm' only (this algorithm has integrator = "
-                             f"{integrator!r}); remove it or use vcm")
+            raise OptionError(key, f"{key} applies to integrator = 'vcm' only (this algorithm has integrator = "
+                                   f"{integrator!r}); remove it or use vcm")
     if "rr_depth" in algorithm and integrator != "path":
-        raise StudyError(f"rr_depth applies to integrator = 'path' only: for {integrator!r} LuxCore's Russian "
-                         "roulette is biased, so lterror switches it off; remove rr_depth")
+        raise OptionError("rr_depth", f"rr_depth applies to integrator = 'path' only: for {integrator!r} LuxCore's "
+                          "Russian roulette is biased, so lterror switches it off; remove rr_depth")
 
     depth = algorithm.get("max_depth")
-    if depth is not None and not (_is_int(depth) and (depth >= 2 or depth == -1)):
-        raise _bad("max_depth", depth, "an integer >= 2, or -1 (unlimited)",
-                   "LuxCore cannot render emitters-only paths: its depth 1 is direct lighting, like max_depth = 2")
+    if depth is not None:
+        _check("max_depth", depth, "LuxCore cannot render emitters-only paths: its depth 1 is direct lighting, "
+               "like max_depth = 2")
     if depth == -1 and integrator != "path":
-        raise _bad("max_depth", depth, "an integer >= 2",
-                   f"{integrator} runs without Russian roulette, so its paths need a finite depth")
+        raise OptionError("max_depth", f"max_depth = {depth!r} is not allowed for the luxcore renderer ({integrator} "
+                          "runs without Russian roulette, so its paths need a finite depth); allowed values: an "
+                          "integer >= 2")
     out["max_depth"] = depth
     spp = algorithm.get("spp")
-    if spp is not None and not (_is_int(spp) and spp >= 1):
-        raise _bad("spp", spp, "an integer >= 1")
+    if spp is not None:
+        _check("spp", spp)
 
     if integrator == "path":
-        rr = algorithm.get("rr_depth", DEFAULTS["rr_depth"])
-        if not (_is_int(rr) and rr >= 1):
-            raise _bad("rr_depth", rr, "an integer >= 1")
-        out["rr_depth"] = rr
+        out["rr_depth"] = _check("rr_depth", algorithm.get("rr_depth", DEFAULTS["rr_depth"]))
 
     if sampler == "metropolis":
         if spp is not None and spp < METROPOLIS_MIN_SPP:
-            raise _bad("spp", spp, f"an integer >= {METROPOLIS_MIN_SPP}",
-                       f"LuxCore's metropolis sampler is mis-normalised below {METROPOLIS_MIN_SPP} spp: "
-                       "0.88 of the reference at 2 spp")
+            raise OptionError("spp", f"spp = {spp!r} is not allowed for the luxcore renderer (LuxCore's metropolis "
+                              f"sampler is mis-normalised below {METROPOLIS_MIN_SPP} spp: 0.88 of the reference at "
+                              f"2 spp); allowed values: an integer >= {METROPOLIS_MIN_SPP}")
         p = {k: algorithm.get(k, DEFAULTS[k]) for k in METROPOLIS_KEYS}
-        if not (_is_num(p["large_step_rate"]) and 0.0 <= p["large_step_rate"] <= 1.0):
-            raise _bad("large_step_rate", p["large_step_rate"], "a number in [0, 1]")
-        if not (_is_int(p["max_consecutive_reject"]) and p["max_consecutive_reject"] >= 1):
-            raise _bad("max_consecutive_reject", p["max_consecutive_reject"], "an integer >= 1")
-        if not (_is_num(p["image_mutation_rate"]) and 0.0 <= p["image_mutation_rate"] <= 1.0):
-            raise _bad("image_mutation_rate", p["image_mutation_rate"], "a number in [0, 1]")
-        if not (_is_int(p["burnin_samples"]) and p["burnin_samples"] >= 0):
-            raise _bad("burnin_samples", p["burnin_samples"], "an integer >= 0 (samples, not spp)")
-        if not isinstance(p["burnin_in_seconds"], bool):
-            raise _bad("burnin_in_seconds", p["burnin_in_seconds"], "true, false")
+        for key in ("large_step_rate", "max_consecutive_reject", "image_mutation_rate", "burnin_samples",
+                    "burnin_in_seconds"):
+            _check(key, p[key])
         if p["burnin_samples"] < METROPOLIS_COOLDOWN_SAMPLES and p["large_step_rate"] != 0.5:
-            raise _bad("burnin_samples", p["burnin_samples"], f"an integer >= {METROPOLIS_COOLDOWN_SAMPLES}",
-                       f"large_step_rate = {p['large_step_rate']} cannot take effect: LuxCore's metropolis "
-                       "sampler uses 0.5 during a cooldown of about 1 M samples whatever was asked; only "
-                       "large_step_rate = 0.5 may run without a burn-in")
-        if not isinstance(p["cooldown_check"], bool):
-            raise _bad("cooldown_check", p["cooldown_check"], "true, false")
-        if not (_is_int(p["burnin_max_samples"]) and p["burnin_max_samples"] >= p["burnin_samples"]):
-            raise _bad("burnin_max_samples", p["burnin_max_samples"],
-                       f"an integer >= burnin_samples ({p['burnin_samples']})")
+            raise OptionError("burnin_samples", f"burnin_samples = {p['burnin_samples']!r} is not allowed for the "
+                              f"luxcore renderer (large_step_rate = {p['large_step_rate']} cannot take effect: "
+                              "LuxCore's metropolis sampler uses 0.5 during a cooldown of about 1 M samples "
+                              "whatever was asked; only large_step_rate = 0.5 may run without a burn-in); allowed "
+                              f"values: an integer >= {METROPOLIS_COOLDOWN_SAMPLES}")
+        _check("cooldown_check", p["cooldown_check"])
+        _check("burnin_max_samples", p["burnin_max_samples"])
+        if p["burnin_max_samples"] < p["burnin_samples"]:
+            raise OptionError("burnin_max_samples", f"burnin_max_samples = {p['burnin_max_samples']!r} is not "
+                              "allowed for the luxcore renderer; allowed values: an integer >= burnin_samples "
+                              f"({p['burnin_samples']})")
         if p["large_step_rate"] == 0.5 or p["burnin_samples"] == 0:
             # 0.5 is the cooldown's own rate: a twin at 0.5 never diverges, nothing to check
             p["cooldown_check"] = False
@@ -250,12 +263,8 @@ def settings(algorithm: dict[str, Any]) -> dict[str, Any]:
 
     if integrator == "vcm":
         p = {k: algorithm.get(k, DEFAULTS[k]) for k in VCM_KEYS}
-        if not (_is_num(p["start_radius"]) and p["start_radius"] > 0):
-            raise _bad("start_radius", p["start_radius"], "a number > 0 (a fraction of the scene's size)")
-        if not (_is_num(p["alpha"]) and 0.0 < p["alpha"] < 1.0):
-            raise _bad("alpha", p["alpha"], "a number in (0, 1)")
-        if not (_is_int(p["light_paths"]) and p["light_paths"] >= 1):
-            raise _bad("light_paths", p["light_paths"], "an integer >= 1")
+        for key in VCM_KEYS:
+            _check(key, p[key])
         out.update(p)
     return out
 
@@ -367,7 +376,7 @@ def _luxcore_depth(max_depth: int | None, scene_depth: int) -> int:
 
 def _check_threads(s: dict[str, Any], threads: int) -> None:
     if threads > 1 and s.get("cooldown_check"):
-        raise StudyError(f"threads = {threads} with the metropolis cooldown check: the check compares the run's "
+        raise OptionError(None, f"threads = {threads} with the metropolis cooldown check: the check compares the run's "
                          "chain with a same-seed twin, which only reproduces with one thread per run; set "
                          "threads = 1 (workers fill the cores) or cooldown_check = false")
 
@@ -468,7 +477,7 @@ class LuxCoreBackend(RenderBackend):
     """
 
     name = "luxcore"
-    option_keys = frozenset({"rr_depth", *METROPOLIS_KEYS, *VCM_KEYS})
+    options = OPTIONS
     #: every run is a new render session: an untimed repeat per budget would warm nothing (and
     #: for metropolis would redo the burn-in and its cooldown check)
     warm_per_budget = False
@@ -476,6 +485,7 @@ class LuxCoreBackend(RenderBackend):
     def __init__(self) -> None:
         self._scene = None
         self._settings: dict[str, Any] = {}
+        self._facts: dict[str, Any] = {}
         self._threads = 1
         self._resolution = (0, 0)
         self._scene_name = ""
@@ -484,6 +494,12 @@ class LuxCoreBackend(RenderBackend):
     @classmethod
     def validate(cls, algorithm: dict[str, Any], *, threads: int = 1) -> None:
         _check_threads(settings(algorithm), threads)
+
+    @classmethod
+    def facts(cls, algorithm: dict[str, Any]) -> dict[str, Any]:
+        integrator, sampler = cls.value(algorithm, "integrator"), cls.value(algorithm, "sampler")
+        return {"integrator": integrator, "sampler": sampler, "sampler_kind": SAMPLER_KIND.get(sampler),
+                "consistent_biased": CONSISTENT_BIASED.get(integrator)}
 
     @classmethod
     def check_available(cls) -> None:
@@ -496,6 +512,7 @@ class LuxCoreBackend(RenderBackend):
     def prepare(self, scene: Any, algorithm: dict[str, Any], *, resolution: tuple[int, int],
                 threads: int) -> None:
         self._settings = settings(algorithm)
+        self._facts = self.facts(algorithm)
         if not (_is_int(threads) and threads >= 1):
             raise RenderError(f"threads = {threads!r}: need a positive integer (LuxCore reads 0 as one thread)")
         if not isinstance(scene, Scene):
@@ -631,7 +648,7 @@ class LuxCoreBackend(RenderBackend):
             seconds -= burnin_seconds
         real_spp = samples / pixels
         image = np.ascontiguousarray(raw[::-1])  # LuxCore's rows are bottom-up
-        extra = dict(s)
+        extra = {**s, **self._facts}
         extra.update({"renderer_seed": map_seed(seed, self._threads), "spp_requested": int(spp),
                       "spp_exact": real_spp, "setup_seconds": setup_seconds, "render_seconds": render_seconds,
                       "engine_seconds": engine_seconds})

@@ -33,9 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from lterror.errors import RenderError, StudyError
+from lterror.errors import RenderError
 from lterror.io.atomic import atomic_path
-from lterror.render.base import RenderBackend, RenderResult, check_scene
+from lterror.render.base import Option, OptionError, RenderBackend, RenderResult, check_scene
 from lterror.scenes.model import Material, Mesh, Scene
 
 INTEGRATORS = ("path", "volpath", "ptracer")
@@ -167,7 +167,7 @@ def select_variant(requested: str = "auto") -> str:
     """
     global _NOTICE_SHOWN
     if requested not in VARIANTS:
-        raise StudyError(f"variant = {requested!r} is not allowed; allowed values: {', '.join(VARIANTS)}")
+        raise OptionError("variant", f"variant = {requested!r} is not allowed; allowed values: {', '.join(VARIANTS)}")
     status = configure_llvm()
     mi, dr = _mitsuba()
     variant = "scalar_rgb" if requested == "scalar_rgb" else "llvm_ad_rgb"
@@ -477,23 +477,13 @@ def _xml_with_settings(path: Path, *, integrator: str, sampler: str, spp: int, m
 
 
 def _check_options(**opts: Any) -> None:
-    allowed = {"integrator": INTEGRATORS, "sampler": SAMPLERS, "pixel_filter": PIXEL_FILTERS,
-               "variant": VARIANTS}
+    """Check the declared allowed values of these options (``key=value``)."""
     for key, value in opts.items():
-        if value not in allowed[key]:
-            raise StudyError(f"{key} = {value!r} is not supported by the mitsuba renderer; "
-                             f"allowed values: {', '.join(allowed[key])}")
+        MitsubaBackend.option(key).check(value, "mitsuba")
 
 
-def _check_int(algorithm: dict, key: str, *, low: int, allow_minus_one: bool = False) -> None:
-    if key not in algorithm:
-        return
-    v = algorithm[key]
-    ok = isinstance(v, int) and not isinstance(v, bool) and (v >= low or (allow_minus_one and v == -1))
-    if not ok:
-        extra = " or -1 (unlimited)" if allow_minus_one else ""
-        raise StudyError(f"{key} = {v!r} is not allowed for the mitsuba renderer; allowed values: "
-                         f"an integer >= {low}{extra}")
+#: samplers that draw independent samples; the others are stratified or low-discrepancy point sets
+INDEPENDENT_SAMPLERS = ("independent",)
 
 
 class MitsubaBackend(RenderBackend):
@@ -513,7 +503,19 @@ class MitsubaBackend(RenderBackend):
     """
 
     name = "mitsuba"
-    option_keys = frozenset({"variant", "pixel_filter", "rr_depth"})
+    options = (
+        Option("integrator", "choice", "path", "the integrator plugin", choices=INTEGRATORS),
+        Option("sampler", "choice", "independent", "the sampler plugin (all but independent round the "
+               "budget up)", choices=SAMPLERS),
+        Option("max_depth", "integer", None, "longest path, in segments", minimum=1, also=(-1,),
+               default_doc="the scene's"),
+        Option("spp", "integer", None, "samples per pixel (or target_seconds)", minimum=1),
+        Option("variant", "choice", "auto", "Mitsuba variant (auto: llvm_ad_rgb when a libLLVM >= 17 is "
+               "found, else scalar_rgb)", choices=VARIANTS),
+        Option("pixel_filter", "choice", "box", "the film's reconstruction filter", choices=PIXEL_FILTERS),
+        Option("rr_depth", "integer", None, "depth at which Russian roulette starts", minimum=1,
+               default_doc="Mitsuba's (5)"),
+    )
 
     def __init__(self) -> None:
         self._scene = None
@@ -524,13 +526,17 @@ class MitsubaBackend(RenderBackend):
 
     @classmethod
     def validate(cls, algorithm: dict[str, Any], *, threads: int = 1) -> None:
-        _check_options(integrator=algorithm.get("integrator", "path"),
-                       sampler=algorithm.get("sampler", "independent"),
-                       pixel_filter=algorithm.get("pixel_filter", "box"),
-                       variant=algorithm.get("variant", "auto"))
-        _check_int(algorithm, "max_depth", low=1, allow_minus_one=True)
-        _check_int(algorithm, "rr_depth", low=1)
-        _check_int(algorithm, "spp", low=1)
+        cls.check_options(algorithm)
+
+    @classmethod
+    def facts(cls, algorithm: dict[str, Any]) -> dict[str, Any]:
+        integrator, sampler = cls.value(algorithm, "integrator"), cls.value(algorithm, "sampler")
+        kind = None
+        if sampler in SAMPLERS:
+            kind = "independent" if sampler in INDEPENDENT_SAMPLERS else "qmc"
+        # path, volpath and ptracer are unbiased
+        return {"integrator": integrator, "sampler": sampler, "sampler_kind": kind,
+                "consistent_biased": False if integrator in INTEGRATORS else None}
 
     @classmethod
     def check_available(cls) -> None:
@@ -557,16 +563,15 @@ class MitsubaBackend(RenderBackend):
         self.validate(algorithm)
         if not (isinstance(threads, int) and threads >= 1):
             raise RenderError(f"threads = {threads!r}: need a positive integer")
-        self._variant = select_variant(algorithm.get("variant", "auto"))
+        self._variant = select_variant(self.value(algorithm, "variant"))
         mi, dr = _mitsuba()
         # one pool serves both variants' render loops; pin it to the worker's share of the cores
         dr.set_thread_count(threads)
         self._threads = threads
-        opts = dict(integrator=algorithm.get("integrator", "path"),
-                    sampler=algorithm.get("sampler", "independent"),
+        opts = dict(integrator=self.value(algorithm, "integrator"), sampler=self.value(algorithm, "sampler"),
                     spp=int(algorithm.get("spp", 1)), max_depth=algorithm.get("max_depth"),
                     resolution=None if resolution is None else (int(resolution[0]), int(resolution[1])),
-                    pixel_filter=algorithm.get("pixel_filter", "box"), rr_depth=algorithm.get("rr_depth"))
+                    pixel_filter=self.value(algorithm, "pixel_filter"), rr_depth=algorithm.get("rr_depth"))
         try:
             if isinstance(scene, Scene):
                 self._scene = mi.load_dict(mitsuba_dict(scene, **opts))
@@ -587,8 +592,8 @@ class MitsubaBackend(RenderBackend):
             raise RenderError(f"mitsuba could not load the scene {getattr(scene, 'name', scene)}: {exc}") from None
         self._warm_spp = opts["spp"]
         width, height = (int(x) for x in self._scene.sensors()[0].film().crop_size())
-        self._info = {"variant": self._variant, "integrator": opts["integrator"], "sampler": opts["sampler"],
-                      "pixel_filter": opts["pixel_filter"], "width": width, "height": height}
+        self._info = {**self.facts(algorithm), "variant": self._variant, "pixel_filter": opts["pixel_filter"],
+                      "width": width, "height": height}
 
     def warmup(self, spp: int | None = None) -> None:
         """Render once, untimed, at the algorithm's budget (or ``spp``): Dr.Jit compiles a kernel

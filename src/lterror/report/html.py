@@ -29,7 +29,7 @@ import socket
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -221,52 +221,83 @@ def _sections(descriptors: Sequence, order: list[tuple[str, str]]) -> list[_Sect
 
 # -- where "per second" does not hold (METHOD.md section 4) --------------------------------------
 
-#: samplers whose error does not fall as 1/time: stratified and low-discrepancy point sets
-#: (Mitsuba's stratified, multijitter, orthogonal, ldsampler; LuxCore's sobol)
-QMC_SAMPLERS = frozenset({"stratified", "multijitter", "orthogonal", "ldsampler", "sobol"})
-#: Markov chain samplers: every run holds the chain's start-up phase
-MARKOV_SAMPLERS = frozenset({"metropolis"})
-#: biased (consistent) algorithms: the bias does not shrink as 1/time (LuxCore's vertex merging)
-BIASED_INTEGRATORS = frozenset({"vcm"})
-#: what a backend renders when the study's [[algorithm]] table names no integrator or sampler
-_DEFAULTS = {"mitsuba": {"integrator": "path", "sampler": "independent"},
-             "luxcore": {"integrator": "path", "sampler": "random"}}
+#: the facts of an algorithm the per-second rules read (RenderBackend.facts, recorded in each run's extra)
+FACT_KEYS = ("integrator", "sampler", "sampler_kind", "consistent_biased")
 
 
-def per_second_reasons(*, integrators: Sequence[str] = (), samplers: Sequence[str] = ()) -> list[str]:
-    """Why the per-second normalisation does not hold for an algorithm with these settings.
+def per_second_reasons(facts: Iterable[Mapping[str, Any]]) -> list[str]:
+    """Why the per-second normalisation does not hold for an algorithm whose runs have these facts.
 
     Parameters
     ----------
-    integrators, samplers : sequence of str
-        The integrators and samplers its runs used (as the backends record them).
+    facts : iterable of mappings
+        The facts of its runs as the backends describe them (:meth:`RenderBackend.facts`:
+        ``integrator``, ``sampler``, ``sampler_kind``, ``consistent_biased``); never renderer or
+        sampler names.
 
     Returns
     -------
     list of str
-        One clause per reason (empty: independent Monte Carlo, per second holds).
+        One clause per reason (empty: independent Monte Carlo, or nothing known, per second holds).
     """
+    facts = list(facts)
+
+    def names(pick, key):
+        return sorted({str(f.get(key) or "unnamed") for f in facts if pick(f)})
+
     reasons = []
-    for smp in sorted(set(samplers) & QMC_SAMPLERS):
+    for smp in names(lambda f: f.get("sampler_kind") == "qmc", "sampler"):
         reasons.append(f"its runs use the {smp} sampler (stratified or quasi-Monte Carlo samples), whose "
                        "error does not fall as 1/time (usually faster)")
-    for smp in sorted(set(samplers) & MARKOV_SAMPLERS):
+    for smp in names(lambda f: f.get("sampler_kind") == "markov_chain", "sampler"):
         reasons.append(f"its runs use the {smp} sampler (a Markov chain): every run holds the chain's "
                        "start-up phase, whose error does not fall as 1/time")
-    for integ in sorted(set(integrators) & BIASED_INTEGRATORS):
+    for integ in names(lambda f: f.get("consistent_biased") is True, "integrator"):
         reasons.append(f"the {integ} integrator is biased (consistent): its bias does not shrink as 1/time "
                        "(METHOD.md section 4: compare its ESE at budget T and 16T)")
     return reasons
 
 
-def _algorithm_settings(manifests: Sequence[Path]) -> dict[str, dict[str, set]]:
-    """Integrators and samplers per algorithm label: what its runs recorded in the manifest's
-    ``extra`` or, where they recorded nothing, the study file's ``[[algorithm]]`` table with the
-    backend's defaults. An unreadable manifest gives nothing, with a warning (the report still has
-    the general caveat)."""
+def _backend_facts(renderer: Any, options: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The backend's facts of an [[algorithm]] table (None: the renderer is not one lterror knows)."""
+    from lterror.render import BACKENDS, get_backend
+
+    if not isinstance(renderer, str) or renderer not in BACKENDS:
+        return None
+    try:
+        return get_backend(renderer).facts(dict(options))
+    except (LterrorError, ImportError, AttributeError, TypeError):
+        return None
+
+
+def _run_facts(run: Mapping[str, Any], table: Mapping[str, Any]) -> dict[str, Any] | None:
+    """A run's facts: those its ``extra`` records or, in a manifest older than the facts, its
+    backend's facts of the integrator and sampler it recorded (over its ``[[algorithm]]`` table;
+    None: it recorded neither)."""
+    extra = run.get("extra") or {}
+    if "sampler_kind" in extra or "consistent_biased" in extra:
+        return {k: extra.get(k) for k in FACT_KEYS}
+    recorded = {k: extra[k] for k in ("integrator", "sampler") if isinstance(extra.get(k), str)}
+    if not recorded:
+        return None
+    return (_backend_facts(run.get("renderer"), {**table, **recorded})
+            or {**dict.fromkeys(FACT_KEYS), **recorded})
+
+
+def _algorithm_settings(manifests: Sequence[Path]) -> dict[str, list[dict[str, Any]]]:
+    """The distinct facts (:meth:`RenderBackend.facts`) per algorithm label: what its runs recorded
+    in the manifest's ``extra`` or, where they recorded nothing, the backend's facts of the study
+    file's ``[[algorithm]]`` table. An unreadable manifest gives nothing, with a warning (the report
+    still has the general caveat)."""
     from lterror.manifest import Manifest
 
-    out: dict[str, dict[str, set]] = {}
+    out: dict[str, list[dict[str, Any]]] = {}
+
+    def add(label: str, facts: dict[str, Any]) -> None:
+        got = out.setdefault(label, [])
+        if facts not in got:
+            got.append(facts)
+
     for path in manifests:
         try:
             with Manifest(path) as m:
@@ -276,36 +307,33 @@ def _algorithm_settings(manifests: Sequence[Path]) -> dict[str, dict[str, set]]:
             warn(f"{path}: the study's samplers and integrators cannot be read ({exc}); the report's notes on "
                  "where per second does not hold may be missing for its algorithms")
             continue
-        for r in rows:
-            extra = r.get("extra") or {}
-            got = out.setdefault(r["algorithm"], {"integrators": set(), "samplers": set()})
-            for key in ("integrator", "sampler"):
-                if isinstance(extra.get(key), str):
-                    got[key + "s"].add(extra[key])
         try:
             from lterror.study import tomllib
 
             tables = tomllib.loads(text or "").get("algorithm", [])
         except (ValueError, ImportError):
             tables = []
-        for table in tables if isinstance(tables, list) else []:
-            if not isinstance(table, dict) or not isinstance(table.get("name"), str):
-                continue
-            got = out.setdefault(table["name"], {"integrators": set(), "samplers": set()})
-            defaults = _DEFAULTS.get(table.get("renderer"), {})
-            for key in ("integrator", "sampler"):
-                value = table.get(key, defaults.get(key))
-                if not got[key + "s"] and isinstance(value, str):
-                    got[key + "s"].add(value)
+        tables = {t["name"]: t for t in (tables if isinstance(tables, list) else [])
+                  if isinstance(t, dict) and isinstance(t.get("name"), str)}
+        for r in rows:
+            facts = _run_facts(r, tables.get(r["algorithm"], {}))
+            out.setdefault(r["algorithm"], [])
+            if facts is not None:
+                add(r["algorithm"], facts)
+        for name, table in tables.items():
+            if not out.get(name):  # its runs recorded no facts
+                facts = _backend_facts(table.get("renderer"), table)
+                if facts is not None:
+                    add(name, facts)
     return out
 
 
-def per_second_notes(descriptors: Sequence, settings: dict[str, dict[str, set]]) -> dict[str, str]:
+def per_second_notes(descriptors: Sequence, settings: dict[str, list[dict[str, Any]]]) -> dict[str, str]:
     """The report's note, per descriptor name, for algorithms where "per second" does not hold."""
     notes = {}
     for d in descriptors:
         got = settings.get(getattr(d, "algorithm", None) or d.name) or settings.get(d.name)
-        reasons = per_second_reasons(**got) if got else []
+        reasons = per_second_reasons(got) if got else []
         if reasons:
             spp = float(d.mean_spp)
             notes[d.name] = (
