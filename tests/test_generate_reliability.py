@@ -151,12 +151,16 @@ def test_a_study_on_a_read_only_mount_is_read_and_analysed(tmp_path, mounts):
                                              (4, 128, ".exr: the disk is full")],
                          ids=["the manifest fills it", "a run does not fit"])
 def test_a_full_disk_stops_generate_with_one_line_and_a_resume_finishes(tmp_path, mounts, runs, size, where):
-    """A 200 KB tmpfs fills up during generate (64 runs of 12 KB: the manifest's log is what no
-    longer fits; or runs of 196 KB, of which the first does not fit): one line naming the file and
-    "free disk space", exit 2, no traceback; with more space the same command finishes the study
-    and every run is there once, with its own seed."""
+    """A 200 KB tmpfs fills up during generate: one line naming the file and "free disk space",
+    exit 2, no traceback; with more space the same command finishes the study and every run is
+    there once, with its own seed. Which write fills it is made certain, not left to the order in
+    which workers and manifest commits happen to reach the disk: for the manifest, the runs go to a
+    roomy tmpfs mounted at ``runs/`` (64 commits of the manifest's log are what no longer fit); for
+    a run, every run is 196 KB, so the first image does not fit."""
     toml = _study(tmp_path, runs=runs, size=size)
     out = mounts.tmpfs(tmp_path / "mnt", size="200k") / "study"
+    if where.startswith("manifest"):
+        mounts.tmpfs(out / "runs", size="8m")
     line = _one_error_line(_cli("generate", str(toml), "--out", str(out), "--no-progress", "--workers", "2"))
     assert "free disk space" in line and str(out) in line and where in line, line
     with Manifest(out) as m:

@@ -371,7 +371,7 @@ def analyze(
         scene=scene, algorithm=algorithm, source=source, drop_nonfinite_runs=bool(drop_nonfinite_runs),
     )
     descs = {}
-    for ch in planes:
+    for ch in planes[1:] + planes[:1]:  # the channels first: the Y descriptor holds them
         res = total.errors[ch].finalize(tau)
         descs[ch] = Descriptor(
             name=name, n=res["n"], mse=res["mse"], mse_variance=res["mse_variance"], rmse=res["rmse"],
@@ -381,9 +381,9 @@ def analyze(
                           noise=None if ref_noise is None else _noise_share(ref_noise[ch], ref_planes[ch], relative,
                                                                             tau, mean_spp)),
             **(_run_errors(kept_runs, res["mse_per_run"], contexts[ch], (rows, cols), ch, tau) if ch == "Y" else {}),
+            **({"channels": {c: descs[c] for c in planes[1:]}} if ch == "Y" else {}),
         )
     desc = descs["Y"]
-    desc.channels = {ch: descs[ch] for ch in planes[1:]}
     if out is not None:
         desc.save(out)
     return desc

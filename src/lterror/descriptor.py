@@ -43,9 +43,12 @@ def make_label(name: str, *, rmse: float, rmse_std: float, mean_spp: float, time
     return f"{name} (RMSE:{f(rmse)}, s:{f(rmse_std)}, t:{f(mean_spp)}x{f(time_per_sample)}s)"
 
 
-@dataclass
+@dataclass(frozen=True, kw_only=True, eq=False)
 class Descriptor:
     """The error descriptor of one algorithm's ensemble of short runs.
+
+    Immutable and keyword-only (``dataclasses.replace`` makes a changed copy); compared by
+    identity, since its arrays have no single truth value.
 
     All error quantities are normalised to one second of rendering (METHOD.md 3.4): an unbiased
     algorithm run for ``T`` seconds has an expected MSE of about ``mse / T``. Arrays are float64.
@@ -364,7 +367,8 @@ REQUIRED_JSON_KEYS = ("format_version", "name", "mse_ci95")
 
 
 def load(path: str | os.PathLike) -> Descriptor:
-    """Read a descriptor saved by :meth:`Descriptor.save`.
+    """Read a descriptor saved by :meth:`Descriptor.save`, with the per-channel descriptors saved
+    beside it (``NAME-R`` ...) in its ``channels``.
 
     Parameters
     ----------
@@ -429,7 +433,14 @@ def load(path: str | os.PathLike) -> Descriptor:
             or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in ci)):
         raise InputError(f"{jpath}: mse_ci95 = {ci!r} is not an interval of two finite numbers; {again}")
     bias2 = meta.get("bias2")
+    channels = {}
+    if meta.get("channel", "Y") == "Y":  # the per-channel descriptors save() writes beside it
+        for ch in "RGB":
+            sub = base.with_name(f"{base.name}-{ch}.json")
+            if sub.is_file():
+                channels[ch] = load(sub)
     return Descriptor(
+        channels=channels,
         name=meta["name"], n=int(arrays["n"]), mse=float(arrays["mse"]),
         mse_variance=float(arrays["mse_variance"]), rmse=float(arrays["rmse"]),
         rmse_std=float(arrays["rmse_std"]), time_per_sample=float(arrays["time_per_sample"]),

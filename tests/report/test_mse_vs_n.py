@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 
@@ -69,9 +70,8 @@ def test_descriptor_curves_on_the_example_with_its_truth(report_data, tmp_path):
     assert plot_mse_vs_n(c, out=tmp_path / "m.png").stat().st_size > 1000
 
 
-def test_descriptor_without_reference_is_refused(report_data, monkeypatch):
-    d = report_data["pt"]
-    monkeypatch.setattr(d, "reference", "mean")
+def test_descriptor_without_reference_is_refused(report_data):
+    d = dataclasses.replace(report_data["pt"], reference="mean")
     with pytest.raises(InputError, match="without a reference.*--reference"):
         descriptor_curves(d)
 
@@ -84,7 +84,7 @@ def test_missing_run_file_names_the_run_and_what_needs_it(report_data, tmp_path)
     d = copy.deepcopy(report_data["pt"])
     d.runs[3]["path"] = str(tmp_path / "gone.exr")
     assert descriptor_curves(d).k[-1] == d.n  # stored by the analysis: no run is read
-    d.mse_vs_n_k = None  # a descriptor written before the curves were stored: its runs are read
+    d = dataclasses.replace(d, mse_vs_n_k=None)  # written before the curves were stored: runs are read
     with pytest.raises(InputError, match=r"gone\.exr: run 3 of 'pt' not found; MSE versus N needs the run files"):
         descriptor_curves(d)
     with pytest.raises(InputError, match=r"gone\.exr: run 3 .*the error image of a single run needs"):
@@ -97,11 +97,11 @@ def test_missing_run_file_names_the_run_and_what_needs_it(report_data, tmp_path)
     assert np.mean(e * e) == pytest.approx(d.mse_per_run[0], rel=1e-9)
 
 
-def test_proxy_only_without_a_reference_matches_the_curves_with_one(report_data, monkeypatch):
+def test_proxy_only_without_a_reference_matches_the_curves_with_one(report_data):
     """The proxy curve needs no reference: reference-less it is the same numbers, without the naive one."""
     d = report_data["pt"]
     with_ref = descriptor_curves(d)
-    monkeypatch.setattr(d, "reference", "mean")
+    d = dataclasses.replace(d, reference="mean")
     alone = descriptor_curves(d, proxy_only=True)
     assert alone.naive is None and "proxy only" in alone.title
     np.testing.assert_allclose(alone.proxy, with_ref.proxy, rtol=1e-12)

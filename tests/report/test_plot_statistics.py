@@ -29,8 +29,7 @@ def _other(d, kind):
     changes, _ = MISMATCH[kind]
     if changes is None:  # the same 64x64 pixels, analysed as the full image
         changes = dict(region={**d.region, "mode": "full"})
-    v = dataclasses.replace(d, name="other <b>one</b>", **changes)
-    v.channels = {}
+    v = dataclasses.replace(d, name="other <b>one</b>", channels={}, **changes)
     return v
 
 
@@ -96,8 +95,7 @@ def test_plot_ese_ci_from_the_command_line(report_data, tmp_path):
 
 
 def test_ci_without_the_interval_in_the_descriptor_is_a_clear_message(report_data, tmp_path):
-    old = dataclasses.replace(report_data["pt"], ese_mean_ci95=None)  # as written before lterror had it
-    old.channels = {}
+    old = dataclasses.replace(report_data["pt"], ese_mean_ci95=None, channels={})  # as before lterror had it
     path = old.save(tmp_path / "old")
     with pytest.raises(InputError, match=r"'pt': the descriptor has no ese_mean_ci95.*re-run `lterror analyze`"
                                          r".*without --ci"):

@@ -63,8 +63,10 @@ def test_figures_that_need_missing_runs_are_warned_about(small_folder, quick_fig
     images needs its runs for those figures."""
     from lterror import load
 
-    d = load(small_folder / "small.json")
-    d.mse_vs_n_k = d.mse_vs_n_proxy = d.mse_vs_n_naive = d.run_errors = d.run_errors_index = None
+    import dataclasses
+
+    d = dataclasses.replace(load(small_folder / "small.json"), mse_vs_n_k=None, mse_vs_n_proxy=None,
+                            mse_vs_n_naive=None, run_errors=None, run_errors_index=None)
     for r in d.runs:
         r["path"] = "/nonexistent/" + Path(r["path"]).name
     d.save(small_folder, stem="small")
@@ -109,8 +111,7 @@ _UNUSABLE = {
 
 @pytest.mark.parametrize("change", sorted(_UNUSABLE))
 def test_a_descriptor_the_figures_cannot_use_is_one_message(report_data, tmp_path, change):
-    bad = dataclasses.replace(report_data["small"], **_UNUSABLE[change])
-    bad.channels = {}
+    bad = dataclasses.replace(report_data["small"], channels={}, **_UNUSABLE[change])
     path = bad.save(tmp_path / "d")
     with pytest.raises(InputError, match="descriptor cannot be shown"):
         report(tmp_path / "d")

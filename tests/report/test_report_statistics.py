@@ -32,8 +32,7 @@ def _table_of(ds, **kw) -> str:
 
 
 def _variant(d, **changes):
-    v = dataclasses.replace(d, **changes)
-    v.channels = {}
+    v = dataclasses.replace(d, **{"channels": {}, **changes})
     return v
 
 

@@ -176,7 +176,7 @@ def descriptor_curves(desc, *, reference: str | os.PathLike | None = None,
         raise InputError(f"descriptor {desc.name!r} was computed without a reference; MSE versus N "
                          "compares with the truth: pass --reference REF.exr (for the example "
                          "ensemble, its known truth image), or --proxy-only for the proxy curve alone")
-    stored = _stored_curves(desc, proxy_only=proxy_only or refless) if reference is None else None
+    stored = _stored_curves(desc, proxy_only=refless) if reference is None else None
     if stored is not None:
         return stored
     y_ref = reference_plane(desc, None if refless else ref_path)
@@ -196,7 +196,8 @@ def descriptor_curves(desc, *, reference: str | os.PathLike | None = None,
 
 def _stored_curves(desc, *, proxy_only: bool) -> MseVsN | None:
     """The curves the analysis stored in the descriptor (``mse_vs_n_*``: no run is read), or None
-    for a descriptor written before they were."""
+    for a descriptor written before they were. ``proxy_only``: the descriptor has no reference
+    (its naive curve would be against the mean of all its runs)."""
     k = getattr(desc, "mse_vs_n_k", None)
     proxy = getattr(desc, "mse_vs_n_proxy", None)
     naive = None if proxy_only else getattr(desc, "mse_vs_n_naive", None)
@@ -204,7 +205,7 @@ def _stored_curves(desc, *, proxy_only: bool) -> MseVsN | None:
         return None
     k = np.asarray(k, dtype=np.float64)
     proxy = np.asarray(proxy, dtype=np.float64)
-    title = (f"{desc.name}, no reference: proxy only" if proxy_only and str(desc.reference) == "mean"
+    title = (f"{desc.name}, no reference: proxy only" if proxy_only
              else f"{desc.name}, reference {Path(str(desc.reference)).name}")
     curves = MseVsN(k=k, naive=None if naive is None else np.asarray(naive, dtype=np.float64), proxy=proxy,
                     line=proxy[-1] * k[-1] / k, closed_form=None, title=title)
