@@ -8,6 +8,45 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# -- time budgets -------------------------------------------------------------------------------
+# The whole suite (`make test`) must stay under SUITE_BUDGET seconds on 2 cores; `make check`
+# (-m "not slow") is meant to take about a minute. Every test file has a budget: DEFAULT_FILE_BUDGET
+# seconds (setup + call + teardown of its tests), or its own module-level BUDGET_SECONDS. Files over
+# their budget, and a suite over its own, are listed at the end of the run (not failed: a loaded
+# machine is slower); a test that takes more than a few seconds is marked @pytest.mark.slow.
+SUITE_BUDGET = 12 * 60
+DEFAULT_FILE_BUDGET = 30.0
+_file_seconds: dict[str, float] = {}
+_file_budget: dict[str, float] = {}
+
+
+def pytest_collection_modifyitems(session, config, items):
+    for item in items:
+        module = getattr(item, "module", None)
+        if module is not None:
+            _file_budget[item.location[0]] = float(getattr(module, "BUDGET_SECONDS", DEFAULT_FILE_BUDGET))
+
+
+def pytest_runtest_logreport(report):
+    path = report.nodeid.split("::", 1)[0]
+    _file_seconds[path] = _file_seconds.get(path, 0.0) + float(report.duration or 0.0)
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    if not _file_seconds:
+        return
+    total = sum(_file_seconds.values())
+    over = sorted(((t, f) for f, t in _file_seconds.items() if t > _file_budget.get(f, DEFAULT_FILE_BUDGET)),
+                  reverse=True)
+    tr = terminalreporter
+    if over or total > SUITE_BUDGET:
+        tr.write_sep("-", "test files over their time budget")
+        for t, f in over:
+            tr.write_line(f"{t:7.1f} s  {f} (budget {_file_budget.get(f, DEFAULT_FILE_BUDGET):g} s)")
+        if total > SUITE_BUDGET:
+            tr.write_line(f"{total:7.1f} s  the whole run (suite budget {SUITE_BUDGET} s)")
+
 GOLDEN = ROOT.parent / "shared" / "golden"
 ARTIFACTS = ROOT / "test-artifacts"
 
