@@ -245,6 +245,7 @@ def _sandbox(template: Path, tmp_path: Path) -> Path:
     return Path(shutil.copytree(template, tmp_path / "sandbox", symlinks=True))
 
 
+@pytest.mark.slow
 def test_held_command_templates_never_reach_a_shell(template, tmp_path):
     root = _sandbox(template, tmp_path)
     hostile = ["$(touch pwned1)", "`touch pwned2`", "; touch pwned3", "| touch pwned4", "&& touch pwned5"]
@@ -256,6 +257,7 @@ def test_held_command_templates_never_reach_a_shell(template, tmp_path):
     assert not list(root.rglob("pwned*")) and not list(Path("/tmp").glob("pwned*"))
 
 
+@pytest.mark.slow
 def test_held_hostile_names_stay_inside_the_study(template, tmp_path):
     root = _sandbox(template, tmp_path)
     text = _study_text(name="../../../escape").replace('name = "sc"', 'name = "/etc/../.."')
@@ -271,6 +273,7 @@ def test_held_hostile_names_stay_inside_the_study(template, tmp_path):
                                                                                     "n/runs/etc/con_"}
 
 
+@pytest.mark.slow
 def test_held_a_second_generate_on_one_study_is_refused(template, tmp_path):
     root = _sandbox(template, tmp_path)
     (root / "slow.py").write_text("import time, runpy, sys\ntime.sleep(2)\nrunpy.run_path('render.py', run_name='__main__')\n")

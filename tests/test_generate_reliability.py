@@ -117,6 +117,7 @@ def _remount(path: Path, options: str) -> None:
 # --- item 4: read-only studies and full disks ---------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_study_on_a_read_only_mount_is_read_and_analysed(tmp_path, mounts):
     """Readers open the manifest read-only: on a read-only mount (cleanly closed: immutable; with a
     -wal file a killed writer left: its log is read), `lterror analyze` works and no message ever
@@ -150,6 +151,7 @@ def test_a_study_on_a_read_only_mount_is_read_and_analysed(tmp_path, mounts):
 @pytest.mark.parametrize("runs,size,where", [(64, 32, "manifest.sqlite: could not write the study manifest"),
                                              (4, 128, ".exr: the disk is full")],
                          ids=["the manifest fills it", "a run does not fit"])
+@pytest.mark.slow
 def test_a_full_disk_stops_generate_with_one_line_and_a_resume_finishes(tmp_path, mounts, runs, size, where):
     """A 200 KB tmpfs fills up during generate: one line naming the file and "free disk space",
     exit 2, no traceback; with more space the same command finishes the study and every run is
@@ -251,6 +253,7 @@ def _pids(root: Path) -> list[int]:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+@pytest.mark.slow
 def test_renderers_die_with_generate(tmp_path, sig):
     """A shell-script renderer with a grandchild, killed with `generate`: both die within
     seconds and the worker removes its temporary folder; the next start removes the folders of

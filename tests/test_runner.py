@@ -56,6 +56,7 @@ def _check_complete(out: Path, runs: int) -> list[dict]:
     return check_complete(out, algorithms=ALGORITHMS, runs=runs, study_seed=11, shape=(32, 32, 3))
 
 
+@pytest.mark.slow
 def test_sigkill_then_resume_then_extend(tmp_path):
     """SIGKILL of `lterror generate` once 3 runs are done (Mitsuba renders in flight on two
     workers), resume, lose a file, extend. The built-in cornell exported as a Mitsuba file, so that
@@ -155,6 +156,7 @@ command = ["{sys.executable}", "-S", "renderer.py", "{{seed}}", "{{spp}}", "{{ou
     assert set(int(x) for x in log.read_text().split()) == bad
 
 
+@pytest.mark.slow
 def test_calibration_lands_near_the_target(tmp_path):
     toml = tmp_path / "study.toml"
     toml.write_text("""
@@ -222,6 +224,7 @@ def _assert_calibration_followed_its_rule(cal: dict, *, target: float) -> None:
     assert (cal["spp"], cal["seconds"]) == (best["spp"], best["seconds"])
 
 
+@pytest.mark.slow
 def test_runs_have_independent_errors(tiny_study):
     """Residuals of disjoint run pairs are uncorrelated. Spearman's rank correlation (the errors at
     4 spp are heavy-tailed: a few fireflies dominate Pearson's) of per-pixel luminance differences,
@@ -241,6 +244,7 @@ def test_runs_have_independent_errors(tiny_study):
         assert spearmanr(imgs[0] - imgs[1], imgs[0] - imgs[2])[0] > 0.3
 
 
+@pytest.mark.slow
 def test_calibration_searches_from_the_budget_really_rendered(tmp_path):
     """LuxCore's metropolis sampler renders at least 4 spp: calibration measurements must be
     recorded at what was rendered, never at the 1 or 2 spp that were asked for."""
@@ -269,6 +273,7 @@ target_seconds = 0.3
     assert cal["spp"] >= 4
 
 
+@pytest.mark.slow
 def test_a_render_past_its_timeout_is_stopped_and_counted_failed(tmp_path):
     """An in-process renderer cannot be interrupted from inside: a LuxCore run of 10^8 spp (hours)
     with ``timeout = 1`` has its worker stopped about 3 s after the render started (timeout plus

@@ -49,6 +49,7 @@ def test_reference_less_ese_is_lower_by_n_minus_1_over_n():
     assert np.mean(levels) / (s * s * sigma ** 2) == pytest.approx((n - 1) / n, rel=0.03)
 
 
+@pytest.mark.slow
 def test_mse_interval_covers_truth_on_heavy_tailed_runs():
     # Outlier model: on average 0.2 fireflies of amplitude 200 per run, so m_n is heavy-tailed (most
     # runs have none, a few have 1 or 2; skewness ~2.3). N = 64 with the true mean as reference, 200

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from click.testing import CliRunner
 from study_checks import check_complete, generate_and_kill
 
@@ -43,6 +44,7 @@ spp = 32
 ALGORITHMS = ("pt", "pssmlt")
 
 
+@pytest.mark.slow
 def test_pt_and_pssmlt_study_survives_sigkill_and_analyses(tmp_path):
     toml = tmp_path / "study.toml"
     toml.write_text(STUDY)

@@ -391,6 +391,7 @@ def _reference_done(out: Path) -> int:
         return 0
 
 
+@pytest.mark.slow
 def test_sigkill_during_the_reference_runs_then_resume_renders_only_what_is_missing(folder):
     toml = _write(folder, reference='reference = { algorithm = "pt", spp = 64, runs = 4 }', runs=2)
     out = folder / "out"
@@ -426,6 +427,7 @@ def test_sigkill_during_the_reference_runs_then_resume_renders_only_what_is_miss
     _check_reference(folder, runs=4)
 
 
+@pytest.mark.slow
 def test_a_reference_run_past_its_timeout_fails_and_no_reference_is_written(folder):
     toml = _write(folder, reference='reference = { algorithm = "pt", spp = 64, runs = 2, timeout = 1 }', runs=2,
                   timeout="timeout = 300", retries=0)

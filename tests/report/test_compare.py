@@ -32,6 +32,7 @@ def _per_second(model: ExampleModel, raw: np.ndarray, seed0: int) -> np.ndarray:
     return raw * tau * SPP
 
 
+@pytest.mark.slow
 def test_verdict_over_seeded_pairs():
     # the faster model renders the same images per seed: only its times differ
     np.testing.assert_array_equal(MODEL.sample(5, SPP), FASTER.sample(5, SPP))

@@ -42,6 +42,7 @@ def browser():
         b.close()
 
 
+@pytest.mark.slow
 def test_report_in_chromium(written, browser, artifacts_dir, report_data):
     page = browser.new_page(viewport={"width": 1300, "height": 900})
     console, failed, dialogs, requests = [], [], [], []
@@ -104,6 +105,7 @@ def test_report_content(written, study_dir, report_data):
     assert "a convergence study" in section
 
 
+@pytest.mark.slow
 def test_report_of_a_folder_of_descriptors(report_data, tmp_path):
     folder = tmp_path / "descs"
     shutil.copytree(report_data["descriptors_dir"], folder)

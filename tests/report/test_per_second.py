@@ -88,6 +88,7 @@ def _notes(html: str) -> list[str]:
     return [part.split("</p>")[0] for part in html.split('<p class="note warning per-second">')[1:]]
 
 
+@pytest.mark.slow
 def test_metropolis_runs_recorded_in_the_manifest(report_data, tmp_path):
     study = _study(report_data, tmp_path / "s", text='name = "x"\n',
                    extras={"pt": {"integrator": "path", "sampler": "random"},
@@ -102,6 +103,7 @@ def test_metropolis_runs_recorded_in_the_manifest(report_data, tmp_path):
     assert sum(MARK in r for r in rows) == 1 and all((MARK in r) == ("mlt &lt;" in r) for r in rows)
 
 
+@pytest.mark.slow
 def test_settings_from_the_study_file_when_runs_record_none(report_data, tmp_path):
     mlt = report_data["mlt"].name
     text = f"""name = "lux"
@@ -126,6 +128,7 @@ sampler = "sobol"
     assert _notes(html) == [] and MARK not in html and "quasi-Monte Carlo samplers" in html
 
 
+@pytest.mark.slow
 def test_real_mitsuba_study_with_a_low_discrepancy_sampler(tiny_study_copy, tmp_path):
     study = tiny_study_copy
     analyze_study(study)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
+import pytest
 from click.testing import CliRunner
 
 from lterror.cli import main
@@ -59,6 +60,7 @@ def test_plot_mse_vs_n_proxy_only_without_a_reference(report_data, tmp_path, mon
     assert res.exit_code == 2 and "takes no DESCRIPTOR" in res.output
 
 
+@pytest.mark.slow
 def test_report_command(study_dir, tmp_path):
     res = _run("report", study_dir, "--out", tmp_path / "rep")
     assert res.exit_code == 0, res.output

@@ -98,6 +98,7 @@ def test_the_users_file_at_a_name_the_report_writes_is_not_overwritten(small_fol
     assert ese.read_text() != "mine"
 
 
+@pytest.mark.slow
 def test_an_interrupted_report_leaves_its_files_recorded(report_data, small_folder, tmp_path, monkeypatch):
     from lterror.report import images
 

@@ -92,6 +92,7 @@ def test_unreadable_manifest_of_the_descriptors_study_is_warned_about(small_fold
 
 
 @pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.slow
 def test_a_study_of_two_or_three_runs_reports_without_any_warning(few_runs, tmp_path, n):
     folder = shutil.copytree(few_runs[n], tmp_path / "d")
     with warnings.catch_warnings():

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import re
 
+import pytest
+
 import mitsuba
 
 from lterror.analysis import analyze_study
 from lterror.report import report
 
+@pytest.mark.slow
 def test_report_of_a_mitsuba_study(tiny_study_copy):
     study = tiny_study_copy
     analyze_study(study)
