@@ -77,12 +77,12 @@ def run_images(study: Path, rows) -> np.ndarray:
 
 def per_run_spectra(y: np.ndarray) -> np.ndarray:
     """Each run's radially averaged error power spectrum against the runs' mean (METHOD.md 3.3 crop)."""
-    from lterror.analysis import analysis_region
+    from lterror.region import Region
     from lterror.spectrum import radial_operator
 
-    reg = analysis_region(*y.shape[1:])
-    y = y[:, reg["top"]: reg["top"] + reg["height"], reg["left"]: reg["left"] + reg["width"]]
-    op = radial_operator(reg["height"])
+    reg = Region.of(*y.shape[1:])
+    y = y[:, reg.rows, reg.cols]
+    op = radial_operator(reg.height)
     ref = y.mean(axis=0)
     return np.array([op.radial_average(yy - ref) for yy in y])
 

@@ -8,9 +8,7 @@ manifest written through :class:`lterror.manifest.Manifest`, as the runner write
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import zipfile
 from pathlib import Path
 
 import numpy as np

@@ -29,28 +29,13 @@ from lterror.ensemble import RELATIVE_EPSILON, ErrorAccumulator, ErrorContext, M
 from lterror.errors import InputError
 from lterror.io.images import read_image
 from lterror.io.runsets import Run, collect_run_paths, resolve_runs
+from lterror.region import REGION_MODES, Region
 from lterror.spectrum import annular_operator, radial_operator
 
-REGIONS = ("center", "full")
+REGIONS = REGION_MODES
 #: groups of runs for the jackknife interval of bias2 (run index mod 10)
 BIAS_GROUPS = 10
 CHANNELS = ("y", "rgb")
-
-
-def analysis_region(height: int, width: int, mode: str = "center") -> dict:
-    """The analysis region of an ``height`` x ``width`` image (METHOD.md 3.3).
-
-    ``"center"``: the centred square of side ``s = 2**floor(log2(min(H, W)))``, rows
-    ``H//2 - s/2 .. H//2 + s/2 - 1`` and likewise columns. ``"full"``: the whole frame.
-    """
-    if min(height, width) < 2:
-        raise InputError(f"image of {height}x{width} pixels is smaller than 2x2: nothing to analyse")
-    if mode == "full":
-        return {"mode": "full", "top": 0, "left": 0, "height": int(height), "width": int(width)}
-    if mode != "center":
-        raise InputError(f"region = {mode!r} is not known; allowed values: {', '.join(REGIONS)}")
-    s = 2 ** int(math.floor(math.log2(min(height, width))))
-    return {"mode": "center", "top": height // 2 - s // 2, "left": width // 2 - s // 2, "height": s, "width": s}
 
 
 def bootstrap_mse_interval(m: np.ndarray, *, confidence: float = 0.95, resamples: int = 4000,
@@ -241,14 +226,12 @@ def analyze(
     height, width, n_channels = first.shape
     if min(height, width) < 2:
         raise InputError(f"{run_list[0].path}: image of {height}x{width} pixels is smaller than 2x2")
-    reg = analysis_region(height, width, region)
+    reg = Region.of(height, width, region)
     planes = ["Y"] + (["R", "G", "B"] if channels == "rgb" else [])
     if channels == "rgb" and n_channels != 3:
         raise InputError(f"{run_list[0].path}: channels='rgb' needs RGB runs, this one has 1 channel")
-    rows = slice(reg["top"], reg["top"] + reg["height"])
-    cols = slice(reg["left"], reg["left"] + reg["width"])
-    operator = (radial_operator(reg["height"]) if reg["mode"] == "center"
-                else annular_operator(reg["height"], reg["width"]))
+    rows, cols = reg.rows, reg.cols
+    operator = radial_operator(reg.height) if reg.mode == "center" else annular_operator(reg.height, reg.width)
 
     ref_planes = None
     if reference is not None:
@@ -262,7 +245,7 @@ def analyze(
     ref_noise = None if reference is None else reference_noise(reference, (height, width), planes, (rows, cols))
 
     n = len(run_list)
-    cache = None if ref_planes is not None else _Cache(n, (len(planes), reg["height"], reg["width"]),
+    cache = None if ref_planes is not None else _Cache(n, (len(planes), reg.height, reg.width),
                                                          None if cache_dir is None else str(cache_dir))
     lock = threading.Lock()
     try:
@@ -366,7 +349,7 @@ def analyze(
     common = dict(
         time_per_sample=tau, mean_spp=mean_spp, frequency=operator.frequency.copy(), mean_image=mean_image,
         reference=_reference_name(reference), error="relative" if relative else "absolute",
-        region=reg, runs=[r.as_dict() for r in kept_runs],
+        region=reg.as_dict(), runs=[r.as_dict() for r in kept_runs],
         dropped_runs=[{"path": str(run_list[i].path), "nonfinite_pixels": total.nonfinite[i]} for i in dropped],
         scene=scene, algorithm=algorithm, source=source, drop_nonfinite_runs=bool(drop_nonfinite_runs),
     )

@@ -10,6 +10,7 @@ import numpy as np
 from lterror.ensemble import ErrorContext, plane
 from lterror.errors import InputError
 from lterror.io.images import read_image
+from lterror.region import Region
 
 
 def run_path(desc, index: int) -> Path:
@@ -26,11 +27,11 @@ def run_path(desc, index: int) -> Path:
 
 
 def region_slice(desc, shape: tuple[int, ...]) -> tuple[slice, slice]:
-    region = getattr(desc, "region", None) or {}
-    if not region or region.get("mode") == "full":
+    """(rows, columns) of a descriptor's region (:class:`lterror.region.Region`) in an image of ``shape``."""
+    region = Region.of_descriptor(desc)
+    if not getattr(desc, "region", None):  # a descriptor written without its region: the whole frame
         return slice(0, shape[0]), slice(0, shape[1])
-    top, left = int(region["top"]), int(region["left"])
-    return slice(top, top + int(region["height"])), slice(left, left + int(region["width"]))
+    return region.rows, region.cols
 
 
 def region_plane(desc, image: np.ndarray, *, what: str = "image") -> np.ndarray:

@@ -18,6 +18,7 @@ import numpy as np
 from matplotlib.ticker import FuncFormatter
 
 from lterror.errors import InputError
+from lterror.region import Region
 from lterror.report._runs import error_image, reference_plane
 from lterror.report._style import figure_format, plain, plt, save_figure, style
 from lterror.report.plots import check_same_region
@@ -181,10 +182,10 @@ def mean_image_figure(descriptors: Sequence, *, exposure: float | None = None, t
             rgb, _ = tonemap(d.mean_image, exposure=ev)
             ax.imshow(rgb)
             ax.set_title(plain(d.name))
-            reg = getattr(d, "region", None) or {}
+            reg = Region.of_descriptor(d)
             h, w = rgb.shape[:2]
-            if reg.get("mode", "center") != "full" and reg and (reg["height"] < h or reg["width"] < w):
-                ax.add_patch(plt.Rectangle((reg["left"] - 0.5, reg["top"] - 0.5), reg["width"], reg["height"],
+            if getattr(d, "region", None) and reg.mode != "full" and (reg.height < h or reg.width < w):
+                ax.add_patch(plt.Rectangle((reg.left - 0.5, reg.top - 0.5), reg.width, reg.height,
                                            fill=False, edgecolor="#56B4E9", linewidth=0.8, linestyle="--"))
         fig.suptitle(plain(title + "; " if title else "") + f"mean of the runs, exposure {ev:+.1f} EV, sRGB, clipped",
                      fontsize=8)

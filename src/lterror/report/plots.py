@@ -16,6 +16,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from lterror.errors import InputError
+from lterror.region import Region
 from lterror.report._style import colour_for, figure_format, plain, plt, save_figure, style
 
 # (first group, last group, alpha): 0-based rows of ese_bands; nested, so overlaps darken inwards
@@ -23,13 +24,8 @@ BANDS = (("tail", 0, 5, 0.13), ("body", 1, 4, 0.17), ("head", 2, 3, 0.22))
 
 
 def region_size(desc) -> tuple[int, int]:
-    """(height, width) of a descriptor's analysis region."""
-    region = getattr(desc, "region", None) or {}
-    try:
-        return int(region["height"]), int(region["width"])
-    except (KeyError, TypeError, ValueError):
-        s = int(np.asarray(desc.sdpp).shape[0])
-        return s, int(np.asarray(desc.sdpp).shape[1])
+    """(height, width) of a descriptor's analysis region (:class:`lterror.region.Region`)."""
+    return Region.of_descriptor(desc).size
 
 
 def check_same_region(descriptors: Sequence) -> None:
