@@ -447,8 +447,11 @@ def test_cooldown_check_makes_the_large_step_rate_real(builtin):
     samples = x["burnin_spp"] * 32 * 32
     assert 1_050_000 + 500_000 * (len(div) - 1) <= samples < 1_050_000 + 500_000 * (len(div) - 1) + 20_000
     assert rel_diff(checked.image, at_05) > 0.1, rel_diff(checked.image, at_05)
-    assert x["cooldown_check_seconds"] > 0 and x["burnin_seconds"] <= checked.seconds
-    assert checked.seconds <= wall - x["cooldown_check_seconds"] + 0.05
+    # the twin's time is kept out: the run's seconds and the twin's are disjoint parts of the call,
+    # and the run's hold its setup, burn-in and render (all on the same clock, no slack)
+    assert x["cooldown_check_seconds"] > 0
+    assert checked.seconds + x["cooldown_check_seconds"] <= wall
+    assert checked.seconds >= x["setup_seconds"] + x["burnin_seconds"] + x["render_seconds"] - 1e-9  # rounding
 
     with pytest.raises(RenderError) as exc:
         backend(0.05, burnin_max_samples=1_050_000).render(seed=5, spp=64)

@@ -12,8 +12,7 @@ import pytest
 
 from lterror.errors import RenderError, StudyError
 from lterror.render import get_backend
-from lterror.render.mitsuba import (INTEGRATORS, SAMPLERS, MitsubaBackend, find_llvm, llvm_library_version,
-                                    write_mitsuba_xml)
+from lterror.render.mitsuba import MitsubaBackend, find_llvm, llvm_library_version, write_mitsuba_xml
 from lterror.scenes import builtin_scene
 
 LUM = np.array([0.212671, 0.715160, 0.072169])
@@ -47,10 +46,26 @@ def test_validate_names_key_and_allowed_values(algo, match):
         MitsubaBackend.validate(algo)
 
 
+def _documented(key: str) -> list[str]:
+    """The values docs/scenes.md lists for an algorithm key (its options table's second column)."""
+    text = (Path(__file__).resolve().parents[2] / "docs" / "scenes.md").read_text()
+    row = re.search(rf"^\| `{key}` \| ([^|]+) \|", text, re.M)
+    assert row, f"docs/scenes.md documents no {key}"
+    return [v.strip() for v in row.group(1).split(",")]
+
+
 def test_validate_accepts_every_documented_choice():
-    for i in INTEGRATORS:
-        for s in SAMPLERS:
-            MitsubaBackend.validate({"integrator": i, "sampler": s, "max_depth": -1, "spp": 3})
+    """Every integrator and sampler the documentation lists is accepted, and renders: a finite,
+    non-black image at 8x8 with at least the budget asked for."""
+    integrators, samplers = _documented("integrator"), _documented("sampler")
+    assert len(integrators) >= 3 and len(samplers) >= 5
+    for i in integrators:
+        for s in samplers:
+            algo = {"integrator": i, "sampler": s, "max_depth": -1, "spp": 3}
+            MitsubaBackend.validate(algo)
+            r = backend(res=8, threads=1, **algo).render(seed=1, spp=3)
+            assert r.image.shape == (8, 8, 3) and np.all(np.isfinite(r.image)) and r.image.sum() > 0, (i, s)
+            assert r.spp >= 3 and r.extra["integrator"] == i and r.extra["sampler"] == s
 
 
 def test_same_seed_bit_identical_and_result_fields():
@@ -231,3 +246,25 @@ def test_default_process_uses_llvm_and_keeps_stdout_clean():
     p = _child({})
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stdout == "" and "VARIANT llvm_ad_rgb" in p.stderr and "lterror: mitsuba" not in p.stderr
+
+
+def test_a_scene_files_folder_does_not_outlive_its_load(tmp_path):
+    """Mitsuba's file resolver is process-global: a scene file's folder resolves its own meshes
+    while it loads and is gone afterwards, so a later job's relative paths cannot find them (a
+    long-lived worker serves many studies)."""
+    import mitsuba as mi
+
+    first = write_mitsuba_xml(builtin_scene("caustic"), tmp_path / "a" / "caustic.xml", spp=2, resolution=(8, 8))
+    b = MitsubaBackend()
+    b.prepare(first, {"name": "t", "renderer": "mitsuba"}, resolution=(8, 8), threads=1)  # selects the variant
+    resolver = mi.file_resolver()
+    before = [str(resolver[i]) for i in range(len(resolver))]
+    b.prepare(first, {"name": "t", "renderer": "mitsuba"}, resolution=(8, 8), threads=1)
+    assert b.render(seed=1, spp=2).image.sum() > 0  # its meshes were found
+    assert [str(resolver[i]) for i in range(len(resolver))] == before
+    # another folder's scene naming the same relative mesh paths does not find the first's
+    other = tmp_path / "b" / "caustic.xml"
+    other.parent.mkdir()
+    other.write_text(first.read_text())
+    with pytest.raises(RenderError):
+        MitsubaBackend().prepare(other, {"name": "t", "renderer": "mitsuba"}, resolution=(8, 8), threads=1)

@@ -121,3 +121,35 @@ def test_documented_options_are_the_declared_ones(renderer, doc):
     assert m.group(1) == options_markdown(get_backend(renderer)), (
         "regenerate it: python -c 'from lterror.render import get_backend; from lterror.render.base import "
         f"options_markdown; print(options_markdown(get_backend(\"{renderer}\")))'")
+
+
+# ------------------------------------------------------------------------------------------
+# process-global renderer state, for long-lived workers serving many studies
+
+
+def test_luxcore_errors_quote_their_own_sessions_log():
+    """LuxCore has one log handler per process: a session's messages quote only the lines logged
+    since it began, never an earlier session's."""
+    from lterror.render.luxcore import loader
+
+    loader._log_handler("an earlier session's failure")
+    mark = loader.log_mark()
+    assert loader.recent_log(mark) == ""
+    loader._log_handler("this session's line\n")
+    assert loader.recent_log(mark) == "this session's line"
+    assert "earlier" in loader.recent_log(0)
+
+
+def test_libllvm_detection_is_shared_not_mitsubas():
+    """The command backend's DRJIT_LIBLLVM_PATH comes from lterror.render.llvm, without importing
+    the Mitsuba backend (or Dr.Jit)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from lterror.render.command import _usable_llvm; _usable_llvm(); "
+            "print(sorted(m for m in sys.modules if m.startswith(('lterror.render.mitsuba', 'drjit', 'mitsuba'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+    from lterror.render import llvm, mitsuba
+
+    assert mitsuba.configure_llvm is llvm.configure_llvm  # the old import path still works

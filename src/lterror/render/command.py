@@ -32,7 +32,7 @@ libLLVM
     Mitsuba 3's own ``mitsuba`` command picks a libLLVM by itself and, on a machine whose first
     match is Debian 12's libLLVM 15, aborts at the first render (``LLVM ERROR: Cannot select ...
     fminimum``). So every command's environment gets ``DRJIT_LIBLLVM_PATH`` set to the library
-    :func:`lterror.render.mitsuba.configure_llvm` chose for the in-process backend (libLLVM >= 17),
+    :func:`lterror.render.llvm.configure_llvm` chose for the in-process backend (libLLVM >= 17),
     unless the study's ``env`` sets it or none was found; the variable means nothing to other
     renderers. The value used is recorded in each run's ``extra``.
 """
@@ -363,7 +363,7 @@ def _read_log(path: Path) -> bytes:
 def _usable_llvm() -> str | None:
     """The libLLVM (>= 17) the Mitsuba backend's detection chose, or None (none found, or the
     parent's own ``DRJIT_LIBLLVM_PATH`` names an unusable one: the child then inherits it as is)."""
-    from lterror.render.mitsuba import configure_llvm  # does not import drjit
+    from lterror.render.llvm import configure_llvm  # does not import drjit
 
     status = configure_llvm()
     return status.path if status.usable else None
