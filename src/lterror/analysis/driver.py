@@ -1,0 +1,268 @@
+"""``analyze``: many short runs in, one descriptor out (METHOD.md sections 3 and 4).
+
+Each run is decoded exactly once. With a reference the analysis is a single pass. Without one, the
+reference is the mean of the runs, which is only known after all runs have been seen: pass 1
+decodes every run, adds it to the mean and stores its float64 analysis-region planes (lossless) in
+a temporary cache; pass 2 computes the errors from the cache. The passes are the kernel's chunk
+functions (:mod:`lterror.analysis.kernel`), scheduled by a :class:`~lterror.analysis.kernel.ThreadDriver`
+and merged. Memory is independent of the number of runs except for the per-run MSEs and radial
+spectra.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from typing import Sequence
+
+import numpy as np
+
+from lterror.analysis.inputs import (
+    as_runs,
+    check_folder,
+    reference_name,
+    reference_pixels,
+    refuse_identical_runs,
+    refuse_repeated_runs,
+)
+from lterror.analysis.kernel import (
+    Cache,
+    Plan,
+    ThreadDriver,
+    decode_chunk,
+    error_chunk,
+    merge_errors,
+)
+from lterror.analysis.statistics import (
+    noise_share,
+    reference_noise,
+    run_errors,
+    statistics,
+)
+from lterror.descriptor import Descriptor
+from lterror.ensemble import plane
+from lterror.errors import InputError
+from lterror.io.runsets import Run
+from lterror.region import REGION_MODES, Region
+from lterror.spectrum import annular_operator, radial_operator
+
+#: kept for callers of lterror 0.1
+REGIONS = REGION_MODES
+CHANNELS = ("y", "rgb")
+
+
+def _progress(enabled: bool):
+    if not enabled:
+        return contextlib.nullcontext(None)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeRemainingColumn(), transient=True)
+
+
+def _advancer(bar, description: str, total: int):
+    """A thread-safe progress callback for one pass (or a no-op without a bar)."""
+    if bar is None:
+        return lambda: None
+    import threading
+
+    task = bar.add_task(description, total=total)
+    lock = threading.Lock()
+
+    def advance():
+        with lock:
+            bar.advance(task)
+
+    return advance
+
+
+def _plan(runs: Sequence[Run], *, region: str, channels: str, relative: bool, with_reference: bool) -> Plan:
+    """The fixed part of an analysis, from run 0 (decoded here, and not again)."""
+    first = runs[0].read()
+    height, width, n_channels = first.shape
+    if min(height, width) < 2:
+        raise InputError(f"{runs[0].path}: image of {height}x{width} pixels is smaller than 2x2")
+    if channels == "rgb" and n_channels != 3:
+        raise InputError(f"{runs[0].path}: channels='rgb' needs RGB runs, this one has 1 channel")
+    reg = Region.of(height, width, region)
+    operator = radial_operator(reg.height) if reg.mode == "center" else annular_operator(reg.height, reg.width)
+    return Plan(runs=tuple(runs), shape=first.shape, region=reg,
+                planes=("Y", *(("R", "G", "B") if channels == "rgb" else ())), relative=relative,
+                operator=operator, with_reference=with_reference, first=first)
+
+
+def analyze(
+    runs: str | os.PathLike | Sequence[str | os.PathLike] | Sequence[Run],
+    *,
+    reference: str | os.PathLike | None = None,
+    relative: bool = False,
+    region: str = "center",
+    channels: str = "y",
+    spp: float | None = None,
+    seconds: float | None = None,
+    name: str | None = None,
+    out: str | os.PathLike | None = None,
+    drop_nonfinite_runs: bool = False,
+    workers: int | None = None,
+    progress: bool = False,
+    cache_dir: str | os.PathLike | None = None,
+    scene: str | None = None,
+    algorithm: str | None = None,
+    source: str | None = None,
+) -> Descriptor:
+    """Compute the error descriptor of an ensemble of short, independent runs.
+
+    Implements METHOD.md section 3 (Celarek et al. 2019). With luminance ``Y`` and reference
+    ``Y_ref`` (``luminance(reference)``, or ``luminance(mean_n I_n)`` without one), the error image
+    of run ``n`` normalised to one second of rendering is
+
+    ``E_n = (Y_n - Y_ref) * sqrt(tau * spp_n)``,  ``tau = mean_n (t_n / spp_n)``
+
+    (divided by ``Y_ref + 0.001`` with ``relative=True``). Then ``m_n = mean_pixels E_n**2``,
+    ``mse = mean_n m_n``, ``SDpp = sqrt(mean_n E_n**2)``, the covariance image
+    ``C = 1/(N-1) sum_n (E_n**2 - V) mean_pixels(E_n**2 - V)``, and the error spectrum ensemble: the
+    radial averages of ``|FFT2(E_n)|**2``, grouped by the rank of ``m_n`` into the percentile bands
+    0-10, 10-20, 20-50, 50-80, 80-90, 90-100 %.
+
+    Parameters
+    ----------
+    runs : path, sequence of paths, or sequence of :class:`lterror.io.runsets.Run`
+        A folder of runs or the run files (taken in path order), or runs with their metadata.
+    reference : path, optional
+        Reference image of the same size; without one the mean of the runs is the reference.
+    relative : bool
+        Relative error ``E / (Y_ref + 0.001)`` instead of absolute error.
+    region : {"center", "full"}
+        ``"center"`` (the authors' centred power-of-two square, radial average by bilinear sampling)
+        or ``"full"`` (the whole frame, any size, annular bins; see :func:`lterror.spectrum.annular_operator`).
+    channels : {"y", "rgb"}
+        ``"rgb"`` adds one descriptor per colour channel (``descriptor.channels``).
+    spp, seconds : float, optional
+        Sample budget and render seconds of every run, where no manifest or file name gives them.
+    name : str, optional
+        The algorithm's name in the label; default: the runs' folder name.
+    out : path, optional
+        Folder to save ``NAME.npz`` and ``NAME.json`` in.
+    drop_nonfinite_runs : bool
+        Exclude runs with NaN or Inf pixels (listed in ``dropped_runs``) instead of failing.
+    workers : int, optional
+        Threads for decoding and FFTs (default: the number of cores).
+    progress : bool
+        Show a progress bar.
+    cache_dir : path, optional
+        Folder for the temporary memory-mapped cache of reference-less mode.
+
+    Returns
+    -------
+    Descriptor
+
+    Raises
+    ------
+    InputError
+        Fewer than two runs, unreadable or mismatched images, non-finite pixels, missing metadata,
+        a reference of the wrong size, or unknown options; the message names the file and the remedy.
+    """
+    if region not in REGION_MODES:
+        raise InputError(f"region = {region!r} is not known; allowed values: {', '.join(REGION_MODES)}")
+    channels = str(channels).lower()
+    if channels not in CHANNELS:
+        raise InputError(f"channels = {channels!r} is not known; allowed values: {', '.join(CHANNELS)}")
+    driver = ThreadDriver(workers or os.cpu_count() or 1)
+    check_folder(out, "out", create=True)
+    check_folder(cache_dir, "cache_dir", create=False)
+
+    run_list = as_runs(runs, reference=reference, spp=spp, seconds=seconds)
+    refuse_repeated_runs(run_list)
+    if len(run_list) < 2:
+        where = run_list[0].path if run_list else runs
+        raise InputError(f"{where}: only {len(run_list)} run; the method needs N >= 2 independent runs "
+                         "with different seeds (typically 50 or more)")
+    if name is None:
+        name = run_list[0].path.parent.name or "runs"
+    plan = _plan(run_list, region=region, channels=channels, relative=relative, with_reference=reference is not None)
+    reg, planes = plan.region, plan.planes
+    rows, cols = reg.rows, reg.cols
+    height, width = plan.shape[:2]
+
+    ref_planes = None
+    if reference is not None:
+        ref_img = reference_pixels(reference)
+        if ref_img.shape[:2] != (height, width):
+            raise InputError(f"{reference}: reference is {ref_img.shape[1]}x{ref_img.shape[0]} pixels but the "
+                             f"runs are {width}x{height}; use the reference rendered at the runs' resolution")
+        if channels == "rgb" and ref_img.shape[2] != 3:
+            raise InputError(f"{reference}: channels='rgb' needs an RGB reference")
+        ref_planes = {ch: plane(ref_img[rows, cols], ch) for ch in planes}
+    ref_noise = None if reference is None else reference_noise(reference, (height, width), planes, (rows, cols))
+
+    n = len(run_list)
+    cache = None if ref_planes is not None else Cache(n, (len(planes), reg.height, reg.width),
+                                                        None if cache_dir is None else str(cache_dir))
+    try:
+        with _progress(progress) as bar:
+            advance = _advancer(bar, "decoding", n)
+            contexts = None if ref_planes is None else plan.contexts(ref_planes)
+            parts = driver.map(lambda chunk: decode_chunk(plan, chunk, contexts=contexts, cache=cache,
+                                                          progress=advance), range(n))
+            total = parts[0]
+            for part in parts[1:]:
+                total.merge(part)
+            refuse_identical_runs(run_list, total.sums)
+
+            dropped = sorted(total.nonfinite)
+            if dropped and not drop_nonfinite_runs:
+                lines = [f"{run_list[i].path}: {total.nonfinite[i]} pixels are NaN or Inf" for i in dropped]
+                raise InputError("; ".join(lines[:10]) + (f"; and {len(lines) - 10} more runs" if len(lines) > 10 else "")
+                                 + ". Fix the renderer's output, or pass --drop-nonfinite-runs "
+                                 "(drop_nonfinite_runs=True) to exclude these runs (they are listed in the JSON)")
+            kept = [i for i in range(n) if i not in total.nonfinite]
+            if len(kept) < 2:
+                raise InputError(f"{run_list[0].path.parent}: only {len(kept)} run(s) left after dropping "
+                                 f"{len(dropped)} with non-finite pixels; N >= 2 runs are needed")
+            mean_image = total.mean.mean()
+
+            if contexts is None:  # reference-less: pass 2 against the mean of the runs
+                contexts = plan.contexts({ch: plane(reg.crop(mean_image), ch) for ch in planes})
+                advance = _advancer(bar, "errors", len(kept))
+                for errors in driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts, cache=cache,
+                                                                   progress=advance), kept):
+                    merge_errors(total.errors, errors)
+    finally:
+        if cache is not None:
+            cache.close()
+
+    kept_runs = [run_list[i] for i in kept]
+    tau = float(np.mean([r.seconds / r.spp for r in kept_runs]))
+    mean_spp = float(np.mean([r.spp for r in kept_runs]))
+    common = dict(
+        time_per_sample=tau, mean_spp=mean_spp, frequency=plan.operator.frequency.copy(), mean_image=mean_image,
+        reference=reference_name(reference), error="relative" if relative else "absolute",
+        region=reg.as_dict(), runs=[r.as_dict() for r in kept_runs],
+        dropped_runs=[{"path": str(run_list[i].path), "nonfinite_pixels": total.nonfinite[i]} for i in dropped],
+        scene=scene, algorithm=algorithm, source=source, drop_nonfinite_runs=bool(drop_nonfinite_runs),
+    )
+    descs = {}
+    for ch in planes[1:] + planes[:1]:  # the channels first: the Y descriptor holds them
+        res = total.errors[ch].finalize(tau)
+        descs[ch] = Descriptor(
+            name=name, n=res["n"], mse=res["mse"], mse_variance=res["mse_variance"], rmse=res["rmse"],
+            rmse_std=res["rmse_std"], ese_mean=res["ese_mean"], ese_bands=res["ese_bands"], sdpp=res["sdpp"],
+            covariance=res["covariance"], mse_per_run=res["mse_per_run"], channel=ch, **common,
+            **statistics(res, with_reference=reference is not None, spp=[r.spp for r in kept_runs],
+                          noise=None if ref_noise is None else noise_share(ref_noise[ch], ref_planes[ch], relative,
+                                                                            tau, mean_spp)),
+            **(run_errors(kept_runs, res["mse_per_run"], contexts[ch], (rows, cols), ch, tau) if ch == "Y" else {}),
+            **({"channels": {c: descs[c] for c in planes[1:]}} if ch == "Y" else {}),
+        )
+    desc = descs["Y"]
+    if out is not None:
+        desc.save(out)
+    return desc
+
+

@@ -1,0 +1,201 @@
+"""The analysis kernel: plain functions from (a chunk of runs, the analysis plan) to a mergeable
+partial state, and a driver that only schedules chunks and merges them.
+
+Pass 1 (:func:`decode_chunk`) decodes each run of its chunk once: the float64 pixels go into the
+mean image, their luminance sum into the finite check (and the identical-run check); with a
+reference, their errors go into the error accumulators at once; without one, their region planes
+go to a :class:`Cache` for pass 2 (:func:`error_chunk`), which needs the mean of all runs as the
+reference. Every partial state merges in any order with the same numbers up to float rounding,
+so a chunk can run on a thread (:class:`ThreadDriver`, the default) or elsewhere.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from lterror.ensemble import ErrorAccumulator, ErrorContext, MeanAccumulator, luminance
+from lterror.errors import InputError
+from lterror.io.runsets import Run
+from lterror.region import Region
+from lterror.spectrum import SpectrumOperator
+
+#: groups of runs for the jackknife interval of bias2 (run index mod 10)
+BIAS_GROUPS = 10
+
+
+def _nothing() -> None:
+    """The default progress callback."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What is fixed for one analysis: the runs, their shape, the region, the analysed planes
+    (``"Y"``, and ``"R"``, ``"G"``, ``"B"`` with ``channels="rgb"``), the error kind and the
+    radial-average operator. ``first`` is run 0's pixels, decoded to learn the shape (so that no
+    run is decoded twice)."""
+
+    runs: tuple[Run, ...]
+    shape: tuple[int, int, int]
+    region: Region
+    planes: tuple[str, ...]
+    relative: bool
+    operator: SpectrumOperator
+    with_reference: bool
+    first: np.ndarray = field(repr=False, default=None)
+
+    def contexts(self, reference_planes: dict[str, np.ndarray]) -> dict[str, ErrorContext]:
+        """The error contexts of the planes given the reference's region planes."""
+        return {ch: ErrorContext(reference_planes[ch], self.relative, self.operator) for ch in self.planes}
+
+    def accumulators(self, contexts: dict[str, ErrorContext]) -> dict[str, ErrorAccumulator]:
+        """Fresh error accumulators: with a reference, with the bias groups; the Y plane keeps
+        the MSE-versus-N curves."""
+        groups = BIAS_GROUPS if self.with_reference else 0
+        return {ch: ErrorAccumulator(contexts[ch], groups=groups, curves=ch == "Y") for ch in self.planes}
+
+
+@dataclass
+class Partial:
+    """The mergeable state of a chunk of runs: the mean image, the error accumulators (after pass
+    1 with a reference, after pass 2 without), the runs with non-finite pixels (index: count) and
+    every finite run's luminance sum."""
+
+    mean: MeanAccumulator
+    errors: dict[str, ErrorAccumulator] = field(default_factory=dict)
+    nonfinite: dict[int, int] = field(default_factory=dict)
+    sums: dict[int, float] = field(default_factory=dict)
+
+    def merge(self, other: "Partial") -> "Partial":
+        self.mean.merge(other.mean)
+        self.nonfinite.update(other.nonfinite)
+        self.sums.update(other.sums)
+        merge_errors(self.errors, other.errors)
+        return self
+
+
+def merge_errors(into: dict[str, ErrorAccumulator], other: dict[str, ErrorAccumulator]) -> dict:
+    for ch, acc in other.items():
+        if ch in into:
+            into[ch].merge(acc)
+        else:
+            into[ch] = acc
+    return into
+
+
+class Cache:
+    """Temporary file with one slot of float64 region planes per run.
+
+    The file's blocks are allocated up front; slots are written with ``pwrite`` (no mapping, so no
+    page faults in this process) and read back memory-mapped one slot at a time, so resident memory
+    does not grow with N.
+    """
+
+    def __init__(self, n: int, shape: tuple[int, ...], directory: str | None):
+        self.shape = shape
+        self.slot_bytes = int(np.prod(shape)) * 8
+        self.fd, self.path = tempfile.mkstemp(prefix="lterror-cache-", suffix=".f64", dir=directory)
+        try:
+            # allocate the file's blocks up front: ext4 then writes 10x faster than into a sparse
+            # file (measured), and a full disk is reported now rather than half-way through
+            os.posix_fallocate(self.fd, 0, self.slot_bytes * n)
+        except OSError as exc:
+            self.close()
+            raise InputError(f"cannot create the analysis cache in {directory or tempfile.gettempdir()} "
+                             f"({exc}); free disk space or pass cache_dir= / --cache-dir") from None
+
+    def write(self, index: int, planes: Sequence[np.ndarray]) -> None:
+        offset = index * self.slot_bytes
+        for p in planes:
+            data = np.ascontiguousarray(p, dtype=np.float64)
+            written = os.pwrite(self.fd, data, offset)
+            if written != data.nbytes:
+                raise InputError(f"{self.path}: short write to the analysis cache (disk full?); "
+                                 "free disk space or pass --cache-dir")
+            offset += data.nbytes
+
+    def read(self, index: int) -> np.memmap:
+        return np.memmap(self.path, dtype=np.float64, mode="r", offset=index * self.slot_bytes,
+                         shape=self.shape)
+
+    def close(self):
+        with contextlib.suppress(OSError):
+            os.close(self.fd)
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self.path)
+
+
+
+def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext] | None,
+                 cache: Cache | None, progress: Callable[[], None] = _nothing) -> Partial:
+    """Pass 1 over the runs ``indices``: decode each once; with ``contexts`` (a reference) add its
+    errors, else write its region planes to ``cache``."""
+    height, width, n_channels = plan.shape
+    rows, cols = plan.region.rows, plan.region.cols
+    part = Partial(MeanAccumulator(plan.shape),
+                   errors={} if contexts is None else plan.accumulators(contexts))
+    pixels, lum = np.empty(plan.shape), np.empty(plan.shape[:2])  # float64 buffers, once per chunk
+    first = plan.runs[0]
+    for i in indices:
+        run = plan.runs[i]
+        img = plan.first if i == 0 and plan.first is not None else run.read()
+        if img.shape != plan.shape:
+            raise InputError(f"{run.path}: image is {img.shape[1]}x{img.shape[0]}x{img.shape[2]} but "
+                             f"{first.path} is {width}x{height}x{n_channels}; all runs of an "
+                             "ensemble must have the same size and channels")
+        np.copyto(pixels, img)  # float64 once, for the mean and the luminance
+        luminance(pixels, out=lum)
+        # any NaN or Inf pixel in any channel makes the luminance sum non-finite (all weights are
+        # positive)
+        total_lum = float(lum.sum())
+        if not math.isfinite(total_lum):
+            part.nonfinite[i] = int(np.count_nonzero(~np.isfinite(img).all(axis=2)))
+            progress()
+            continue
+        part.sums[i] = total_lum
+        part.mean.add(pixels)
+        region_planes = [lum[rows, cols]] + [pixels[rows, cols, "RGB".index(ch)] for ch in plan.planes[1:]]
+        if contexts is not None:
+            for ch, p in zip(plan.planes, region_planes):
+                part.errors[ch].add(i, p, run.spp)
+        else:
+            cache.write(i, region_planes)
+        progress()
+    return part
+
+
+def error_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext], cache: Cache,
+                progress: Callable[[], None] = _nothing) -> dict[str, ErrorAccumulator]:
+    """Pass 2 over the runs ``indices`` (reference-less): their errors from the cached planes."""
+    errors = plan.accumulators(contexts)
+    for i in indices:
+        slot = cache.read(i)
+        for c, ch in enumerate(plan.planes):
+            errors[ch].add(i, slot[c], plan.runs[i].spp)
+        del slot
+        progress()
+    return errors
+
+
+class ThreadDriver:
+    """Runs a chunk function on ``workers`` threads (decoding, FFTs and numpy release the GIL):
+    the items are striped over the threads, one chunk per thread, and the results come back in
+    thread order for the caller to merge."""
+
+    def __init__(self, workers: int):
+        self.workers = max(1, int(workers))
+
+    def map(self, chunk: Callable[[Sequence[int]], object], items: Sequence[int]) -> list:
+        stripes = [list(items[k::self.workers]) for k in range(self.workers)]
+        stripes = [s for s in stripes if s] or [[]]
+        if len(stripes) == 1:
+            return [chunk(stripes[0])]
+        with ThreadPoolExecutor(max_workers=len(stripes), thread_name_prefix="lterror") as pool:
+            return [f.result() for f in [pool.submit(chunk, s) for s in stripes]]

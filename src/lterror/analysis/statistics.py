@@ -1,0 +1,147 @@
+"""The descriptor's statistics beside METHOD.md's names: intervals, the tail diagnosis, the
+corrections for a reference-less mse and for a reference's own noise, and the single runs' errors."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from lterror.ensemble import RELATIVE_EPSILON, ErrorContext, plane
+from lterror.errors import InputError
+from lterror.io.runsets import Run
+
+
+def bootstrap_mse_interval(m: np.ndarray, *, confidence: float = 0.95, resamples: int = 4000,
+                           seed: int = 0) -> tuple[float, float]:
+    """Interval for the mean of the ``m_n``: :func:`lterror.stats.mean_interval` (bootstrap-t).
+
+    Resampling is over runs with a fixed seed, so the interval is reproducible. Its coverage is
+    measured in ``benchmarks/coverage.py`` (docs/statistics.md).
+    """
+    from lterror.stats import mean_interval
+
+    return mean_interval(m, confidence=confidence, resamples=resamples, seed=seed)
+
+
+def run_errors(runs: Sequence[Run], m: np.ndarray, context: ErrorContext, crop, ch: str, tau: float) -> dict:
+    """The best, median and worst run's time-normalised error image (float32, the region), so that
+    the report shows them without the runs; the three are decoded once more (the median is known
+    only at the end)."""
+    rows, cols = crop
+    order = np.argsort(m, kind="stable")
+    picks = [int(order[0]), int(order[(m.size - 1) // 2]), int(order[-1])]
+    images = []
+    for i in picks:
+        pixels = np.asarray(runs[i].read(), dtype=np.float64)[rows, cols]
+        images.append(context.error(plane(pixels, ch), runs[i].spp) * math.sqrt(tau))
+    return {"run_errors": np.stack(images).astype(np.float32), "run_errors_index": np.array(picks)}
+
+
+def statistics(res: dict, *, with_reference: bool, spp: Sequence[float],
+                noise: tuple[float, float] | None = None) -> dict:
+    """The descriptor's intervals, tail diagnosis and corrections from an accumulator's result.
+
+    ``noise`` is a reference's own noise as (its share of mse per second, its share of bias2), for a
+    reference rendered by lterror; they are subtracted in ``mse_corrected`` and ``bias2_corrected``.
+    """
+    from lterror.errors import warn
+    from lterror.stats import (
+        column_mean_intervals,
+        mean_interval_method,
+        refless_factor,
+        tail_index,
+    )
+
+    m = res["mse_per_run"]
+    low, high = bootstrap_mse_interval(m)
+    factor = 1.0 if with_reference else refless_factor(np.asarray(spp))
+    share_mse, share_bias2 = noise if noise is not None else (0.0, 0.0)
+    tail = tail_index(m)
+    out = dict(
+        expected_mse_combined=res["variance_combined"] + (res["bias2_raw"] if with_reference else 0.0),
+        bias2=res["bias2_raw"] if with_reference else None, variance_combined=res["variance_combined"],
+        mse_ci95=(low, high), interval_method=mean_interval_method(len(m)), refless_factor=factor,
+        mse_corrected=(res["mse"] - share_mse) / factor,
+        mse_corrected_ci95=((low - share_mse) / factor, (high - share_mse) / factor),
+        ese_mean_ci95=column_mean_intervals(res["spectra"]),
+        **{k: res[k] for k in ("mse_vs_n_k", "mse_vs_n_proxy") if k in res},
+        mse_vs_n_naive=res.get("mse_vs_n_naive") if with_reference else None,
+        reference_noise_known=noise is not None if with_reference else None,
+    )
+    if noise is not None:
+        out.update(reference_noise_mse=share_mse, reference_noise_bias2=share_bias2,
+                   bias2_corrected=res["bias2_raw"] - share_bias2)
+        if share_mse > 0.1 * res["mse"]:
+            warn(f"the reference's own noise is {share_mse / res['mse']:.0%} of the mse (over 10 %): render the "
+                 "reference with more runs or samples; mse_corrected has it subtracted")
+    if tail is not None:
+        out.update(tail_index=tail.alpha, tail_index_se=tail.alpha_se, tail_k=tail.k, heavy_tail=tail.heavy)
+    if with_reference and res["bias2_ci95"] is not None:
+        lo, hi = (x - share_bias2 for x in res["bias2_ci95"])
+        out.update(bias2_ci95=(lo, hi), bias_significant=bool(lo > 0.0))
+    return out
+
+
+REFERENCE_RECORD_FORMAT = "lterror-reference"
+
+
+def reference_noise(reference, shape: tuple[int, int], planes: Sequence[str], crop) -> dict | None:
+    """Per-pixel variance of a reference rendered by lterror (the mean of M runs), per analysis
+    plane, cropped to the region; None for any other reference (its noise is unknown).
+
+    Such a reference ``NAME.exr`` has ``NAME.json`` beside it (format ``lterror-reference``) naming
+    ``NAME.variance.npy`` (the variance of the mean per pixel and channel, ``H x W x C``) and
+    ``NAME.variance-Y.npy`` (that of its luminance, ``H x W``: the channels' noise is correlated, so
+    the luminance's cannot be derived from theirs), or says ``"exact": true`` (a known truth, such
+    as the example model's mean: no noise).
+    """
+    import json
+
+    if not isinstance(reference, (str, os.PathLike)):
+        return None
+    path = Path(reference)
+    record = path.with_suffix(".json")
+    if not record.is_file():
+        return None
+    try:
+        meta = json.loads(record.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(meta, dict) or meta.get("format") != REFERENCE_RECORD_FORMAT:
+        return None
+    rows, cols = crop
+    if meta.get("exact") is True:  # a known truth (the example model's mean): no noise at all
+        return {ch: np.zeros((rows.stop - rows.start, cols.stop - cols.start)) for ch in planes}
+    out = {}
+    try:
+        for ch in planes:
+            if ch == "Y":
+                var = np.load(path.with_name(meta["variance_luminance"]), allow_pickle=False)
+            else:
+                var = np.load(path.with_name(meta["variance"]), allow_pickle=False)[..., "RGB".index(ch)]
+            if var.shape[:2] != shape:
+                raise ValueError(f"variance of {var.shape[1]}x{var.shape[0]} pixels")
+            out[ch] = np.asarray(var, dtype=np.float64)[rows, cols]
+    except (OSError, ValueError, KeyError, IndexError) as exc:
+        raise InputError(f"{record}: the noise record of this reference cannot be used ({exc}); render the "
+                         "reference again with `lterror generate`") from None
+    return out
+
+
+def noise_share(variance: np.ndarray, y_ref: np.ndarray, relative: bool, tau: float,
+                 mean_spp: float) -> tuple[float, float]:
+    """A noisy reference's expected share of mse per second and of bias2.
+
+    With ``Y_ref = mu + eta``, ``eta`` independent of the runs with per-pixel variance ``v``,
+    ``E[m_n] = tau spp_n mean(sigma_n^2 + b^2 + v)`` and ``E[bias2] = b^2 + mean(v)`` (divided by
+    ``(Y_ref + 0.001)^2`` for relative error).
+    """
+    v = variance / (y_ref + RELATIVE_EPSILON) ** 2 if relative else variance
+    bias_share = float(np.mean(v))
+    return tau * mean_spp * bias_share, bias_share
+
+

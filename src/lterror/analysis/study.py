@@ -1,0 +1,100 @@
+"""A whole study directory: every (scene, algorithm) analysed into ``DIR/descriptors``."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from lterror.analysis.driver import analyze
+from lterror.analysis.inputs import check_folder
+from lterror.descriptor import Descriptor
+from lterror.errors import InputError
+from lterror.io.runsets import Run
+
+
+def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None = None,
+                  progress: bool = False, **options) -> list[Descriptor]:
+    """Analyse every (scene, algorithm) of a study directory made by ``lterror generate``.
+
+    Descriptors are written to ``out`` (default ``STUDY_DIR/descriptors``) as
+    ``<scene slug>/<algorithm slug>.{npz,json}`` (:func:`lterror.naming.pair_path`, the rule of the
+    runs' folders); ``options`` are those of :func:`analyze`. A scene with a reference image in
+    the study is analysed against it unless ``reference=`` is given. A pair with fewer than two
+    finished runs is left out with a warning naming it, and a pair with fewer finished runs than
+    the study asks for (a study still being generated) is analysed with a warning saying so.
+    """
+    from lterror.errors import warn
+    from lterror.manifest import Manifest, find_study_manifest
+
+    root = Path(study_dir)
+    mpath = root / "manifest.sqlite"
+    if not mpath.is_file():
+        found = find_study_manifest(root)
+        raise InputError(f"{root}: not a study directory (no manifest.sqlite)"
+                         + (f"; the study is {Path(found).parent}" if found else
+                            "; make one with `lterror generate STUDY.toml --out DIR`"))
+    out = root / "descriptors" if out is None else Path(out)
+    check_folder(out, "out", create=True)
+    with Manifest(mpath) as manifest:
+        pairs = manifest.pairs()
+        wanted = int(manifest.study_value("runs") or 0)
+        rows_of = {pair: sorted(manifest.runs(scene=pair[0], algorithm=pair[1], status="done"),
+                                key=lambda r: r["idx"]) for pair in pairs}
+        references = {scene: _study_reference(manifest, root, scene) for scene, _ in pairs}
+    results, left_out = [], []
+    for scene, algorithm in pairs:
+        rows = rows_of[(scene, algorithm)]
+        if len(rows) < 2:
+            left_out.append(f"{scene}/{algorithm} ({len(rows)} finished run{'s' if len(rows) != 1 else ''})")
+            continue
+        if len(rows) < wanted:
+            warn(f"{scene}/{algorithm}: {len(rows)} of {wanted} runs are finished; its descriptor describes "
+                 "those (run `lterror generate` again to finish the study, then analyse again)")
+        runs = [Run(root / r["path"], float(r["spp"]), float(r["seconds"]),
+                    None if r.get("seed") is None else int(r["seed"])) for r in rows]
+        opts = dict(options)
+        if opts.get("reference") is None and references[scene] is not None:
+            opts["reference"] = references[scene]
+        desc = analyze(runs, name=algorithm, scene=scene, algorithm=algorithm, source=str(root),
+                       progress=progress, **opts)
+        desc.save(out)
+        _remove_superseded(out, desc)
+        results.append(desc)
+    if not results:
+        raise InputError(f"{mpath}: no (scene, algorithm) of the study has two finished runs yet; run "
+                         "`lterror generate` first")
+    if left_out:
+        warn(f"left out, with fewer than the 2 finished runs the method needs: {', '.join(left_out)}; run "
+             "`lterror generate` again to render them")
+    return results
+
+
+def _remove_superseded(out: Path, desc: Descriptor) -> None:
+    """Remove this pair's descriptor files in the flat ``<scene>--<algorithm>`` naming of lterror
+    before 0.2, which two pairs could share; only files whose JSON names this very pair go."""
+    from lterror.descriptor import load
+    from lterror.naming import slugify
+
+    old = out / slugify(f"{desc.scene}--{desc.name}")
+    for ch in ("", *(f"-{c}" for c in desc.channels)):
+        jpath, npath = old.with_name(old.name + ch + ".json"), old.with_name(old.name + ch + ".npz")
+        if not jpath.is_file():
+            continue
+        try:
+            prior = load(jpath)
+        except InputError:
+            continue
+        if (prior.scene, prior.algorithm, prior.name) == (desc.scene, desc.algorithm, desc.name):
+            jpath.unlink()
+            npath.unlink(missing_ok=True)
+
+
+def _study_reference(manifest, root: Path, scene: str) -> Path | None:
+    """The reference image the study file gives for ``scene``, if any."""
+    for info in manifest.pair_info():
+        if info.get("scene") == scene and info.get("reference"):
+            ref = Path(info["reference"])
+            return ref if ref.is_absolute() else root / ref
+    return None
+
+
