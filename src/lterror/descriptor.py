@@ -121,6 +121,11 @@ class Descriptor:
     run_errors, run_errors_index : numpy.ndarray or None
         ``3 x region`` float32: the time-normalised error images E_n of the best, median and worst
         run by m_n, and those runs' indices (input order).
+    study_facts : dict or None
+        For a study's descriptor: what its runs' manifest rows say (``renderers``,
+        ``renderer_versions``, ``facts``: the distinct algorithm facts the backend recorded
+        (integrator, sampler, sampler_kind, consistent_biased), ``threads``, ``hosts``), so that the
+        report needs nothing but the descriptor.
     channels : dict
         With ``channels="rgb"``: the per-channel descriptors ``{"R": ..., "G": ..., "B": ...}``.
     """
@@ -175,6 +180,7 @@ class Descriptor:
     mse_vs_n_naive: np.ndarray | None = None
     run_errors: np.ndarray | None = None
     run_errors_index: np.ndarray | None = None
+    study_facts: dict | None = None
     channels: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -245,6 +251,7 @@ class Descriptor:
             reference_noise_mse=_json_scalar(self.reference_noise_mse),
             reference_noise_bias2=_json_scalar(self.reference_noise_bias2),
             bias2_corrected=_json_scalar(self.bias2_corrected),
+            study_facts=self.study_facts,
         )
         return d
 
@@ -467,6 +474,7 @@ def load(path: str | os.PathLike) -> Descriptor:
         reference_noise_known=meta.get("reference_noise_known"),
         reference_noise_mse=meta.get("reference_noise_mse"), reference_noise_bias2=meta.get("reference_noise_bias2"),
         bias2_corrected=meta.get("bias2_corrected"),
+        study_facts=meta.get("study_facts"),
     )
 
 

@@ -46,6 +46,11 @@ def test_a_study_without_its_runs_and_manifest_gives_the_whole_report(tiny_study
         page = report(sent, out=tmp_path / "r").read_text(encoding="utf-8")
     assert "not shown" not in page
     assert page.count('alt="MSE versus N of') == 2 and page.count('alt="error images of single runs of') == 2
+    # the study's facts come with the descriptors: the renderer, and the per-second note of the
+    # low-discrepancy sampler (its facts say qmc)
+    settings = page.split('<section id="settings">')[1]
+    assert "mitsuba 3." in settings and "not recorded</td><td>8 analysed" not in settings
+    assert "Per second does not hold for pt &lt;i&gt;ld&lt;/i&gt;" in page
     back = lterror.load(next(sent.rglob("pt.json")))
     assert back.mse_vs_n_naive is None and back.mse_vs_n_proxy is not None  # reference-less: proxy only
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -57,6 +58,7 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
             opts["reference"] = references[scene]
         desc = analyze(runs, name=algorithm, scene=scene, algorithm=algorithm, source=str(root),
                        progress=progress, **opts)
+        desc = dataclasses.replace(desc, study_facts=study_facts(rows))
         desc.save(out)
         _remove_superseded(out, desc)
         results.append(desc)
@@ -67,6 +69,28 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
         warn(f"left out, with fewer than the 2 finished runs the method needs: {', '.join(left_out)}; run "
              "`lterror generate` again to render them")
     return results
+
+
+#: the algorithm facts a backend records in each run's ``extra`` (RenderBackend.facts)
+FACT_KEYS = ("integrator", "sampler", "sampler_kind", "consistent_biased")
+
+
+def study_facts(rows: list[dict]) -> dict:
+    """What the report says of a pair's runs, from their manifest rows, so that the descriptor
+    alone is enough: renderers with versions, the distinct algorithm facts, threads and hosts."""
+    def distinct(values):
+        return sorted({v for v in values if v not in (None, "")}, key=str)
+
+    facts = []
+    for r in rows:
+        extra = r.get("extra") or {}
+        f = {k: extra[k] for k in FACT_KEYS if k in extra}
+        if f and f not in facts:
+            facts.append(f)
+    return {"renderers": distinct(r.get("renderer") for r in rows),
+            "renderer_versions": distinct(r.get("renderer_version") for r in rows),
+            "facts": facts, "threads": distinct(r.get("threads") for r in rows),
+            "hosts": distinct(r.get("host") for r in rows)}
 
 
 def _remove_superseded(out: Path, desc: Descriptor) -> None:

@@ -333,6 +333,8 @@ def per_second_notes(descriptors: Sequence, settings: dict[str, list[dict[str, A
     notes = {}
     for d in descriptors:
         got = settings.get(getattr(d, "algorithm", None) or d.name) or settings.get(d.name)
+        if not got and getattr(d, "study_facts", None):  # no manifest: what the descriptor recorded
+            got = list(d.study_facts.get("facts") or [])
         reasons = per_second_reasons(got) if got else []
         if reasons:
             spp = float(d.mean_spp)
@@ -391,9 +393,13 @@ def _settings_rows(manifest_path: Path | None, descriptors: Sequence) -> tuple[l
     else:
         for d in descriptors:
             runs = d.runs or []
-            rows.append([getattr(d, "scene", None) or "", d.name, "not recorded", f"{d.n} analysed",
+            facts = getattr(d, "study_facts", None) or {}
+            renderer = ", ".join(_renderer_text(name, version) for name, version in
+                                 zip(facts.get("renderers") or [], facts.get("renderer_versions") or []))
+            rows.append([getattr(d, "scene", None) or "", d.name, renderer or "not recorded", f"{d.n} analysed",
                          _range([float(r["spp"]) for r in runs]), _range([float(r["seconds"]) for r in runs]),
-                         _range([r.get("seed") for r in runs]), "not recorded", "not recorded"])
+                         _range([r.get("seed") for r in runs]), ", ".join(map(str, facts.get("hosts") or []))
+                         or "not recorded", _range(facts.get("threads") or [])])
         info["source"] = "descriptors"
     return rows, info
 
