@@ -55,11 +55,11 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from lterror.errors import StudyError, warn
-from lterror.naming import pair_path, slugify
+from lterror.naming import slugify
 
 __all__ = ["MANIFEST_NAME", "Manifest", "find_study_manifest"]
 
-MANIFEST_NAME = "manifest.sqlite"
+MANIFEST_NAME = "manifest.sqlite"  # StudyDir.MANIFEST
 SCHEMA_VERSION = 3  # 2: runs.bytes; 3: reference_runs
 
 _SCHEMA = """
@@ -112,14 +112,10 @@ def find_study_manifest(folder: str | Path) -> Path | None:
 
     This is how ``lterror analyze DIR/runs/<scene>/<algorithm>`` finds the study's spp and seconds.
     """
-    p = Path(folder).resolve()
-    if p.is_file():
-        p = p.parent
-    for d in (p, *p.parents):
-        candidate = d / MANIFEST_NAME
-        if candidate.is_file():
-            return candidate
-    return None
+    from lterror.studydir import StudyDir
+
+    study = StudyDir.containing(folder)
+    return None if study is None else study.manifest_path
 
 
 class Manifest:
@@ -311,7 +307,9 @@ class Manifest:
     @staticmethod
     def relative_folder(scene: str, algorithm: str) -> str:
         """A pair's EXR folder relative to the study folder (POSIX form, as stored)."""
-        return f"runs/{pair_path(scene, algorithm)}"
+        from lterror.studydir import StudyDir
+
+        return StudyDir.relative_run_folder(scene, algorithm)
 
     def folder(self, scene: str, algorithm: str) -> Path:
         """Absolute folder of a pair's EXRs."""

@@ -87,6 +87,7 @@ from lterror.executors import Executor, Job, LocalExecutor, Outcome, Task, defau
 from lterror.manifest import Manifest, now_utc
 from lterror.study import (MAX_PAIRS, MAX_RUNS, MAX_WORKERS, Study, load_study, reference_files,
                            reference_options)
+from lterror.studydir import StudyDir
 
 __all__ = ["GenerateSummary", "derive_seed", "reference_seed", "generate", "run_filename", "calibrate"]
 
@@ -669,7 +670,7 @@ def _run_problem(path: Path, size: int | None, resolution: tuple[int, int] | Non
 # references lterror renders itself: [[scene]] reference = { algorithm, spp, runs }
 
 
-REFERENCES_FOLDER = "references"
+REFERENCES_FOLDER = StudyDir.REFERENCES
 REFERENCE_FORMAT = "lterror-reference"
 REFERENCE_FORMAT_VERSION = 1
 

@@ -10,11 +10,7 @@
 from lterror.analysis.driver import CHANNELS, REGIONS, analyze
 from lterror.analysis.inputs import refuse_identical_runs, refuse_repeated_runs
 from lterror.analysis.kernel import BIAS_GROUPS
-from lterror.analysis.statistics import (
-           REFERENCE_RECORD_FORMAT,
-           bootstrap_mse_interval,
-           reference_noise,
-)
+from lterror.analysis.statistics import REFERENCE_RECORD_FORMAT, bootstrap_mse_interval, reference_noise
 from lterror.analysis.study import analyze_study
 
 __all__ = ["BIAS_GROUPS", "CHANNELS", "REFERENCE_RECORD_FORMAT", "REGIONS", "analyze", "analyze_study",

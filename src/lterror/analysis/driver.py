@@ -17,28 +17,10 @@ from typing import Sequence
 
 import numpy as np
 
-from lterror.analysis.inputs import (
-    as_runs,
-    check_folder,
-    reference_name,
-    reference_pixels,
-    refuse_identical_runs,
-    refuse_repeated_runs,
-)
-from lterror.analysis.kernel import (
-    Cache,
-    Plan,
-    ThreadDriver,
-    decode_chunk,
-    error_chunk,
-    merge_errors,
-)
-from lterror.analysis.statistics import (
-    noise_share,
-    reference_noise,
-    run_errors,
-    statistics,
-)
+from lterror.analysis.inputs import (as_runs, check_folder, reference_name, reference_pixels,
+                                     refuse_identical_runs, refuse_repeated_runs)
+from lterror.analysis.kernel import Cache, Plan, ThreadDriver, decode_chunk, error_chunk, merge_errors
+from lterror.analysis.statistics import noise_share, reference_noise, run_errors, statistics
 from lterror.descriptor import Descriptor
 from lterror.ensemble import plane
 from lterror.errors import InputError
@@ -54,13 +36,7 @@ CHANNELS = ("y", "rgb")
 def _progress(enabled: bool):
     if not enabled:
         return contextlib.nullcontext(None)
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeRemainingColumn,
-    )
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TimeRemainingColumn(), transient=True)

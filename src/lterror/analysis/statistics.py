@@ -49,12 +49,7 @@ def statistics(res: dict, *, with_reference: bool, spp: Sequence[float],
     reference rendered by lterror; they are subtracted in ``mse_corrected`` and ``bias2_corrected``.
     """
     from lterror.errors import warn
-    from lterror.stats import (
-        column_mean_intervals,
-        mean_interval_method,
-        refless_factor,
-        tail_index,
-    )
+    from lterror.stats import column_mean_intervals, mean_interval_method, refless_factor, tail_index
 
     m = res["mse_per_run"]
     low, high = bootstrap_mse_interval(m)

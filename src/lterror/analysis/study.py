@@ -11,6 +11,7 @@ from lterror.analysis.inputs import check_folder
 from lterror.descriptor import Descriptor
 from lterror.errors import InputError
 from lterror.io.runsets import Run
+from lterror.studydir import StudyDir
 
 
 def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None = None,
@@ -25,16 +26,16 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
     the study asks for (a study still being generated) is analysed with a warning saying so.
     """
     from lterror.errors import warn
-    from lterror.manifest import Manifest, find_study_manifest
+    from lterror.manifest import Manifest
 
-    root = Path(study_dir)
-    mpath = root / "manifest.sqlite"
+    study = StudyDir(study_dir)
+    root, mpath = study.root, study.manifest_path
     if not mpath.is_file():
-        found = find_study_manifest(root)
-        raise InputError(f"{root}: not a study directory (no manifest.sqlite)"
-                         + (f"; the study is {Path(found).parent}" if found else
+        found = StudyDir.containing(root)
+        raise InputError(f"{root}: not a study directory (no {StudyDir.MANIFEST})"
+                         + (f"; the study is {found.root}" if found else
                             "; make one with `lterror generate STUDY.toml --out DIR`"))
-    out = root / "descriptors" if out is None else Path(out)
+    out = study.descriptors if out is None else Path(out)
     check_folder(out, "out", create=True)
     with Manifest(mpath) as manifest:
         pairs = manifest.pairs()

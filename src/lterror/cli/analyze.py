@@ -93,17 +93,17 @@ def analyze(runs, reference, relative, region, channels, spp, seconds, name, out
     """
     from lterror.analysis import analyze as run_analysis
     from lterror.analysis import analyze_study
-    from lterror.manifest import MANIFEST_NAME
+    from lterror.studydir import StudyDir
 
     options = dict(reference=reference, relative=relative, region=region, channels=channels.lower(),
                    spp=spp, seconds=seconds, drop_nonfinite_runs=drop_nonfinite_runs, workers=workers,
                    cache_dir=cache_dir)
     progress = sys.stderr.isatty()
-    if len(runs) == 1 and (runs[0] / MANIFEST_NAME).is_file() and (runs[0] / "runs").is_dir():
+    if len(runs) == 1 and StudyDir(runs[0]).is_study():
         if name is not None:
             raise InputError(f"{runs[0]}: --name cannot be used for a whole study (names come from the study file)")
         descriptors = analyze_study(runs[0], out=out, progress=progress, **options)
-        _print_summary(descriptors, out or runs[0] / "descriptors")
+        _print_summary(descriptors, out or StudyDir(runs[0]).descriptors)
         return
     desc = run_analysis(list(runs), name=name, out=out, progress=progress, **options)
     _print_summary([desc], out)
