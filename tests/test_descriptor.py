@@ -152,9 +152,10 @@ def test_accumulators_merge_in_any_order():
         parts[(i * 7) % 3].add(i, p, spp[i])
     merged = parts[2].merge(parts[0]).merge(parts[1])
     a, b = whole.finalize(0.3), merged.finalize(0.3)
-    for key in ("mse", "mse_variance", "rmse_std", "variance_combined", "bias2_raw"):
-        assert b[key] == pytest.approx(a[key], rel=1e-12)
+    for key in ("mse", "mse_variance", "rmse_std", "variance_combined", "bias2"):
+        assert getattr(b, key) == pytest.approx(getattr(a, key), rel=1e-12)
     for key in ("mse_per_run", "sdpp", "covariance", "ese_mean", "ese_bands"):
-        np.testing.assert_allclose(b[key], a[key], rtol=1e-10, atol=1e-14 * np.nanmax(np.abs(a[key])))
+        np.testing.assert_allclose(getattr(b, key), getattr(a, key), rtol=1e-10,
+                                   atol=1e-14 * np.nanmax(np.abs(getattr(a, key))))
     with pytest.raises(ValueError, match="counted twice"):
         merged.merge(whole)

@@ -147,6 +147,34 @@ def _curve_point(j: int) -> int:
     return max(j + 2, int(round(2.0 ** ((j + 2) / 2.0))))
 
 
+@dataclass(frozen=True, kw_only=True, eq=False)
+class EnsembleResult:
+    """What :meth:`ErrorAccumulator.finalize` gives, with the descriptor's own field names.
+
+    ``bias2`` (and ``bias2_ci95``, ``mse_vs_n_naive``) is meaningful only when the reference is not
+    the mean of these runs; ``variance_combined`` is the variance part of the combined render's
+    expected MSE (METHOD.md section 4); ``spectra`` holds each run's radial average (input order).
+    """
+
+    n: int
+    mse: float
+    mse_variance: float
+    rmse: float
+    rmse_std: float
+    mse_per_run: np.ndarray
+    sdpp: np.ndarray
+    covariance: np.ndarray
+    ese_mean: np.ndarray
+    ese_bands: np.ndarray
+    variance_combined: float
+    bias2: float
+    bias2_ci95: tuple[float, float] | None
+    spectra: np.ndarray
+    mse_vs_n_k: np.ndarray | None = None
+    mse_vs_n_proxy: np.ndarray | None = None
+    mse_vs_n_naive: np.ndarray | None = None
+
+
 #: two-sided 95 % Student t quantiles for 1..9 degrees of freedom (the bias2 jackknife's groups - 1)
 _T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 
@@ -282,15 +310,8 @@ class ErrorAccumulator:
         self.run_spectrum.update(other.run_spectrum)
         return self
 
-    def finalize(self, tau: float) -> dict:
-        """The descriptor's arrays and scalars for the accumulated runs.
-
-        Returns a dict with ``n``, ``mse``, ``mse_variance``, ``rmse``, ``rmse_std``,
-        ``mse_per_run`` (input order), ``sdpp``, ``covariance``, ``ese_mean``, ``ese_bands``,
-        ``variance_combined`` (the variance part of the combined render's expected MSE, METHOD.md 4)
-        and ``bias2_raw`` (the squared-bias estimate, meaningful only when the reference is not the
-        mean of these runs).
-        """
+    def finalize(self, tau: float) -> "EnsembleResult":
+        """The descriptor's arrays and scalars for the accumulated runs (:class:`EnsembleResult`)."""
         order = sorted(self.run_mse)
         n = len(order)
         if n < 2:
@@ -308,23 +329,11 @@ class ErrorAccumulator:
                 bands[g] = spectra[ranks[lo:hi]].mean(axis=0)
         # proxy E(MSE) of the combined render (METHOD.md 4), in image units
         var_combined, bias2 = self._combined(self.sum_d, self.sum_d2, n)
-        return {
-            "n": n,
-            "mse": mse,
-            "mse_variance": float(m.var(ddof=1)),
-            "rmse": math.sqrt(mse),
-            "rmse_std": float(np.sqrt(m).std(ddof=1)),
-            "mse_per_run": m,
-            "sdpp": np.sqrt(v),
-            "covariance": cov,
-            "ese_mean": spectra.mean(axis=0),
-            "ese_bands": bands,
-            "variance_combined": var_combined,
-            "bias2_raw": bias2,
-            "bias2_ci95": self._bias2_interval(),
-            "spectra": spectra,
-            **self._curves(),
-        }
+        return EnsembleResult(
+            n=n, mse=mse, mse_variance=float(m.var(ddof=1)), rmse=math.sqrt(mse),
+            rmse_std=float(np.sqrt(m).std(ddof=1)), mse_per_run=m, sdpp=np.sqrt(v), covariance=cov,
+            ese_mean=spectra.mean(axis=0), ese_bands=bands, variance_combined=var_combined, bias2=bias2,
+            bias2_ci95=self._bias2_interval(), spectra=spectra, **self._curves())
 
     def _curves(self) -> dict:
         """The MSE-versus-N curves in input order, at the ends of the curve bins (and at N).

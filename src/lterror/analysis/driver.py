@@ -227,13 +227,13 @@ def analyze(
     for ch in planes[1:] + planes[:1]:  # the channels first: the Y descriptor holds them
         res = total.errors[ch].finalize(tau)
         descs[ch] = Descriptor(
-            name=name, n=res["n"], mse=res["mse"], mse_variance=res["mse_variance"], rmse=res["rmse"],
-            rmse_std=res["rmse_std"], ese_mean=res["ese_mean"], ese_bands=res["ese_bands"], sdpp=res["sdpp"],
-            covariance=res["covariance"], mse_per_run=res["mse_per_run"], channel=ch, **common,
+            name=name, n=res.n, mse=res.mse, mse_variance=res.mse_variance, rmse=res.rmse,
+            rmse_std=res.rmse_std, ese_mean=res.ese_mean, ese_bands=res.ese_bands, sdpp=res.sdpp,
+            covariance=res.covariance, mse_per_run=res.mse_per_run, channel=ch, **common,
             **statistics(res, with_reference=reference is not None, spp=[r.spp for r in kept_runs],
                           noise=None if ref_noise is None else noise_share(ref_noise[ch], ref_planes[ch], relative,
                                                                             tau, mean_spp)),
-            **(run_errors(kept_runs, res["mse_per_run"], contexts[ch], (rows, cols), ch, tau) if ch == "Y" else {}),
+            **(run_errors(kept_runs, res.mse_per_run, contexts[ch], (rows, cols), ch, tau) if ch == "Y" else {}),
             **({"channels": {c: descs[c] for c in planes[1:]}} if ch == "Y" else {}),
         )
     desc = descs["Y"]

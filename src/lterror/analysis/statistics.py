@@ -10,7 +10,7 @@ from typing import Sequence
 
 import numpy as np
 
-from lterror.ensemble import RELATIVE_EPSILON, ErrorContext, plane
+from lterror.ensemble import RELATIVE_EPSILON, EnsembleResult, ErrorContext, plane
 from lterror.errors import InputError
 from lterror.io.runsets import Run
 
@@ -41,7 +41,7 @@ def run_errors(runs: Sequence[Run], m: np.ndarray, context: ErrorContext, crop, 
     return {"run_errors": np.stack(images).astype(np.float32), "run_errors_index": np.array(picks)}
 
 
-def statistics(res: dict, *, with_reference: bool, spp: Sequence[float],
+def statistics(res: EnsembleResult, *, with_reference: bool, spp: Sequence[float],
                 noise: tuple[float, float] | None = None) -> dict:
     """The descriptor's intervals, tail diagnosis and corrections from an accumulator's result.
 
@@ -51,32 +51,32 @@ def statistics(res: dict, *, with_reference: bool, spp: Sequence[float],
     from lterror.errors import warn
     from lterror.stats import column_mean_intervals, mean_interval_method, refless_factor, tail_index
 
-    m = res["mse_per_run"]
+    m = res.mse_per_run
     low, high = bootstrap_mse_interval(m)
     factor = 1.0 if with_reference else refless_factor(np.asarray(spp))
     share_mse, share_bias2 = noise if noise is not None else (0.0, 0.0)
     tail = tail_index(m)
     out = dict(
-        expected_mse_combined=res["variance_combined"] + (res["bias2_raw"] if with_reference else 0.0),
-        bias2=res["bias2_raw"] if with_reference else None, variance_combined=res["variance_combined"],
+        expected_mse_combined=res.variance_combined + (res.bias2 if with_reference else 0.0),
+        bias2=res.bias2 if with_reference else None, variance_combined=res.variance_combined,
         mse_ci95=(low, high), interval_method=mean_interval_method(len(m)), refless_factor=factor,
-        mse_corrected=(res["mse"] - share_mse) / factor,
+        mse_corrected=(res.mse - share_mse) / factor,
         mse_corrected_ci95=((low - share_mse) / factor, (high - share_mse) / factor),
-        ese_mean_ci95=column_mean_intervals(res["spectra"]),
-        **{k: res[k] for k in ("mse_vs_n_k", "mse_vs_n_proxy") if k in res},
-        mse_vs_n_naive=res.get("mse_vs_n_naive") if with_reference else None,
+        ese_mean_ci95=column_mean_intervals(res.spectra),
+        mse_vs_n_k=res.mse_vs_n_k, mse_vs_n_proxy=res.mse_vs_n_proxy,
+        mse_vs_n_naive=res.mse_vs_n_naive if with_reference else None,
         reference_noise_known=noise is not None if with_reference else None,
     )
     if noise is not None:
         out.update(reference_noise_mse=share_mse, reference_noise_bias2=share_bias2,
-                   bias2_corrected=res["bias2_raw"] - share_bias2)
-        if share_mse > 0.1 * res["mse"]:
-            warn(f"the reference's own noise is {share_mse / res['mse']:.0%} of the mse (over 10 %): render the "
+                   bias2_corrected=res.bias2 - share_bias2)
+        if share_mse > 0.1 * res.mse:
+            warn(f"the reference's own noise is {share_mse / res.mse:.0%} of the mse (over 10 %): render the "
                  "reference with more runs or samples; mse_corrected has it subtracted")
     if tail is not None:
         out.update(tail_index=tail.alpha, tail_index_se=tail.alpha_se, tail_k=tail.k, heavy_tail=tail.heavy)
-    if with_reference and res["bias2_ci95"] is not None:
-        lo, hi = (x - share_bias2 for x in res["bias2_ci95"])
+    if with_reference and res.bias2_ci95 is not None:
+        lo, hi = (x - share_bias2 for x in res.bias2_ci95)
         out.update(bias2_ci95=(lo, hi), bias_significant=bool(lo > 0.0))
     return out
 
