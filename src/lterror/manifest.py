@@ -241,24 +241,7 @@ class Manifest:
         ``scene`` and ``algorithm`` match the label or its slug (the folder name); ``status`` None
         gives every row. ``extra`` is decoded from JSON; ``path`` stays relative to :attr:`root`.
         """
-        where, args = [], []
-        if scene is not None:
-            where.append("(scene = ? OR scene_slug = ?)")
-            args += [scene, scene]
-        if algorithm is not None:
-            where.append("(algorithm = ? OR algorithm_slug = ?)")
-            args += [algorithm, algorithm]
-        if status is not None:
-            where.append("status = ?")
-            args.append(status)
-        sql = "SELECT * FROM runs" + (" WHERE " + " AND ".join(where) if where else "")
-        sql += " ORDER BY scene, algorithm, idx"
-        rows = []
-        for r in self._db.execute(sql, args):
-            d = dict(r)
-            d["extra"] = json.loads(d["extra"]) if d.get("extra") else {}
-            rows.append(d)
-        return rows
+        return self._select("runs", {"scene": scene, "algorithm": algorithm}, status, "scene, algorithm, idx")
 
     def reference_runs(self, scene: str | None = None, status: str | None = "done") -> list[dict[str, Any]]:
         """Rows of ``reference_runs`` (the runs of references lterror renders) as dicts, ordered by
@@ -266,15 +249,20 @@ class Manifest:
         A manifest made before reference runs existed has none."""
         if not self._has_table("reference_runs"):
             return []
+        return self._select("reference_runs", {"scene": scene}, status, "scene, idx")
+
+    def _select(self, table: str, labels: dict[str, str | None], status: str | None, order: str) -> list[dict]:
+        """Rows of a runs table as dicts: ``labels`` (column: value or None) match the label or its
+        slug, ``status`` None gives every row; ``extra`` decoded from JSON."""
         where, args = [], []
-        if scene is not None:
-            where.append("(scene = ? OR scene_slug = ?)")
-            args += [scene, scene]
+        for column, value in labels.items():
+            if value is not None:
+                where.append(f"({column} = ? OR {column}_slug = ?)")
+                args += [value, value]
         if status is not None:
             where.append("status = ?")
             args.append(status)
-        sql = "SELECT * FROM reference_runs" + (" WHERE " + " AND ".join(where) if where else "")
-        sql += " ORDER BY scene, idx"
+        sql = f"SELECT * FROM {table}" + (" WHERE " + " AND ".join(where) if where else "") + f" ORDER BY {order}"
         rows = []
         for r in self._db.execute(sql, args):
             d = dict(r)
