@@ -217,8 +217,9 @@ class ErrorAccumulator:
         shape = self.context.reference.shape
         self.sum_e2 = np.zeros(shape)
         self.sum_e2_mu = np.zeros(shape)
-        self.sum_d = np.zeros(shape)
-        self.sum_d2 = np.zeros(shape)
+        if not self.groups and not self.curves:  # else the totals are the sums over a partition
+            self.sum_d = np.zeros(shape)
+            self.sum_d2 = np.zeros(shape)
         if self.groups:
             self.group_sum_d = np.zeros((self.groups, *shape))
             self.group_sum_d2 = np.zeros((self.groups, *shape))
@@ -247,7 +248,8 @@ class ErrorAccumulator:
         if self.shift_d is None:
             self.shift_d = d.copy()
         d -= self.shift_d
-        self.sum_d += d
+        if self.sum_d is not None:
+            self.sum_d += d
         if self.groups:
             g = index % self.groups
             self.group_sum_d[g] += d
@@ -259,7 +261,8 @@ class ErrorAccumulator:
             self.bin_sum_d[b] += d
         self.run_spectrum[index] = ctx.operator.radial_average(e)
         np.multiply(d, d, out=d)
-        self.sum_d2 += d
+        if self.sum_d2 is not None:
+            self.sum_d2 += d
         if self.groups:
             self.group_sum_d2[g] += d
         if self.curves:
@@ -290,8 +293,9 @@ class ErrorAccumulator:
         # sum (d - D1)^2 = sum (d - D2)^2 + 2 c sum (d - D2) + n c^2
         c = other.shift_d - self.shift_d
         n_other = len(other.run_mse)
-        self.sum_d2 += other.sum_d2 + 2.0 * c * other.sum_d + n_other * c * c
-        self.sum_d += other.sum_d + n_other * c
+        if self.sum_d is not None:
+            self.sum_d2 += other.sum_d2 + 2.0 * c * other.sum_d + n_other * c * c
+            self.sum_d += other.sum_d + n_other * c
         if self.groups:
             counts = other.group_count.reshape(-1, *([1] * c.ndim))
             self.group_sum_d2 += other.group_sum_d2 + 2.0 * c * other.group_sum_d + counts * c * c
@@ -328,7 +332,7 @@ class ErrorAccumulator:
             if hi > lo:
                 bands[g] = spectra[ranks[lo:hi]].mean(axis=0)
         # proxy E(MSE) of the combined render (METHOD.md 4), in image units
-        var_combined, bias2 = self._combined(self.sum_d, self.sum_d2, n)
+        var_combined, bias2 = self._combined(*self._totals(), n)
         return EnsembleResult(
             n=n, mse=mse, mse_variance=float(m.var(ddof=1)), rmse=math.sqrt(mse),
             rmse_std=float(np.sqrt(m).std(ddof=1)), mse_per_run=m, sdpp=np.sqrt(v), covariance=cov,
@@ -367,6 +371,15 @@ class ErrorAccumulator:
         return {"mse_vs_n_k": np.array(ks, dtype=np.float64), "mse_vs_n_proxy": np.array(proxy),
                 "mse_vs_n_naive": np.array(naive)}
 
+    def _totals(self) -> tuple[np.ndarray, np.ndarray]:
+        """``sum_n (d_n - D)`` and ``sum_n (d_n - D)^2`` over all runs: kept as such, or (so that a
+        run costs two array additions, not four) the sums over the bias groups or the curve bins."""
+        if self.sum_d is not None:
+            return self.sum_d, self.sum_d2
+        if self.groups:
+            return self.group_sum_d.sum(axis=0), self.group_sum_d2.sum(axis=0)
+        return sum(self.bin_sum_d.values()), sum(self.bin_sum_d2.values())
+
     def _combined(self, sum_d: np.ndarray, sum_d2: np.ndarray, n: int) -> tuple[float, float]:
         """(V_hat, bias2) of METHOD.md section 4 from shifted sums of ``n`` runs' ``d``."""
         spread = sum_d2 - sum_d * sum_d / n  # sum_n (Y_n - Ybar)^2 per pixel
@@ -390,11 +403,12 @@ class ErrorAccumulator:
         used = [g for g in range(self.groups) if self.group_count[g] > 0]
         if len(used) < 2 or any(n - self.group_count[g] < 2 for g in used):
             return None
-        theta = np.array([self._combined(self.sum_d - self.group_sum_d[g], self.sum_d2 - self.group_sum_d2[g],
+        sum_d, sum_d2 = self._totals()
+        theta = np.array([self._combined(sum_d - self.group_sum_d[g], sum_d2 - self.group_sum_d2[g],
                                          n - int(self.group_count[g]))[1] for g in used])
         k = len(used)
         se = math.sqrt((k - 1) / k * float(np.sum((theta - theta.mean()) ** 2)))
-        estimate = self._combined(self.sum_d, self.sum_d2, n)[1]
+        estimate = self._combined(sum_d, sum_d2, n)[1]
         half = _T975[k - 1] * se
         return estimate - half, estimate + half
 
