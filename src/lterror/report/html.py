@@ -16,11 +16,16 @@ Metropolis sampler or a biased integrator, for which "per second" does not hold 
 4; from the manifest), the ESE plot and the ESE means with their intervals, SDpp side by side, the
 covariance images, the mean image, MSE versus N and the best, median and worst runs. Then the
 study's settings from its manifest. Every name shown is HTML-escaped.
+
+The markup is in jinja2 templates (``templates/``: ``page.html``, ``section.html``, ``macros.html``
+and ``report.css``, shipped as package data) with autoescape on; this module builds their context
+from the descriptors as plain data and never passes markup into them.
 """
 
 from __future__ import annotations
 
 import base64
+import functools
 import html
 import json
 import os
@@ -31,7 +36,9 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
+import jinja2
 import numpy as np
+from markupsafe import Markup
 
 from lterror.errors import InputError, LterrorError, StudyError, warn
 from lterror.io.atomic import atomic_write_text
@@ -404,37 +411,64 @@ def _settings_rows(manifest_path: Path | None, descriptors: Sequence) -> tuple[l
     return rows, info
 
 
-# -- page building --------------------------------------------------------------------------------
+# -- templates ------------------------------------------------------------------------------------
+#
+# The page's markup is in templates/ (package data): page.html, section.html, macros.html and
+# report.css. What follows builds their context: plain data (strings, numbers formatted as shown,
+# lists, dicts; figures as data: URIs), never markup. Every value a template prints is escaped.
+
+
+def _finalize(value: Any) -> Markup:
+    """Escape every value a template prints as :func:`esc` does (``html.escape``, quotes too), so the
+    page's escaping is the one it always had; output of the templates' own macros is already markup.
+    Autoescape stays on as well: a value this let through unescaped would be escaped by it."""
+    return value if isinstance(value, Markup) else Markup(esc(value))
+
+
+@functools.cache
+def _env() -> jinja2.Environment:
+    return jinja2.Environment(loader=jinja2.PackageLoader("lterror", "report/templates"),
+                              autoescape=jinja2.select_autoescape(["html"], default=True),
+                              finalize=_finalize, trim_blocks=True, lstrip_blocks=True,
+                              undefined=jinja2.StrictUndefined)
+
+
+def _macros():
+    return _env().get_template("macros.html").module
+
 
 def _data_uri(path: Path) -> str:
     mime = {".png": "image/png", ".svg": "image/svg+xml"}[path.suffix]
     return f"data:{mime};base64,{base64.b64encode(path.read_bytes()).decode('ascii')}"
 
 
-def _display_width(path: Path) -> str:
+def _display_width(path: Path) -> int | None:
     """``width`` attribute: PNGs at half their pixels (200 dpi figures shown at 100 px per inch,
-    sharp on high-density screens); SVGs are sized by the style sheet."""
+    sharp on high-density screens); SVGs are sized by the style sheet (None)."""
     if path.suffix != ".png":
-        return ""
+        return None
     head = path.read_bytes()[:24]
-    return f' width="{int.from_bytes(head[16:20], "big") // 2}"' if head[12:16] == b"IHDR" else ""
+    return int.from_bytes(head[16:20], "big") // 2 if head[12:16] == b"IHDR" else None
 
 
-def _figure(path: Path, out: Path, alt: str, caption: str, extra: Sequence[Path] = ()) -> str:
-    links = " ".join(f'<a href="{esc(p.relative_to(out).as_posix())}">{esc(p.suffix[1:].upper())}</a>'
-                     for p in (path, *extra))
-    return (f'<figure><img src="{_data_uri(path)}"{_display_width(path)} alt="{esc(alt)}">'
-            f"<figcaption>{caption} <span class=\"links\">{links}</span></figcaption></figure>")
+def _figure(path: Path, out: Path, alt: str, extra: Sequence[Path] = ()) -> dict[str, Any]:
+    """A figure's context: the image inline (its data: URI, base64 only, no user text), its display
+    width, alt text and links to its files beside the page. The caption is the template's."""
+    return {"src": _data_uri(path), "width": _display_width(path), "alt": alt,
+            "links": [{"href": p.relative_to(out).as_posix(), "label": p.suffix[1:].upper()}
+                      for p in (path, *extra)]}
 
 
-def _num(x) -> str:
+def _fmt(x) -> str | None:
+    """A number as the page shows it (three significant digits); None for a missing or non-finite
+    one, which the templates show as a dash."""
     if x is None or (isinstance(x, float) and not np.isfinite(x)):
-        return "&ndash;"
-    return esc(f"{x:.3g}")
+        return None
+    return f"{x:.3g}"
 
 
-def _interval(ci) -> str:
-    return f"{_num(ci[0])}&ndash;{_num(ci[1])}"
+def _ci(ci) -> list[str | None] | None:
+    return None if ci is None else [_fmt(ci[0]), _fmt(ci[1])]
 
 
 def _level(rows: list[Row]) -> str:
@@ -479,9 +513,6 @@ def tail_diagnosis(d) -> list[tuple[str, str]]:
     return out
 
 
-def _diag_html(items: Sequence[tuple[str, str]]) -> str:
-    return "".join(f'<div class="{cls}">{"&#9888; " if cls.startswith("warn") else ""}{esc(text)}</div>'
-                   for cls, text in items)
 
 
 def bias_text(d) -> str | None:
@@ -497,138 +528,106 @@ def _noise_subtracted(d) -> bool:
     return bool(getattr(d, "reference_noise_known", None)) and getattr(d, "bias2_corrected", None) is not None
 
 
-def _bias_cell(d) -> str:
-    if d.bias2 is None:
-        return "&ndash;"
-    # bias2_ci95 is about bias2_corrected where the reference's noise was subtracted
-    value = d.bias2_corrected if _noise_subtracted(d) else d.bias2
-    noise = "<br><small>the reference&rsquo;s noise subtracted</small>" if _noise_subtracted(d) else ""
-    if d.bias2_ci95 is None:
-        why = "fewer than 3 runs" if int(d.n) < 3 else "written by an earlier lterror"
-        return f"{_num(value)}{noise}<br><small>no interval ({esc(why)})</small>"
-    return (f"{_num(value)} [{_interval(d.bias2_ci95)}]{noise}"
-            f'<div class="bias">{esc(bias_text(d))}</div>')
-
-
-def _mse_cell(d, refless: bool) -> str:
-    """mse per second with its interval, how it was made where that is not the bootstrap-t, the
-    mse with the reference's own noise subtracted where it is known, and the tail diagnosis."""
-    method = getattr(d, "interval_method", "bootstrap-t")
-    how = {"bootstrap-t": "", "student-t": "Student t interval (fewer than 4 runs)",
-           "BCa": "BCa interval (written by an earlier lterror)"}.get(method, f"{method} interval")
-    out = f"{_num(float(d.mse))} [{_interval(d.mse_ci95)}]" + (f"<br><small>{esc(how)}</small>" if how else "")
-    if not refless and _noise_subtracted(d) and d.mse_corrected is not None:
-        ci = d.mse_corrected_ci95
-        out += (f'<div class="corrected">the reference&rsquo;s noise subtracted: {_num(float(d.mse_corrected))}'
-                + (f" [{_interval(ci)}]" if ci is not None else "") + "</div>")
-    return out + _diag_html(tail_diagnosis(d))
-
-
-def _corrected_cell(d) -> str:
-    if d.mse_corrected is None:
-        return "&ndash;<br><small>not in this descriptor (re-run <code>lterror analyze</code>)</small>"
-    ci = d.mse_corrected_ci95
-    return (f"{_num(float(d.mse_corrected))}" + (f" [{_interval(ci)}]" if ci is not None else "")
-            + f"<br><small>factor f = {esc(f'{float(d.refless_factor):.4g}')}</small>")
-
 
 def _dropped(d) -> int:
     return len(d.dropped_runs or [])
 
 
-def _table(rows: list[Row], descriptors: Sequence, colors: dict, caveats: dict | None = None, *,
-           refless: bool = False) -> str:
+
+def _diagnosis(items: Sequence[tuple[str, str]]) -> list[dict[str, Any]]:
+    return [{"cls": cls, "text": text, "warn": cls.startswith("warn")} for cls, text in items]
+
+
+def _bias_context(d) -> dict[str, Any] | None:
+    if d.bias2 is None:
+        return None
+    # bias2_ci95 is about bias2_corrected where the reference's noise was subtracted
+    value = d.bias2_corrected if _noise_subtracted(d) else d.bias2
+    return {"value": _fmt(value), "noise": _noise_subtracted(d), "ci": _ci(d.bias2_ci95), "text": bias_text(d),
+            "why": "fewer than 3 runs" if int(d.n) < 3 else "written by an earlier lterror"}
+
+
+def _mse_context(d, refless: bool) -> dict[str, Any]:
+    """mse per second with its interval, how it was made where that is not the bootstrap-t, the
+    mse with the reference's own noise subtracted where it is known, and the tail diagnosis."""
+    method = getattr(d, "interval_method", "bootstrap-t")
+    how = {"bootstrap-t": "", "student-t": "Student t interval (fewer than 4 runs)",
+           "BCa": "BCa interval (written by an earlier lterror)"}.get(method, f"{method} interval")
+    corrected = None
+    if not refless and _noise_subtracted(d) and d.mse_corrected is not None:
+        corrected = {"value": _fmt(float(d.mse_corrected)), "ci": _ci(d.mse_corrected_ci95)}
+    return {"mse": _fmt(float(d.mse)), "ci": _ci(d.mse_ci95), "how": how, "corrected": corrected,
+            "diagnosis": _diagnosis(tail_diagnosis(d))}
+
+
+def _corrected_context(d) -> dict[str, Any] | None:
+    if d.mse_corrected is None:
+        return None
+    return {"value": _fmt(float(d.mse_corrected)), "ci": _ci(d.mse_corrected_ci95),
+            "factor": f"{float(d.refless_factor):.4g}"}
+
+
+def _table_context(rows: list[Row], descriptors: Sequence, colors: dict, caveats: dict | None = None, *,
+                   refless: bool = False) -> dict[str, Any]:
+    """The comparison table's data: one dict per row of :func:`compare`, in its order."""
     by_name = {d.name: d for d in descriptors}
-    ratio_head = "corrected mse / best" if refless else "mse / best"
-    fourth = ("<th>mse corrected<br>[95 % interval], factor</th>" if refless
-              else "<th>bias&sup2;<br>[95 % interval]</th>")
-    head = ("<tr><th>algorithm</th><th>label</th><th>N</th><th>mse per second<br>[95 % interval]"
-            "<br><small>tail of the per-run MSEs</small></th>"
-            "<th>RMSE &plusmn; s</th><th>spp &times; &tau;</th>"
-            f"<th>E(MSE) of the mean of N runs</th>{fourth}"
-            f"<th>{ratio_head}<br>[{esc(_level(rows))} simultaneous interval]</th><th>verdict</th></tr>")
-    body = []
+    out = []
     for r in rows:
         d = by_name[r.name]
-        swatch = f'<span class="swatch" style="background:{esc(colors.get(r.name, "#888"))}"></span>'
-        budget = f"{_num(float(d.mean_spp))} &times; {_num(float(d.time_per_sample))} s"
         total = float(d.mean_spp) * r.n
-        total_text = f"{total:.0f}" if total >= 1 and abs(total - round(total)) < 1e-6 else f"{total:.3g}"
-        combined = (f"{_num(r.expected_mse_combined)}<br><small>budget {esc(total_text)} spp, "
-                    f"{_num(float(d.time_per_sample) * total)} s</small>")
-        ratio = "1 (best)" if r.is_best else f"{_num(r.ratio)} [{_interval(r.ratio_ci95)}]"
-        cls = ' class="best"' if r.is_best else (' class="worse"' if r.significant else "")
-        mark = ('<sup class="caveat-mark" title="per second does not hold: see the note below">&dagger;</sup>'
-                if r.name in (caveats or {}) else "")
-        n_text = str(r.n) + (f"<br><small>{_dropped(d)} dropped</small>" if _dropped(d) else "")
-        # the descriptor's own mse and interval (Row.mse of the best is what it is ranked by)
-        mse = _mse_cell(d, refless)
-        fourth = _corrected_cell(d) if refless else _bias_cell(d)
-        body.append(
-            f"<tr{cls}><td>{swatch}{esc(r.name)}{mark}</td><td><code>{esc(r.label)}</code></td><td>{n_text}</td>"
-            f'<td class="mse">{mse}</td>'
-            f"<td>{_num(float(d.rmse))} &plusmn; {_num(float(d.rmse_std))}</td><td>{budget}</td>"
-            f"<td>{combined}</td><td>{fourth}</td><td>{ratio}</td>"
-            f"<td class=\"verdict\">{esc(r.verdict)}</td></tr>")
-    return f'<table class="comparison"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table>'
+        out.append({
+            "name": r.name, "label": r.label, "n": r.n, "dropped": _dropped(d), "color": colors.get(r.name, "#888"),
+            "best": r.is_best, "worse": (not r.is_best) and bool(r.significant), "caveat": r.name in (caveats or {}),
+            # the descriptor's own mse and interval (Row.mse of the best is what it is ranked by)
+            "mse": _mse_context(d, refless),
+            "rmse": _fmt(float(d.rmse)), "rmse_std": _fmt(float(d.rmse_std)),
+            "spp": _fmt(float(d.mean_spp)), "time_per_sample": _fmt(float(d.time_per_sample)),
+            "combined": {"value": _fmt(r.expected_mse_combined),
+                         "spp": f"{total:.0f}" if total >= 1 and abs(total - round(total)) < 1e-6 else f"{total:.3g}",
+                         "seconds": _fmt(float(d.time_per_sample) * total)},
+            "corrected": _corrected_context(d) if refless else None,
+            "bias": None if refless else _bias_context(d),
+            "ratio": _fmt(r.ratio), "ratio_ci": _ci(r.ratio_ci95), "verdict": r.verdict})
+    return {"refless": refless, "level": _level(rows), "rows": out}
 
 
-def _table_notes(ds: Sequence, refless: bool) -> list[str]:
-    """The notes below a section's table: what the tail index, the bias interval and the
-    corrected mse are, and runs dropped for non-finite pixels."""
-    notes = []
+def _table(rows: list[Row], descriptors: Sequence, colors: dict, caveats: dict | None = None, *,
+           refless: bool = False) -> str:
+    """The comparison table's HTML (the ``table`` macro of templates/macros.html)."""
+    return str(_macros().table(_table_context(rows, descriptors, colors, caveats, refless=refless)))
+
+
+def _table_notes_context(ds: Sequence, refless: bool) -> list[dict[str, Any]]:
+    """The notes below a section's table, as data: what the tail index, the bias interval and the
+    corrected mse are, and runs dropped for non-finite pixels (their texts are in macros.html)."""
     heavy = [d.name for d in ds if d.heavy_tail]
     few = sorted({int(d.n) for d in ds if int(d.n) < FEW_RUNS})
-    text = ("Tail index: Hill&rsquo;s estimate &alpha; of the upper tail of the per-run MSEs m<sub>n</sub> "
-            "(P(m &gt; x) ~ x<sup>&minus;&alpha;</sup>, fitted to the largest values), &plusmn; its standard "
-            "error. Below &alpha; = 2 the variance of m<sub>n</sub> may be infinite: no interval built from "
-            "their spread, neither the mse interval nor a ratio interval, can then be trusted.")
-    if heavy:
-        text += (f" Heavy-tailed here: {esc(', '.join(heavy))}; their 90&ndash;100 % band of the ESE "
-                 "and their worst run below show what single runs can do.")
-    if few:
-        text += (f" With fewer than {FEW_RUNS} runs (here N = {esc(', '.join(map(str, few)))}) the intervals "
-                 "cover less often than they say (the coverage measured at small N is in docs/statistics.md).")
-    notes.append(f'<p class="note{" warning" if heavy or few else ""} tail-note">{text}</p>')
+    notes = [{"kind": "tail", "warning": bool(heavy or few), "heavy": ", ".join(heavy),
+              "few": ", ".join(map(str, few)), "few_runs": FEW_RUNS}]
     if refless:
-        notes.append(
-            '<p class="note refless">Without a reference, the mean of the runs stands in for the truth: '
-            "mse is then low by the factor f = 1 &minus; 2/N + mean(spp)&middot;mean(1/spp)/N (which is "
-            "(N&minus;1)/N for equal budgets), and the per-run MSEs are weakly dependent through the mean. "
-            "The column &ldquo;mse corrected&rdquo; is mse / f with its interval; the ranking, the ratios and "
-            "the verdicts use it, so that ensembles of different N or budgets are compared fairly.</p>")
+        notes.append({"kind": "refless"})
     else:
         if any(_noise_subtracted(d) for d in ds):
-            notes.append(
-                '<p class="note noise">The reference was rendered by lterror (the mean of many runs) and its own '
-                "noise is known: its expected share is subtracted from mse (&ldquo;the reference&rsquo;s noise "
-                "subtracted&rdquo;) and from bias&sup2;; the ranking, the ratios and the verdicts use the "
-                "mse with it subtracted.</p>")
+            notes.append({"kind": "noise known"})
         unknown = [d.name for d in ds if getattr(d, "reference_noise_known", None) is False]
         if unknown:
-            notes.append(
-                f'<p class="note noise">The reference&rsquo;s own noise is unknown for {esc(", ".join(unknown))} (a '
-                "reference file not rendered by lterror): its mse and bias&sup2; include whatever noise the "
-                "reference has.</p>")
+            notes.append({"kind": "noise unknown", "names": ", ".join(unknown)})
     if not refless and any(d.bias2 is not None for d in ds):
-        notes.append(
-            '<p class="note bias">bias&sup2; is the squared bias of the mean of the runs against the reference '
-            "(METHOD.md section 4), with a 95 % interval (delete-a-group jackknife over ten groups of runs); "
-            "&ldquo;bias significant&rdquo; when the interval excludes 0. It can be negative: it is an unbiased "
-            "estimate of a square.</p>")
+        notes.append({"kind": "bias"})
     for d in ds:
         if d.drop_nonfinite_runs or d.dropped_runs:
             k = _dropped(d)
-            runs = "".join(f"<li>{esc(r.get('path', r) if isinstance(r, dict) else r)}</li>"
-                           for r in (d.dropped_runs or []))
             what = (f"{k} run{'s' if k != 1 else ''} with non-finite pixels {'were' if k != 1 else 'was'} dropped"
                     if k else "no run had non-finite pixels")
-            notes.append(
-                f'<div class="note warning dropped"><p>{esc(d.name)}: analysed with '
-                f"<code>--drop-nonfinite-runs</code> ({esc(what)}): its figures, intervals and verdict are "
-                "conditional on finite runs; a run with NaN or Inf pixels is a failure its numbers do not "
-                f"count.</p>{f'<ul>{runs}</ul>' if runs else ''}</div>")
+            notes.append({"kind": "dropped", "name": d.name, "what": what,
+                          "runs": [str(r.get("path", r) if isinstance(r, dict) else r) for r in (d.dropped_runs or [])]})
     return notes
+
+
+def _table_notes(ds: Sequence, refless: bool) -> list[str]:
+    """The notes below a section's table, each as HTML (the ``table_note`` macro)."""
+    macro = _macros().table_note
+    return [str(macro(n)) for n in _table_notes_context(ds, refless)]
 
 
 def _section_figures(sec: _Section, idx: int) -> dict[str, tuple[str, tuple[str, ...]]]:
@@ -649,8 +648,11 @@ def _planned_files(sections: Sequence[_Section]) -> list[str]:
                              for base, suffixes in _section_figures(sec, i).values() for sfx in suffixes]
 
 
-def _section_html(sec: _Section, folder: ReportFolder, colors: dict, idx: int,
-                  settings: dict[str, dict[str, set]] | None = None) -> str:
+
+
+def _section_context(sec: _Section, folder: ReportFolder, colors: dict, idx: int,
+                     settings: dict[str, list[dict[str, Any]]] | None = None) -> dict[str, Any]:
+    """One section's data for section.html; writes its figures (and records them in the folder)."""
     ds = sec.descriptors
     out = folder.path
     figures = _section_figures(sec, idx)
@@ -661,152 +663,73 @@ def _section_html(sec: _Section, folder: ReportFolder, colors: dict, idx: int,
         folder.wrote(paths)
         return paths
 
-    parts = [f'<section id="scene-{idx}"><h2>{esc(sec.title)}</h2>']
     refs = sorted({"mean of the runs (reference-less)" if str(d.reference) == "mean" else Path(d.reference).name
                    for d in ds})
-    errs = sorted({d.error for d in ds})
-    parts.append(f'<p class="meta">analysis region {sec.size[1]}&times;{sec.size[0]} pixels; '
-                 f'reference: {esc(", ".join(refs))}; {esc(" and ".join(errs))} error; '
-                 f'N = {esc(", ".join(sorted({str(d.n) for d in ds})))} runs.</p>')
     rows = compare(ds)
     caveats = per_second_notes(ds, settings or {})
-    parts.append(_table(rows, ds, colors, caveats, refless=sec.refless))
-    for name, note in caveats.items():
-        parts.append(f'<p class="note warning per-second">&dagger; {esc(note)}</p>')
-    for note in agreement_notes(ds):
-        parts.append(f'<p class="note warning">{esc(note)}</p>')
-    parts += _table_notes(ds, sec.refless)
+    ctx: dict[str, Any] = {
+        "index": idx, "title": sec.title, "width": sec.size[1], "height": sec.size[0],
+        "references": ", ".join(refs), "errors": " and ".join(sorted({d.error for d in ds})),
+        "ns": ", ".join(sorted({str(d.n) for d in ds})),
+        "table": _table_context(rows, ds, colors, caveats, refless=sec.refless),
+        "caveats": list(caveats.values()), "agreement": list(agreement_notes(ds)),
+        "notes": _table_notes_context(ds, sec.refless)}
 
     svg, pdf, png = save(ese_figure(ds, colors=colors), "ese")
-    parts.append('<h3>Error spectrum ensemble</h3>')
-    parts.append(_figure(svg, out, f"ESE plot of {sec.title}",
-                         "Radially averaged power of the time-normalised error over frequency: ensemble mean "
-                         "(line) and the percentile groups of the runs ranked by their MSE as nested bands "
-                         "(tail 0&ndash;100 %, body 10&ndash;90 %, head 20&ndash;80 %). A flat curve is white "
-                         "noise; power at low frequencies is correlated (blotchy) error; a wide upper tail "
-                         "means outlier runs.", (pdf, png)))
+    ctx["ese"] = _figure(svg, out, f"ESE plot of {sec.title}", (pdf, png))
     # the interval of each mean curve in a figure of its own: drawn over the percentile bands it
     # would be a fourth shade of the same colour, as wide as the head band for heavy-tailed runs
     without = [d.name for d in ds if getattr(d, "ese_mean_ci95", None) is None]
+    ctx["without_ci"], ctx["without_ci_count"], ctx["ese_mean"] = ", ".join(without), len(without), None
     if without:
         warn(f"{sec.title}: the interval of the ESE mean is not shown for {', '.join(without)} (its descriptor "
              "has no ese_mean_ci95; re-run `lterror analyze`)")
-        parts.append(f'<p class="note">The 95 % interval of the ESE mean is not shown: '
-                     f"{esc(', '.join(without))} {'has' if len(without) == 1 else 'have'} no ese_mean_ci95 "
-                     "(written by an earlier lterror; re-run <code>lterror analyze</code>).</p>")
     else:
         svg, png = save(ese_figure(ds, colors=colors, ci=True, bands=False), "ese-mean")
-        parts.append(_figure(svg, out, f"ESE mean with its interval of {sec.title}",
-                             "The ensemble means alone, each with its 95 % interval per frequency (a studentized "
-                             "bootstrap over the runs; the intervals of different frequencies do not hold "
-                             "together): where two algorithms' intervals do not overlap, their mean error power "
-                             "at that frequency differs. The same as <code>lterror plot ese --ci</code>, without "
-                             "the percentile bands.", (png,)))
+        ctx["ese_mean"] = _figure(svg, out, f"ESE mean with its interval of {sec.title}", (png,))
 
-    parts.append("<h3>Per-pixel standard deviation</h3><div class=\"row\">")
     sd = save(_images.sdpp_figure(ds), "sdpp")
-    parts.append(_figure(sd[0], out, f"SDpp of {sec.title}",
-                         "SDpp of each algorithm on one shared scale (per scene; values above the "
-                         "99.5th percentile of all algorithms are clipped): where an algorithm struggles.",
-                         sd[1:]))
+    ctx["sdpp"] = _figure(sd[0], out, f"SDpp of {sec.title}", sd[1:])
     cov = save(_images.covariance_figure(ds), "covariance")
-    parts.append(_figure(cov[0], out, f"covariance images of {sec.title}",
-                         "Covariance image: each pixel's share of the variance of the per-run MSE (its pixel "
-                         "mean is mse_variance); red pixels make single runs unreliable.", cov[1:]))
-    parts.append("</div>")
-
+    ctx["covariance"] = _figure(cov[0], out, f"covariance images of {sec.title}", cov[1:])
     mean = save(_images.mean_image_figure(ds), "mean")
-    parts.append("<h3>Mean image</h3>")
-    parts.append(_figure(mean[0], out, f"mean images of {sec.title}",
-                         "Mean of the runs for orientation, tone-mapped: exposure as stated (2<sup>EV</sup>), "
-                         "sRGB transfer function, clipped at white; the dashed frame is the analysis region."))
+    ctx["mean"] = _figure(mean[0], out, f"mean images of {sec.title}")
 
-    parts.append("<h3>MSE versus N</h3><div class=\"row mse\">")
+    ctx["mse_vs_n"] = []
     for i, d in enumerate(ds):
         try:
             curves = descriptor_curves(d, proxy_only=True)
             paths = save(mse_vs_n_figure(curves), f"mse-vs-n-{i}")
         except (LterrorError, OSError) as exc:
-            parts.append(_not_shown(sec, d, "MSE versus N", exc))
+            ctx["mse_vs_n"].append({"not_shown": _not_shown(sec, d, "MSE versus N", exc)})
             continue
-        truth = ("; the thin line is the MSE of that mean against the reference, which depends on the "
-                 "particular runs" if curves.naive is not None else "")
-        band = ("; the grey band around it is the uncertainty of that N-run estimate (the line times the "
-                "relative 95 % mse interval)" if curves.line_band is not None else "")
-        parts.append(_figure(paths[0], out, f"MSE versus N of {d.name}",
-                             f"{esc(d.name)}: the proxy estimate of the expected MSE of the mean of the "
-                             f"first k runs (image units, from those k runs alone){truth}. Independent runs "
-                             f"follow the dashed 1/k line through the estimate at N{band}; a step up is an "
-                             "outlier run entering the mean. A proxy curve has slope &minus;1 by construction "
-                             "(the spread of k runs divided by k): it cannot reveal another convergence rate; "
-                             "a convergence study (runs at several budgets) does that.",
-                             paths[1:]))
-    parts.append("</div>")
+        ctx["mse_vs_n"].append({"not_shown": None, "name": d.name, "truth": curves.naive is not None,
+                                "band": curves.line_band is not None,
+                                "figure": _figure(paths[0], out, f"MSE versus N of {d.name}", paths[1:])})
 
-    parts.append("<h3>Best, median and worst run</h3>")
+    ctx["runs"] = []
     for i, d in enumerate(ds):
         try:
             paths = save(_images.outlier_figure(d), f"runs-{i}")
         except (LterrorError, OSError) as exc:
-            parts.append(_not_shown(sec, d, "single runs", exc))
+            ctx["runs"].append({"not_shown": _not_shown(sec, d, "single runs", exc)})
             continue
-        parts.append(_figure(paths[0], out, f"error images of single runs of {d.name}",
-                             f"{esc(d.name)}: time-normalised error of the runs with the lowest, median and "
-                             "highest MSE, on one symmetric scale."))
-    parts.append("</section>")
-    return "\n".join(parts)
+        ctx["runs"].append({"not_shown": None, "name": d.name,
+                            "figure": _figure(paths[0], out, f"error images of single runs of {d.name}")})
+    return ctx
 
 
-def _not_shown(sec: _Section, d, what: str, exc: Exception) -> str:
+def _not_shown(sec: _Section, d, what: str, exc: Exception) -> dict[str, str]:
     """A figure that needs the run files (gone, or unreadable): said on the page and warned about."""
     warn(f"{sec.title}, {d.name}: {what} not shown in the report ({exc})")
-    return f'<p class="note">{esc(d.name)}: {esc(what)} not shown ({esc(exc)}).</p>'
+    return {"name": d.name, "what": what, "why": str(exc)}
 
 
-def _settings_html(manifest_path: Path | None, descriptors: Sequence) -> str:
+def _settings_context(manifest_path: Path | None, descriptors: Sequence) -> dict[str, Any]:
     rows, info = _settings_rows(manifest_path, descriptors)
-    head = ("<tr><th>scene</th><th>algorithm</th><th>renderer and version</th><th>runs</th><th>spp</th>"
-            "<th>seconds per run</th><th>seeds</th><th>machine</th><th>threads</th></tr>")
-    body = "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in r) + "</tr>" for r in rows)
-    parts = ['<section id="settings"><h2>Study settings</h2>']
-    if info["source"] == "manifest":
-        parts.append(f"<p class=\"meta\">From the study manifest <code>{esc(manifest_path)}</code>"
-                     + (f"; created {esc(info['created'])}" if info.get("created") else "")
-                     + (f", updated {esc(info['updated'])}" if info.get("updated") else "") + ".</p>")
-    else:
-        parts.append("<p class=\"meta\">No study manifest: settings as recorded in the descriptors.</p>")
-    parts.append(f'<table class="settings"><thead>{head}</thead><tbody>{body}</tbody></table>')
-    if info.get("study text"):
-        parts.append(f"<details><summary>Study file</summary><pre>{esc(info['study text'])}</pre></details>")
-    parts.append("</section>")
-    return "\n".join(parts)
-
-
-_CSS = """
-:root { color-scheme: light; }
-body { font: 14px/1.45 system-ui, -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; color: #1b1b1b;
-       margin: 0 auto; padding: 1.5em 2em 4em; max-width: 1280px; background: #fff; }
-h1 { font-size: 1.6em; margin-bottom: 0.2em; } h2 { font-size: 1.3em; margin-top: 2em;
-     border-bottom: 1px solid #ddd; padding-bottom: 0.2em; } h3 { font-size: 1.05em; margin: 1.4em 0 0.4em; }
-p.meta { color: #555; margin-top: 0.2em; } .note.warning { border-left-color: #D55E00; }
-p.note, .caveat, div.note { color: #333; background: #f6f6f2;
-     border-left: 3px solid #E69F00; padding: 0.5em 0.8em; }
-table { border-collapse: collapse; margin: 0.6em 0; font-size: 13px; }
-th, td { border-bottom: 1px solid #e3e3e3; padding: 0.35em 0.6em; text-align: left; vertical-align: top; }
-th { background: #f4f4f4; font-weight: 600; } tr.best td { background: #eef6fb; }
-td code { font-size: 12px; } td.verdict { min-width: 15em; } td.mse { min-width: 13em; }
-td .tail, td .bias, td .corrected { color: #555; font-size: 12px; margin-top: 0.2em; }
-td .warn { color: #A33C00; font-weight: 600; font-size: 12px; margin-top: 0.2em; }
-.swatch { display: inline-block; width: 0.9em; height: 0.9em; margin-right: 0.4em; vertical-align: -0.1em;
-          border-radius: 2px; }
-figure { margin: 0.6em 0 1.2em; } figure img { max-width: 100%; height: auto; display: block; }
-figure img[src^="data:image/svg"] { width: 720px; }
-figcaption { color: #444; font-size: 12.5px; max-width: 820px; margin-top: 0.3em; }
-.links a { margin-left: 0.3em; font-size: 11.5px; }
-.row { display: flex; flex-wrap: wrap; gap: 1.5em; align-items: flex-start; } .row figure { flex: 0 1 auto; }
-.row.mse figure { width: 520px; }
-nav ul { padding-left: 1.2em; } pre { background: #f6f6f6; padding: 0.8em; overflow-x: auto; }
-"""
+    return {"rows": [[str(c) for c in r] for r in rows], "source": info["source"],
+            "manifest": str(manifest_path) if manifest_path is not None else None,
+            "created": info.get("created"), "updated": info.get("updated"), "study_text": info.get("study text")}
 
 
 def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
@@ -851,38 +774,19 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
          if getattr(d, "source", None) and (Path(d.source) / MANIFEST_NAME).is_file()})
     settings = _algorithm_settings(manifests)
     # read before anything is written: an unreadable manifest stops the report with nothing written
-    settings_html = _settings_html(manifest_path, descriptors)
+    study_settings = _settings_context(manifest_path, descriptors)
     folder = ReportFolder(out_dir, _planned_files(sections), force=force,
                           default=out_dir.resolve() == (src / "report").resolve())
     page_title = title or f"lterror report: {src.resolve().name}"
-
-    nav = "".join(f'<li><a href="#scene-{i}">{esc(s.title)}</a> ({len(s.descriptors)} '
-                  f'algorithm{"s" if len(s.descriptors) != 1 else ""})</li>' for i, s in enumerate(sections))
-    body = [f"<h1>{esc(page_title)}</h1>",
-            f'<p class="meta">Written {esc(datetime.now(timezone.utc).isoformat(timespec="seconds"))} by lterror '
-            f"{esc(_version())} on {esc(socket.gethostname())} ({esc(platform.platform())}) from "
-            f"<code>{esc(src.resolve())}</code>. Method: Celarek, Jakob, Wimmer, Lehtinen, "
-            "&ldquo;Quantifying the Error of Light Transport Algorithms&rdquo;, EGSR 2019.</p>",
-            f'<p class="caveat"><strong>Per second.</strong> {esc(PER_SECOND_CAVEAT)} Ratios and verdicts '
-            "compare the algorithms at equal time. An mse interval is a 95 % studentized bootstrap interval "
-            "over runs; the ratio intervals of a scene are simultaneous: all of them, for every pair of its "
-            "algorithms, hold together at 95 %, and so do the verdicts read from them (&ldquo;no significant "
-            "difference&rdquo;: the interval contains 1; &ldquo;lowest error&rdquo;: significantly below every "
-            "other algorithm, otherwise the ties are named). Their measured coverage and error rates are in "
-            "docs/statistics.md.</p>"]
-    if left_out:
-        items = "".join(f"<li><code>{esc(lo.path)}</code>: {esc(lo.why)}</li>" for lo in left_out)
-        body.append(f'<div class="note warning left-out"><p>Descriptors left out of this report:</p>'
-                    f"<ul>{items}</ul></div>")
-    body.append(f"<nav><ul>{nav}<li><a href=\"#settings\">Study settings</a></li></ul></nav>")
-    for i, sec in enumerate(sections):
-        body.append(_section_html(sec, folder, colors, i, settings))
-    body.append(settings_html)
-    page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
-            "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
-            "<link rel=\"icon\" href=\"data:,\">"
-            f"<title>{esc(page_title)}</title><style>{_CSS}</style></head><body>\n"
-            + "\n".join(body) + "\n</body></html>\n")
+    context = {
+        "title": page_title, "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "version": _version(), "host": socket.gethostname(), "platform": platform.platform(),
+        "source": str(src.resolve()), "per_second_caveat": PER_SECOND_CAVEAT,
+        "left_out": [{"path": str(lo.path), "why": lo.why} for lo in left_out],
+        "nav": [{"title": s.title, "count": len(s.descriptors)} for s in sections],
+        "sections": [_section_context(sec, folder, colors, i, settings) for i, sec in enumerate(sections)],
+        "study_settings": study_settings}
+    page = _env().get_template("page.html").render(context)
     index = out_dir / "index.html"
     atomic_write_text(index, page)
     folder.wrote([index])
