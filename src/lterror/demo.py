@@ -119,15 +119,19 @@ def run_demo(*, out: str | os.PathLike = DEFAULT_OUT, quick: bool = False, worke
 
 
 def comparison_table(descriptors):
-    """A rich table per scene: each algorithm's mse, its interval and tail index, and the verdict of
-    :func:`lterror.report.compare.compare` (simultaneous intervals, ties named), best first."""
+    """Per scene, each algorithm's mse with its interval and tail index, best first, and below the
+    table the verdicts of :func:`lterror.report.compare.compare` (simultaneous intervals, ties
+    named) as sentences: a rich renderable."""
+    from rich.console import Group
     from rich.table import Table
+    from rich.text import Text
 
     from lterror.report.compare import compare
 
     table = Table(title="equal-time comparison: error of one second of rendering (lower is better)")
-    for col in ("scene", "algorithm", "N", "spp", "s/run", "MSE/s", "95% interval", "tail index", "verdict"):
-        table.add_column(col, justify="left" if col in ("scene", "algorithm", "verdict") else "right")
+    for col in ("scene", "algorithm", "N", "spp", "s/run", "MSE/s", "95% interval", "tail index"):
+        table.add_column(col, justify="left" if col in ("scene", "algorithm") else "right")
+    verdicts = []
     by_scene: dict[str, list] = {}
     for d in descriptors:
         by_scene.setdefault(str(getattr(d, "scene", "") or ""), []).append(d)
@@ -138,9 +142,13 @@ def comparison_table(descriptors):
             row = rows[d.name]
             tail = "-" if d.tail_index is None else f"{d.tail_index:.2g} ± {d.tail_index_se:.1g}"
             if d.heavy_tail:
-                tail += " heavy: intervals unreliable"
+                tail += " (heavy)"
             ratio = "" if row.is_best else f" ({row.ratio:.2g}x)"
             table.add_row(scene, str(getattr(d, "algorithm", None) or d.name), str(d.n), f"{d.mean_spp:.4g}",
                           f"{d.time_per_sample * d.mean_spp:.3g}", f"{d.mse:.4g}{ratio}", f"{lo:.4g} - {hi:.4g}",
-                          tail, row.verdict)
-    return table
+                          tail)
+            verdicts.append(f"{scene + ': ' if scene else ''}{row.name}: {row.verdict}")
+            if d.heavy_tail:
+                verdicts.append(f"{scene + ': ' if scene else ''}{row.name}: heavy tail, its intervals are unreliable; "
+                                "the 90-100 % band of the ESE is the honest summary")
+    return Group(table, *(Text(v) for v in verdicts))

@@ -141,3 +141,10 @@ def test_a_best_that_is_not_below_every_other_is_tied():
     other = "b" if best.name == "a" else "a"
     assert best.name in ("a", "b") and "tied for the lowest error" in best.verdict and other in best.verdict
     assert rows["c"].significant and not rows[other].significant
+
+
+def test_the_order_of_the_algorithms_does_not_change_the_intervals(report_data):
+    pt, mlt = report_data["pt"], report_data["mlt"]
+    a = {r.name: r for r in compare([pt, mlt])}
+    b = {r.name: r for r in compare([mlt, pt])}
+    assert a[mlt.name].ratio_ci95 == b[mlt.name].ratio_ci95 and a[mlt.name].verdict == b[mlt.name].verdict

@@ -185,7 +185,13 @@ def compare(descriptors: Sequence, *, confidence: float = 0.95, resamples: int =
         if any(r.size < 2 for r in runs):
             raise InputError("a comparison needs at least 2 runs per algorithm (got "
                              + ", ".join(f"{d.name}: {r.size}" for d, r in zip(descriptors, runs)) + ")")
-        _, low, high, _ = simultaneous_ratio_intervals(runs, confidence=confidence, resamples=resamples, seed=seed)
+        # resampled in a canonical order (by name), so that the same algorithms give the same
+        # intervals whatever order they are listed in (the bootstrap draws depend on the order)
+        order = sorted(range(k), key=lambda i: (str(descriptors[i].name), i))
+        _, low_s, high_s, _ = simultaneous_ratio_intervals([runs[i] for i in order], confidence=confidence,
+                                                           resamples=resamples, seed=seed)
+        back = np.argsort(order)
+        low, high = low_s[np.ix_(back, back)], high_s[np.ix_(back, back)]
     pct = f"{confidence * 100:.3g} %"
     rows: list[Row] = []
     tied = []
