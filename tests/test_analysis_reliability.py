@@ -103,8 +103,8 @@ def test_a_repeated_seed_in_the_manifest_is_refused(example, tmp_path):
 # -- item 2: descriptor files never overwrite each other ---------------------------------------
 
 def _desc(example, name, scene=None):
-    return lterror.analyze(example / "runs", reference=example / "reference.exr", name=name, scene=scene,
-                           algorithm=name if scene else None)
+    d = lterror.analyze(example / "runs", reference=example / "reference.exr", name=name)
+    return d.labelled(scene=scene, algorithm=name) if scene else d
 
 
 def test_names_whose_flat_stems_collided_get_their_own_files(example, tmp_path):

@@ -203,6 +203,16 @@ class Descriptor:
         base = pair_path(self.scene, self.algorithm or self.name) if self.scene else slugify(self.name)
         return base if self.channel == "Y" else f"{base}-{self.channel}"
 
+    def labelled(self, *, scene: str | None, algorithm: str | None = None,
+                 source: str | None = None) -> "Descriptor":
+        """A copy that belongs to a study's (scene, algorithm): its file is then
+        ``<scene>/<algorithm>`` (:attr:`file_stem`); the channel descriptors are labelled alike."""
+        import dataclasses
+
+        channels = {ch: sub.labelled(scene=scene, algorithm=algorithm, source=source)
+                    for ch, sub in self.channels.items()}
+        return dataclasses.replace(self, scene=scene, algorithm=algorithm, source=source, channels=channels)
+
     def comparability(self) -> dict[str, Any]:
         """What two descriptors must share for their numbers to be compared: the error kind, the
         reference mode (the mean of the runs, or a reference image), the channel and the region."""
@@ -457,7 +467,7 @@ def load(path: str | os.PathLike) -> Descriptor:
         reference=meta.get("reference", "mean"), error=meta.get("error", "absolute"),
         region=meta.get("region", {}), channel=meta.get("channel", "Y"), runs=meta.get("runs", []),
         dropped_runs=meta.get("dropped_runs", []), scene=meta.get("scene"),
-        algorithm=meta.get("algorithm"), source=meta.get("source"),
+        algorithm=meta.get("algorithm"), source=_study_root(meta.get("source"), jpath),
         variance_combined=meta.get("variance_combined"),
         interval_method=meta.get("interval_method", "BCa"),
         refless_factor=float(meta.get("refless_factor") or 1.0),
@@ -476,6 +486,17 @@ def load(path: str | os.PathLike) -> Descriptor:
         bias2_corrected=meta.get("bias2_corrected"),
         study_facts=meta.get("study_facts"),
     )
+
+
+def _study_root(source: str | None, path: Path) -> str | None:
+    """The study a descriptor came from: as recorded, or, where that folder is gone (the study was
+    moved or copied), the study the descriptor file now lies in."""
+    if source is None or Path(source).is_dir():
+        return source
+    from lterror.studydir import StudyDir
+
+    here = StudyDir.containing(path.parent)
+    return source if here is None else str(here.root)
 
 
 def _pair(value) -> tuple[float, float] | None:

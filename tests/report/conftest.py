@@ -24,7 +24,10 @@ MLT = "mlt <script>alert(1)</script> & co"
 def _ensemble(root: Path, folder: str, model: ExampleModel, *, runs: int, seed: int, name: str,
               scene: str | None, out: Path):
     rdir = write_example(root / folder, runs=runs, spp=4, seed=seed, model=model)
-    return lterror.analyze(rdir, reference=root / folder / "reference.exr", name=name, scene=scene, out=out)
+    d = lterror.analyze(rdir, reference=root / folder / "reference.exr", name=name)
+    d = d.labelled(scene=scene) if scene else d
+    d.save(out)
+    return d
 
 
 @pytest.fixture(scope="session")
@@ -73,8 +76,10 @@ def refless_data(report_data) -> dict:
     low by different factors (23/24 and 11/12): descriptors in ``refless_data["folder"]``."""
     root = report_data["root"]
     folder = root / "refless"
-    pt = lterror.analyze(root / "pt" / "runs", name=PT, scene=SCENE, out=folder)
-    mlt = lterror.analyze(sorted((root / "mlt" / "runs").glob("*.exr"))[:12], name=MLT, scene=SCENE, out=folder)
+    pt = lterror.analyze(root / "pt" / "runs", name=PT).labelled(scene=SCENE)
+    mlt = lterror.analyze(sorted((root / "mlt" / "runs").glob("*.exr"))[:12], name=MLT).labelled(scene=SCENE)
+    pt.save(folder)
+    mlt.save(folder)
     return {"folder": folder, "pt": pt, "mlt": mlt}
 
 

@@ -64,3 +64,16 @@ def test_stored_curves_do_not_depend_on_the_threads(report_data, workers):
                             reference=d.reference, name=d.name, workers=workers)
     np.testing.assert_allclose(again.mse_vs_n_proxy, d.mse_vs_n_proxy, rtol=1e-12)
     np.testing.assert_array_equal(again.run_errors_index, d.run_errors_index)
+
+
+def test_a_moved_study_still_finds_its_runs(tiny_study_copy, tmp_path):
+    """Run paths in a study's descriptors are relative to the study; a moved study resolves them
+    against where it is now."""
+    from lterror.report._runs import run_path
+
+    analyze_study(tiny_study_copy)
+    d = lterror.load(tiny_study_copy / "descriptors" / "cornell" / "pt.json")
+    assert all(not Path(r["path"]).is_absolute() and r["path"].startswith("runs/") for r in d.runs)
+    moved = Path(shutil.move(str(tiny_study_copy), tmp_path / "elsewhere"))
+    d = lterror.load(moved / "descriptors" / "cornell" / "pt.json")
+    assert Path(d.source) == moved and run_path(d, 0) == moved / d.runs[0]["path"] and run_path(d, 0).is_file()

@@ -30,7 +30,7 @@ from lterror.spectrum import annular_operator, radial_operator
 
 #: kept for callers of lterror 0.1
 REGIONS = REGION_MODES
-CHANNELS = ("y", "rgb")
+CHANNELS = ("y", "rgb")  # compared lower-cased: "Y"/"RGB" as the output's channel names
 
 
 def _progress(enabled: bool):
@@ -79,7 +79,7 @@ def analyze(
     reference: str | os.PathLike | None = None,
     relative: bool = False,
     region: str = "center",
-    channels: str = "y",
+    channels: str = "Y",
     spp: float | None = None,
     seconds: float | None = None,
     name: str | None = None,
@@ -88,9 +88,6 @@ def analyze(
     workers: int | None = None,
     progress: bool = False,
     cache_dir: str | os.PathLike | None = None,
-    scene: str | None = None,
-    algorithm: str | None = None,
-    source: str | None = None,
 ) -> Descriptor:
     """Compute the error descriptor of an ensemble of short, independent runs.
 
@@ -108,23 +105,32 @@ def analyze(
 
     Parameters
     ----------
-    runs : path, sequence of paths, or sequence of :class:`lterror.io.runsets.Run`
-        A folder of runs or the run files (taken in path order), or runs with their metadata.
-    reference : path, optional
-        Reference image of the same size; without one the mean of the runs is the reference.
+    runs : path, sequence of paths, sequence of :class:`lterror.io.runsets.Run`, or arrays
+        A folder of runs or the run files (taken in path order), or runs with their metadata, or
+        the pixels themselves: an ``(N, H, W[, C])`` array or a list of ``(H, W[, C])`` arrays
+        (float32 or float64, kept as given), which then need ``spp`` and ``seconds``.
+    reference : path or array, optional
+        Reference image of the same size; without one the mean of the runs is the reference. A
+        reference rendered by lterror (a study's ``reference = {...}``) has its own noise subtracted
+        in ``mse_corrected`` (:func:`lterror.analysis.reference_noise`).
     relative : bool
         Relative error ``E / (Y_ref + 0.001)`` instead of absolute error.
     region : {"center", "full"}
         ``"center"`` (the authors' centred power-of-two square, radial average by bilinear sampling)
         or ``"full"`` (the whole frame, any size, annular bins; see :func:`lterror.spectrum.annular_operator`).
-    channels : {"y", "rgb"}
-        ``"rgb"`` adds one descriptor per colour channel (``descriptor.channels``).
-    spp, seconds : float, optional
-        Sample budget and render seconds of every run, where no manifest or file name gives them.
+    channels : {"Y", "RGB"} (any case)
+        ``"RGB"`` adds one descriptor per colour channel (``descriptor.channels``, whose ``channel``
+        is ``"R"``, ``"G"``, ``"B"``; the main descriptor's is ``"Y"``).
+    spp, seconds : float or sequence of float, optional
+        Sample budget and render seconds of every run (one number for all, or one per run for
+        arrays), where no manifest or file name gives them.
     name : str, optional
         The algorithm's name in the label; default: the runs' folder name.
     out : path, optional
-        Folder to save ``NAME.npz`` and ``NAME.json`` in.
+        Folder to save ``NAME.npz`` and ``NAME.json`` in (:meth:`Descriptor.save`); without it
+        nothing is written. A study's descriptors are labelled with their scene and algorithm and
+        saved by :func:`lterror.analysis.analyze_study` (or :meth:`Descriptor.labelled` then
+        :meth:`Descriptor.save`).
     drop_nonfinite_runs : bool
         Exclude runs with NaN or Inf pixels (listed in ``dropped_runs``) instead of failing.
     workers : int, optional
@@ -221,7 +227,7 @@ def analyze(
         reference=reference_name(reference), error="relative" if relative else "absolute",
         region=reg.as_dict(), runs=[r.as_dict() for r in kept_runs],
         dropped_runs=[{"path": str(run_list[i].path), "nonfinite_pixels": total.nonfinite[i]} for i in dropped],
-        scene=scene, algorithm=algorithm, source=source, drop_nonfinite_runs=bool(drop_nonfinite_runs),
+        drop_nonfinite_runs=bool(drop_nonfinite_runs),
     )
     descs = {}
     for ch in planes[1:] + planes[:1]:  # the channels first: the Y descriptor holds them

@@ -57,9 +57,10 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
         opts = dict(options)
         if opts.get("reference") is None and references[scene] is not None:
             opts["reference"] = references[scene]
-        desc = analyze(runs, name=algorithm, scene=scene, algorithm=algorithm, source=str(root),
-                       progress=progress, **opts)
-        desc = dataclasses.replace(desc, study_facts=study_facts(rows))
+        desc = analyze(runs, name=algorithm, progress=progress, **opts)
+        desc = dataclasses.replace(desc.labelled(scene=scene, algorithm=algorithm, source=str(root.resolve())),
+                                   study_facts=study_facts(rows), runs=_relative(desc.runs, root),
+                                   dropped_runs=_relative(desc.dropped_runs, root))
         desc.save(out)
         _remove_superseded(out, desc)
         results.append(desc)
@@ -70,6 +71,12 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
         warn(f"left out, with fewer than the 2 finished runs the method needs: {', '.join(left_out)}; run "
              "`lterror generate` again to render them")
     return results
+
+
+def _relative(records: list[dict], root: Path) -> list[dict]:
+    """Run records with paths relative to the study (POSIX), as the manifest has them: a moved
+    study still finds its runs (:func:`lterror.descriptor.load` resolves them against it)."""
+    return [{**r, "path": Path(r["path"]).relative_to(root).as_posix()} for r in records]
 
 
 #: the algorithm facts a backend records in each run's ``extra`` (RenderBackend.facts)

@@ -71,8 +71,8 @@ def _reliability_notes(d, label: str) -> list[str]:
 @click.option("--relative", is_flag=True, help="Relative error E / (Y_ref + 0.001).")
 @click.option("--region", type=click.Choice(["center", "full"]), default="center", show_default=True,
               help="'center': the authors' centred power-of-two square; 'full': the whole frame, annular ESE bins.")
-@click.option("--channels", type=click.Choice(["y", "rgb"], case_sensitive=False), default="y", show_default=True,
-              help="'rgb' also writes one descriptor per colour channel (NAME-R, NAME-G, NAME-B).")
+@click.option("--channels", type=click.Choice(["Y", "RGB"], case_sensitive=False), default="Y", show_default=True,
+              help="'RGB' also writes one descriptor per colour channel (NAME-R, NAME-G, NAME-B).")
 @click.option("--spp", type=float, default=None, help="Sample budget of every run (if no manifest or file name says).")
 @click.option("--seconds", type=float, default=None, help="Render seconds of every run (if no manifest or file name says).")
 @click.option("--name", default=None, help="Algorithm name for the label and the files (default: the runs' folder).")
