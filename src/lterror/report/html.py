@@ -42,7 +42,7 @@ from markupsafe import Markup
 
 from lterror.errors import InputError, LterrorError, StudyError, warn
 from lterror.io.atomic import atomic_write_text
-from lterror.manifest import MANIFEST_NAME
+from lterror.studydir import StudyDir
 from lterror.naming import slugify
 from lterror.report import images as _images
 from lterror.report._descriptors import load_for_figures
@@ -130,8 +130,9 @@ def _load_all(source: Path, out: Path) -> tuple[list, Path | None, list[_LeftOut
     if not source.is_dir():
         raise InputError(f"{source}: not a folder; give a study directory (with manifest.sqlite) or a "
                          "folder of descriptors (NAME.json + NAME.npz)")
-    manifest = source / MANIFEST_NAME if (source / MANIFEST_NAME).is_file() else None
-    folder = source / "descriptors" if (source / "descriptors").is_dir() else source
+    study = StudyDir(source)
+    manifest = study.manifest_path if study.manifest_path.is_file() else None
+    folder = study.descriptors if study.descriptors.is_dir() else source
     files, incomplete = _descriptor_files(folder, skip=out)
     left_out = [_LeftOut(p, f"its NPZ ({p.with_suffix('.npz').name}) is missing; re-run `lterror analyze` to "
                             "write it again") for p in incomplete]
@@ -148,8 +149,8 @@ def _load_all(source: Path, out: Path) -> tuple[list, Path | None, list[_LeftOut
                              "first, then the report")
         raise InputError(f"{folder}: no descriptors (NAME.json beside NAME.npz) found; write them with "
                          "`lterror analyze RUNS --out DIR`")
-    if manifest is None and (folder.parent / MANIFEST_NAME).is_file():
-        manifest = folder.parent / MANIFEST_NAME
+    if manifest is None and StudyDir(folder.parent).manifest_path.is_file():  # SOURCE is DIR/descriptors
+        manifest = StudyDir(folder.parent).manifest_path
     return kept, manifest, left_out
 
 
@@ -762,7 +763,7 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
         No descriptors found, unreadable ones, or an ``out`` the report may not write into.
     """
     src = Path(source)
-    out_dir = Path(out) if out is not None else src / "report"
+    out_dir = Path(out) if out is not None else StudyDir(src).report
     descriptors, manifest_path, left_out = _load_all(src, out_dir)
     order = _study_order(manifest_path)
     sections = _sections(descriptors, order)
@@ -770,13 +771,13 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
     # the manifests that know the algorithms' samplers and integrators: the study's own, or those
     # of the studies a folder of descriptors came from
     manifests = [manifest_path] if manifest_path is not None else sorted(
-        {Path(d.source) / MANIFEST_NAME for d in descriptors
-         if getattr(d, "source", None) and (Path(d.source) / MANIFEST_NAME).is_file()})
+        {StudyDir(d.source).manifest_path for d in descriptors
+         if getattr(d, "source", None) and StudyDir(d.source).manifest_path.is_file()})
     settings = _algorithm_settings(manifests)
     # read before anything is written: an unreadable manifest stops the report with nothing written
     study_settings = _settings_context(manifest_path, descriptors)
     folder = ReportFolder(out_dir, _planned_files(sections), force=force,
-                          default=out_dir.resolve() == (src / "report").resolve())
+                          default=out_dir.resolve() == StudyDir(src).report.resolve())
     page_title = title or f"lterror report: {src.resolve().name}"
     context = {
         "title": page_title, "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
