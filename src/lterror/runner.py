@@ -502,15 +502,11 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
         for idx in range(study.runs):
             seed = derive_seed(study.seed, pos, idx)
             r = rows.get(idx)
-            if r is not None and r["seed"] != seed:
-                raise StudyError(f"{man.path}: run {s.name}/{a.name} #{idx} has seed {r['seed']}, not {seed}; "
-                                 "this manifest was not made from this study; use another --out")
-            if r is not None and r["status"] == "done":
-                problem = _run_problem(out / r["path"], r.get("bytes"), resolutions[s.name], verify)
-                if problem is None:
-                    skipped += 1
-                    continue
-                # rendered again with its own seed; the damaged file is replaced when it is done
+            sound, problem = _previous(r, seed, f"run {s.name}/{a.name} #{idx}", man, out, resolutions[s.name], verify)
+            if sound:
+                skipped += 1
+                continue
+            if problem is not None:  # rendered again with its own seed; the file is replaced when done
                 man.forget_run(s.name, a.name, idx, reason=f"{r['path']}: {problem}")
                 damaged.append({"scene": s.name, "algorithm": a.name, "idx": idx, "seed": seed, "problem": problem})
             left.append((idx, seed))
@@ -522,14 +518,12 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
         rows = {row["idx"]: row for row in man.reference_runs(scene=s.name, status=None)}
         for idx, seed in enumerate(r.seeds):
             row = rows.get(idx)
-            if row is not None and row["seed"] != seed:
-                raise StudyError(f"{man.path}: reference run {s.name} #{idx} has seed {row['seed']}, not {seed}; "
-                                 "this manifest was not made from this study; use another --out")
-            if row is not None and row["status"] == "done":
-                problem = _run_problem(out / row["path"], row.get("bytes"), resolutions[s.name], verify)
-                if problem is None:
-                    r.skipped += 1
-                    continue
+            sound, problem = _previous(row, seed, f"reference run {s.name} #{idx}", man, out, resolutions[s.name],
+                                       verify)
+            if sound:
+                r.skipped += 1
+                continue
+            if problem is not None:
                 man.forget_reference_run(s.name, idx, reason=f"{row['path']}: {problem}")
                 damaged.append({"scene": s.name, "algorithm": r.algorithm.name, "idx": idx, "seed": seed,
                                 "problem": problem, "reference": True})
@@ -657,6 +651,22 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
     summary.references = [r.report() for r in refs]
     summary.seconds = time.perf_counter() - t_start
     return summary
+
+
+def _previous(row: dict | None, seed: int, what: str, man: Manifest, out: Path,
+              resolution: tuple[int, int] | None, verify: bool) -> tuple[bool, str | None]:
+    """What an earlier manifest row says of a run: ``(True, None)`` for a done run whose file is
+    sound (skipped), ``(False, problem)`` for a done run whose file is missing or damaged (rendered
+    again), ``(False, None)`` for one never done. A row of another seed is another study's."""
+    if row is None:
+        return False, None
+    if row["seed"] != seed:
+        raise StudyError(f"{man.path}: {what} has seed {row['seed']}, not {seed}; this manifest was not made "
+                         "from this study; use another --out")
+    if row["status"] != "done":
+        return False, None
+    problem = _run_problem(out / row["path"], row.get("bytes"), resolution, verify)
+    return problem is None, problem
 
 
 def _run_problem(path: Path, size: int | None, resolution: tuple[int, int] | None, verify: bool) -> str | None:
