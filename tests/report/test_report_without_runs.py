@@ -77,3 +77,14 @@ def test_a_moved_study_still_finds_its_runs(tiny_study_copy, tmp_path):
     moved = Path(shutil.move(str(tiny_study_copy), tmp_path / "elsewhere"))
     d = lterror.load(moved / "descriptors" / "cornell" / "pt.json")
     assert Path(d.source) == moved and run_path(d, 0) == moved / d.runs[0]["path"] and run_path(d, 0).is_file()
+
+
+def test_reference_less_error_images_come_from_the_cache_and_equal_those_from_the_runs(report_data):
+    from lterror.io.runsets import Run
+
+    d = report_data["mlt"]
+    refless = lterror.analyze([Run(Path(r["path"]), r["spp"], r["seconds"], r["seed"]) for r in d.runs], name=d.name)
+    y_ref = reference_plane(refless)  # the mean image: what the descriptor measured against
+    for image, i in zip(refless.run_errors, refless.run_errors_index):
+        np.testing.assert_allclose(image, error_image(refless, int(i), y_ref), rtol=1e-6,
+                                   atol=1e-6 * np.abs(image).max())

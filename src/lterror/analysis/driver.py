@@ -20,7 +20,7 @@ import numpy as np
 from lterror.analysis.inputs import (as_runs, check_folder, reference_name, reference_pixels,
                                      refuse_identical_runs, refuse_repeated_runs)
 from lterror.analysis.kernel import Cache, Plan, ThreadDriver, decode_chunk, error_chunk, merge_errors
-from lterror.analysis.statistics import noise_share, reference_noise, run_errors, statistics
+from lterror.analysis.statistics import extreme_runs, noise_share, reference_noise, run_errors, statistics
 from lterror.descriptor import Descriptor
 from lterror.ensemble import plane
 from lterror.errors import InputError
@@ -184,6 +184,7 @@ def analyze(
     ref_noise = None if reference is None else reference_noise(reference, (height, width), planes, (rows, cols))
 
     n = len(run_list)
+    cached_y = None  # reference-less: the shown single runs' Y planes, taken from the cache
     cache = None if ref_planes is not None else Cache(n, (len(planes), reg.height, reg.width),
                                                         None if cache_dir is None else str(cache_dir))
     try:
@@ -215,6 +216,9 @@ def analyze(
                 for errors in driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts, cache=cache,
                                                                    progress=advance), kept):
                     merge_errors(total.errors, errors)
+                # the single runs the descriptor shows are still in the cache: no decoding them again
+                run_mse = total.errors["Y"].run_mse
+                cached_y = {j: np.array(cache.read(kept[j])[0]) for j in extreme_runs([run_mse[i] for i in kept])}
     finally:
         if cache is not None:
             cache.close()
@@ -239,7 +243,8 @@ def analyze(
             **statistics(res, with_reference=reference is not None, spp=[r.spp for r in kept_runs],
                           noise=None if ref_noise is None else noise_share(ref_noise[ch], ref_planes[ch], relative,
                                                                             tau, mean_spp)),
-            **(run_errors(kept_runs, res.mse_per_run, contexts[ch], (rows, cols), ch, tau) if ch == "Y" else {}),
+            **(run_errors(kept_runs, res.mse_per_run, contexts[ch], (rows, cols), ch, tau, cached=cached_y)
+               if ch == "Y" else {}),
             **({"channels": {c: descs[c] for c in planes[1:]}} if ch == "Y" else {}),
         )
     desc = descs["Y"]

@@ -27,17 +27,26 @@ def bootstrap_mse_interval(m: np.ndarray, *, confidence: float = 0.95, resamples
     return mean_interval(m, confidence=confidence, resamples=resamples, seed=seed)
 
 
-def run_errors(runs: Sequence[Run], m: np.ndarray, context: ErrorContext, crop, ch: str, tau: float) -> dict:
+def extreme_runs(m: Sequence[float]) -> list[int]:
+    """Positions of the best, median and worst run by m_n (stable ranks)."""
+    order = np.argsort(np.asarray(m), kind="stable")
+    return [int(order[0]), int(order[(len(order) - 1) // 2]), int(order[-1])]
+
+
+def run_errors(runs: Sequence[Run], m: np.ndarray, context: ErrorContext, crop, ch: str, tau: float,
+               cached: dict[int, np.ndarray] | None = None) -> dict:
     """The best, median and worst run's time-normalised error image (float32, the region), so that
-    the report shows them without the runs; the three are decoded once more (the median is known
-    only at the end)."""
+    the report shows them without the runs. ``cached`` gives their region planes where the
+    analysis still had them (reference-less: its cache); otherwise the three are decoded once
+    more (the median is known only at the end)."""
     rows, cols = crop
-    order = np.argsort(m, kind="stable")
-    picks = [int(order[0]), int(order[(m.size - 1) // 2]), int(order[-1])]
+    picks = extreme_runs(m)
     images = []
     for i in picks:
-        pixels = np.asarray(runs[i].read(), dtype=np.float64)[rows, cols]
-        images.append(context.error(plane(pixels, ch), runs[i].spp) * math.sqrt(tau))
+        region = (cached or {}).get(i)
+        if region is None:
+            region = plane(np.asarray(runs[i].read(), dtype=np.float64)[rows, cols], ch)
+        images.append(context.error(region, runs[i].spp) * math.sqrt(tau))
     return {"run_errors": np.stack(images).astype(np.float32), "run_errors_index": np.array(picks)}
 
 

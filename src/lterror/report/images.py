@@ -194,9 +194,9 @@ def mean_image_figure(descriptors: Sequence, *, exposure: float | None = None, t
 
 def outlier_runs(desc) -> list[tuple[str, int]]:
     """``[("best", i), ("median", j), ("worst", k)]``: run indices (input order) by m_n."""
-    m = np.asarray(desc.mse_per_run, dtype=float)
-    order = np.argsort(m, kind="stable")
-    return [("best", int(order[0])), ("median", int(order[(m.size - 1) // 2])), ("worst", int(order[-1]))]
+    from lterror.analysis.statistics import extreme_runs  # the analysis stores these three
+
+    return list(zip(("best", "median", "worst"), extreme_runs(desc.mse_per_run)))
 
 
 def outlier_figure(desc, *, reference: str | os.PathLike | None = None, vmax: float | None = None):
