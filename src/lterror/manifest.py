@@ -62,15 +62,18 @@ __all__ = ["MANIFEST_NAME", "Manifest", "find_study_manifest"]
 MANIFEST_NAME = "manifest.sqlite"  # StudyDir.MANIFEST
 SCHEMA_VERSION = 3  # 2: runs.bytes; 3: reference_runs
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS runs (
+#: the columns of a run's row, the same in ``runs`` and ``reference_runs``
+_RUN_ROW = """
     scene TEXT NOT NULL, algorithm TEXT NOT NULL, idx INTEGER NOT NULL,
     seed INTEGER NOT NULL, spp INTEGER, seconds REAL, path TEXT NOT NULL,
     status TEXT NOT NULL CHECK (status IN ('done', 'failed')),
     renderer TEXT, renderer_version TEXT, host TEXT, timestamp TEXT,
     threads INTEGER, cpu_seconds REAL, error TEXT, attempts INTEGER NOT NULL DEFAULT 1,
     extra TEXT, scene_slug TEXT, algorithm_slug TEXT, bytes INTEGER,
-    PRIMARY KEY (scene, algorithm, idx)
+"""
+
+_SCHEMA = f"""
+CREATE TABLE IF NOT EXISTS runs ({_RUN_ROW}    PRIMARY KEY (scene, algorithm, idx)
 );
 CREATE UNIQUE INDEX IF NOT EXISTS runs_seed ON runs (seed);
 CREATE TABLE IF NOT EXISTS pairs (
@@ -79,14 +82,7 @@ CREATE TABLE IF NOT EXISTS pairs (
     renderer TEXT, spp INTEGER, target_seconds REAL, reference TEXT,
     UNIQUE (scene, algorithm)
 );
-CREATE TABLE IF NOT EXISTS reference_runs (
-    scene TEXT NOT NULL, algorithm TEXT NOT NULL, idx INTEGER NOT NULL,
-    seed INTEGER NOT NULL, spp INTEGER, seconds REAL, path TEXT NOT NULL,
-    status TEXT NOT NULL CHECK (status IN ('done', 'failed')),
-    renderer TEXT, renderer_version TEXT, host TEXT, timestamp TEXT,
-    threads INTEGER, cpu_seconds REAL, error TEXT, attempts INTEGER NOT NULL DEFAULT 1,
-    extra TEXT, scene_slug TEXT, algorithm_slug TEXT, bytes INTEGER,
-    PRIMARY KEY (scene, idx)
+CREATE TABLE IF NOT EXISTS reference_runs ({_RUN_ROW}    PRIMARY KEY (scene, idx)
 );
 CREATE UNIQUE INDEX IF NOT EXISTS reference_runs_seed ON reference_runs (seed);
 CREATE TABLE IF NOT EXISTS study (key TEXT PRIMARY KEY, value TEXT);
