@@ -66,6 +66,23 @@ def study_dir(report_data) -> Path:
                              status="done", spp=int(r["spp"]), seconds=r["seconds"], renderer="example-model",
                              renderer_version=lterror.__version__, threads=1)
     shutil.copytree(report_data["descriptors_dir"], root / "descriptors", dirs_exist_ok=True)
+    # what the study's analysis records in each descriptor from the manifest (the report reads
+    # descriptors only): the descriptors keep the fixture's reference, the facts are the study's
+    import dataclasses
+
+    from lterror.analysis.study import study_facts
+
+    with Manifest(root) as m:
+        study = {"text": m.study_text(), "created": m.study_value("created"), "updated": m.study_value("updated")}
+        order = m.pairs()
+        rows = {pair: m.runs(scene=pair[0], algorithm=pair[1]) for pair in order}
+    for path in sorted((root / "descriptors").rglob("*.json")):
+        d = lterror.load(path)
+        if (d.scene, d.algorithm or d.name) not in rows:
+            continue
+        pair = (d.scene, d.algorithm or d.name)
+        dataclasses.replace(d, study_facts=study_facts(rows[pair], order=order.index(pair), study=study)).save(
+            path.parent, stem=path.stem)
     return root
 
 

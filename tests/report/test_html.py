@@ -74,7 +74,7 @@ def test_report_content(written, study_dir, report_data):
     assert "<script" not in html.lower()
     assert "box &lt;script&gt;alert(&#x27;scene&#x27;)&lt;/script&gt;" in html
     assert "mlt &lt;script&gt;alert(1)&lt;/script&gt; &amp; co" in html
-    # settings from the manifest: renderer and version, seeds range, machine
+    # settings as the study recorded them in its descriptors: renderer and version, seeds range
     assert "example-model 0.1.0" in html and "100000-100023" in html
     # the per-second caveat of METHOD.md section 4 and the verdict
     assert "quasi-Monte Carlo" in html and "Markov chains" in html
@@ -112,7 +112,7 @@ def test_report_of_a_folder_of_descriptors(report_data, tmp_path):
     index = report(folder)
     assert index == folder / "report" / "index.html"
     html = index.read_text()
-    assert "No study manifest" in html and html.count('class="swatch"') == 2
+    assert "not of a study: no study file or times" in html and html.count('class="swatch"') == 2
 
 
 def test_report_without_descriptors_is_a_clear_error(tmp_path):

@@ -1,6 +1,7 @@
 """The report says where "per second" does not hold (METHOD.md section 4): quasi-Monte Carlo and
-Markov chain samplers, biased (consistent) integrators, as the backends' facts say (recorded in the
-manifest's runs, or derived from old runs' settings or the study file)."""
+Markov chain samplers, biased (consistent) integrators, as the backends' facts say. The study's
+analysis records them in each descriptor (from the manifest's runs, or derived from old runs'
+settings or the study file); the report reads only the descriptors."""
 
 from __future__ import annotations
 
@@ -80,7 +81,7 @@ def _study(report_data, root: Path, *, text: str, extras: dict) -> Path:
                 m.record_run(scene=scene, algorithm=d.name, idx=i, seed=r["seed"], path=r["path"], status="done",
                              spp=int(r["spp"]), seconds=r["seconds"], renderer="luxcore",
                              renderer_version=lterror.__version__, threads=1, extra=extras[key])
-    shutil.copytree(report_data["descriptors_dir"], root / "descriptors")
+    analyze_study(root)  # the facts go into the descriptors; the report reads nothing else
     return root
 
 

@@ -78,7 +78,9 @@ def test_figures_that_need_missing_runs_are_warned_about(small_folder, quick_fig
     assert "MSE versus N not shown" in html and "single runs not shown" in html
 
 
-def test_unreadable_manifest_of_the_descriptors_study_is_warned_about(small_folder, tmp_path, quick_figures):
+def test_the_report_never_opens_the_manifest_of_the_descriptors_study(small_folder, tmp_path, quick_figures):
+    """The report reads descriptors only: the study a descriptor came from, with a manifest that is
+    no database at all, neither stops the report nor warns."""
     from lterror.manifest import MANIFEST_NAME
 
     study = tmp_path / "gone-study"
@@ -87,8 +89,10 @@ def test_unreadable_manifest_of_the_descriptors_study_is_warned_about(small_fold
     meta = json.loads((small_folder / "small.json").read_text())
     meta["source"] = str(study)
     (small_folder / "small.json").write_text(json.dumps(meta))
-    with pytest.warns(LterrorWarning, match="per second does not hold may be missing"):
-        report(small_folder)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", LterrorWarning)
+        html = report(small_folder, out=tmp_path / "r").read_text()
+    assert "not a database" not in html and 'id="settings"' in html
 
 
 @pytest.mark.parametrize("n", [2, 3])

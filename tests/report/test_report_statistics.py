@@ -155,7 +155,7 @@ def _mismatched(d, kind, **extra):
 def test_non_comparable_descriptors_are_never_in_one_table(report_data, kind):
     pt = report_data["pt"]
     other = _mismatched(pt, kind)
-    sections = _sections([pt, other, report_data["mlt"]], [])
+    sections = _sections([pt, other, report_data["mlt"]])
     assert len(sections) == 2
     assert sorted(len(s.descriptors) for s in sections) == [1, 2]
     assert len({s.title for s in sections}) == 2  # the titles say which is which
@@ -192,7 +192,7 @@ def test_report_of_non_comparable_descriptors_from_the_command_line(report_data,
 
 def test_section_titles_say_what_differs(report_data):
     pt = report_data["pt"]
-    titles = sorted(s.title for s in _sections([pt, _mismatched(pt, "reference"), _mismatched(pt, "region")], []))
+    titles = sorted(s.title for s in _sections([pt, _mismatched(pt, "reference"), _mismatched(pt, "region")]))
     scene = pt.scene
     assert titles == sorted([f"{scene}, center 64x64 region, against a reference",
                              f"{scene}, center 64x64 region, reference-less",

@@ -27,9 +27,9 @@ def test_report_of_a_mitsuba_study(tiny_study_copy):
     # MSE versus N per algorithm, read from the same runs; reference-less: the proxy curve alone
     assert "MSE versus N not shown" not in html and html.count('alt="MSE versus N of') == 2
     assert "against the reference" not in html.split("<h3>MSE versus N</h3>")[1].split("<h3>")[0]
-    # the settings come from the manifest: renderer and its version, runs, seeds, machine
+    # the settings as the study recorded them in its descriptors: renderer and version, runs, seeds
     settings = html.split('id="settings"')[1]
     assert f"mitsuba {mitsuba.__version__}" in settings
-    assert settings.count("8 done") == 2
+    assert settings.count("8 analysed") == 2
     assert re.search(r"<td>\d+-\d+</td>", settings)  # the seeds range
     assert "tiny &lt;b&gt;study&lt;/b&gt;" in settings  # the study file, escaped

@@ -11,6 +11,7 @@ from lterror.analysis.inputs import check_folder
 from lterror.descriptor import Descriptor
 from lterror.errors import InputError
 from lterror.io.runsets import Run
+from lterror.render.base import FACT_KEYS
 from lterror.studydir import StudyDir
 
 
@@ -40,9 +41,15 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
     with Manifest(mpath) as manifest:
         pairs = manifest.pairs()
         wanted = int(manifest.study_value("runs") or 0)
-        rows_of = {pair: sorted(manifest.runs(scene=pair[0], algorithm=pair[1], status="done"),
-                                key=lambda r: r["idx"]) for pair in pairs}
+        every_row = manifest.runs(status=None)
+        rows_of = {pair: sorted((r for r in every_row if (r["scene"], r["algorithm"]) == pair
+                                 and r["status"] == "done"), key=lambda r: r["idx"]) for pair in pairs}
+        failed_of = {pair: sum(1 for r in every_row if (r["scene"], r["algorithm"]) == pair
+                               and r["status"] != "done") for pair in pairs}
         references = {scene: _study_reference(manifest, root, scene) for scene, _ in pairs}
+        study = {"text": manifest.study_text(), "created": manifest.study_value("created"),
+                 "updated": manifest.study_value("updated")}
+    tables = _algorithm_tables(study["text"])
     results, left_out = [], []
     for scene, algorithm in pairs:
         rows = rows_of[(scene, algorithm)]
@@ -59,7 +66,10 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
             opts["reference"] = references[scene]
         desc = analyze(runs, name=algorithm, progress=progress, **opts)
         desc = dataclasses.replace(desc.labelled(scene=scene, algorithm=algorithm, source=str(root.resolve())),
-                                   study_facts=study_facts(rows), runs=_relative(desc.runs, root),
+                                   study_facts=study_facts(
+                                       rows, table=tables.get(algorithm), order=pairs.index((scene, algorithm)),
+                                       failed=failed_of[(scene, algorithm)], study=study),
+                                   runs=_relative(desc.runs, root),
                                    dropped_runs=_relative(desc.dropped_runs, root))
         desc.save(out)
         _remove_superseded(out, desc)
@@ -75,30 +85,99 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
 
 def _relative(records: list[dict], root: Path) -> list[dict]:
     """Run records with paths relative to the study (POSIX), as the manifest has them: a moved
-    study still finds its runs (:func:`lterror.descriptor.load` resolves them against it)."""
-    return [{**r, "path": Path(r["path"]).relative_to(root).as_posix()} for r in records]
+    study still finds its runs (:func:`lterror.descriptor.load` resolves them against it). A run
+    recorded outside the study keeps its absolute path."""
+    out = []
+    for r in records:
+        path = Path(r["path"])
+        if path.is_relative_to(root):
+            path = path.relative_to(root)
+        out.append({**r, "path": path.as_posix()})
+    return out
 
 
-#: the algorithm facts a backend records in each run's ``extra`` (RenderBackend.facts)
-FACT_KEYS = ("integrator", "sampler", "sampler_kind", "consistent_biased")
+def study_facts(rows: list[dict], *, table: dict | None = None, order: int | None = None,
+                failed: int = 0, study: dict | None = None) -> dict:
+    """What the report says of a pair's runs, so that the descriptor alone is enough.
 
+    Parameters
+    ----------
+    rows : list of dict
+        The pair's finished runs as the manifest has them.
+    table : dict, optional
+        The pair's ``[[algorithm]]`` table of the study file: where runs of an older lterror
+        recorded no facts (:meth:`RenderBackend.facts`), the facts come from their backend applied
+        to the table and to what each run recorded (its integrator and sampler).
+    order : int, optional
+        The pair's position in the study (the report's section and row order).
+    failed : int
+        The pair's runs that did not finish.
+    study : dict, optional
+        The study's ``text`` (its TOML), ``created`` and ``updated`` times.
 
-def study_facts(rows: list[dict]) -> dict:
-    """What the report says of a pair's runs, from their manifest rows, so that the descriptor
-    alone is enough: renderers with versions, the distinct algorithm facts, threads and hosts."""
+    Returns
+    -------
+    dict
+        ``renderers``, ``renderer_versions``, ``facts`` (the distinct facts of the runs), ``threads``,
+        ``hosts``, ``order``, ``runs_failed`` and ``study``.
+    """
     def distinct(values):
         return sorted({v for v in values if v not in (None, "")}, key=str)
 
+    table = dict(table or {})
     facts = []
     for r in rows:
-        extra = r.get("extra") or {}
-        f = {k: extra[k] for k in FACT_KEYS if k in extra}
-        if f and f not in facts:
+        f = _run_facts(r, table)
+        if f is not None and f not in facts:
+            facts.append(f)
+    if not facts and table:  # the runs recorded nothing: the study table's facts
+        f = _backend_facts(table.get("renderer"), table)
+        if f is not None:
             facts.append(f)
     return {"renderers": distinct(r.get("renderer") for r in rows),
             "renderer_versions": distinct(r.get("renderer_version") for r in rows),
             "facts": facts, "threads": distinct(r.get("threads") for r in rows),
-            "hosts": distinct(r.get("host") for r in rows)}
+            "hosts": distinct(r.get("host") for r in rows), "order": order, "runs_failed": int(failed),
+            "study": dict(study or {})}
+
+
+def _run_facts(run: dict, table: dict) -> dict | None:
+    """A run's facts: those its ``extra`` records or, for a run of an older lterror, its backend's
+    facts of the integrator and sampler it recorded (over its ``[[algorithm]]`` table; None: it
+    recorded neither)."""
+    extra = run.get("extra") or {}
+    if "sampler_kind" in extra or "consistent_biased" in extra:
+        return {k: extra.get(k) for k in FACT_KEYS}
+    recorded = {k: extra[k] for k in ("integrator", "sampler") if isinstance(extra.get(k), str)}
+    if not recorded:
+        return None
+    return (_backend_facts(run.get("renderer"), {**table, **recorded})
+            or {**dict.fromkeys(FACT_KEYS), **recorded})
+
+
+def _backend_facts(renderer, options: dict) -> dict | None:
+    """The backend's facts of an [[algorithm]] table (None: the renderer is not one lterror knows)."""
+    from lterror.errors import LterrorError
+    from lterror.render import BACKENDS, get_backend
+
+    if not isinstance(renderer, str) or renderer not in BACKENDS:
+        return None
+    try:
+        return get_backend(renderer).facts(dict(options))
+    except (LterrorError, ImportError, AttributeError, TypeError):
+        return None
+
+
+def _algorithm_tables(text: str | None) -> dict[str, dict]:
+    """The study file's ``[[algorithm]]`` tables by name (nothing for an unreadable file)."""
+    try:
+        from lterror.study import tomllib
+
+        tables = tomllib.loads(text or "").get("algorithm", [])
+    except (ValueError, ImportError):
+        return {}
+    return {t["name"]: t for t in (tables if isinstance(tables, list) else [])
+            if isinstance(t, dict) and isinstance(t.get("name"), str)}
 
 
 def _remove_superseded(out: Path, desc: Descriptor) -> None:

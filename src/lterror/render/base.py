@@ -19,6 +19,9 @@ from lterror.errors import RenderError, StudyError
 #: what :meth:`RenderBackend.facts` says about an algorithm's samples
 SAMPLER_KINDS = ("independent", "qmc", "markov_chain")
 
+#: the facts of an algorithm (:meth:`RenderBackend.facts`), recorded in each run's ``extra``
+FACT_KEYS = ("integrator", "sampler", "sampler_kind", "consistent_biased")
+
 
 class OptionError(StudyError):
     """An ``[[algorithm]]`` option a backend refuses, with the key it is about.

@@ -13,9 +13,10 @@ of the per-run MSEs, E(MSE) of the combined render, bias² with its interval or,
 reference, the corrected mse the ranking uses, the ratio to the best and the verdict,
 :mod:`lterror.report.compare`), a note for each algorithm whose runs used a quasi-Monte Carlo or
 Metropolis sampler or a biased integrator, for which "per second" does not hold (METHOD.md section
-4; from the manifest), the ESE plot and the ESE means with their intervals, SDpp side by side, the
+4; from the facts the descriptors record), the ESE plot and the ESE means with their intervals, SDpp side by side, the
 covariance images, the mean image, MSE versus N and the best, median and worst runs. Then the
-study's settings from its manifest. Every name shown is HTML-escaped.
+study's settings as its descriptors record them (:func:`lterror.analysis.study.study_facts`): the
+report reads descriptors only, never runs or a manifest. Every name shown is HTML-escaped.
 
 The markup is in jinja2 templates (``templates/``: ``page.html``, ``section.html``, ``macros.html``
 and ``report.css``, shipped as package data) with autoescape on; this module builds their context
@@ -28,6 +29,7 @@ import base64
 import functools
 import html
 import json
+import math
 import os
 import platform
 import socket
@@ -124,14 +126,13 @@ class _LeftOut:
     why: str
 
 
-def _load_all(source: Path, out: Path) -> tuple[list, Path | None, list[_LeftOut]]:
-    """(descriptors, manifest path or None, descriptors left out) for a study dir or a folder of
-    descriptors; every one left out is also warned about."""
+def _load_all(source: Path, out: Path) -> tuple[list, list[_LeftOut]]:
+    """(descriptors, descriptors left out) for a study dir or a folder of descriptors; every one
+    left out is also warned about."""
     if not source.is_dir():
         raise InputError(f"{source}: not a folder; give a study directory (with manifest.sqlite) or a "
                          "folder of descriptors (NAME.json + NAME.npz)")
     study = StudyDir(source)
-    manifest = study.manifest_path if study.manifest_path.is_file() else None
     folder = study.descriptors if study.descriptors.is_dir() else source
     files, incomplete = _descriptor_files(folder, skip=out)
     left_out = [_LeftOut(p, f"its NPZ ({p.with_suffix('.npz').name}) is missing; re-run `lterror analyze` to "
@@ -144,14 +145,12 @@ def _load_all(source: Path, out: Path) -> tuple[list, Path | None, list[_LeftOut
     for lo in left_out:
         warn(f"{lo.path}: descriptor left out of the report: {lo.why}")
     if not kept:
-        if manifest is not None:
+        if study.manifest_path.is_file():
             raise StudyError(f"{folder}: no descriptors in this study yet; run `lterror analyze {source}` "
                              "first, then the report")
         raise InputError(f"{folder}: no descriptors (NAME.json beside NAME.npz) found; write them with "
                          "`lterror analyze RUNS --out DIR`")
-    if manifest is None and StudyDir(folder.parent).manifest_path.is_file():  # SOURCE is DIR/descriptors
-        manifest = StudyDir(folder.parent).manifest_path
-    return kept, manifest, left_out
+    return kept, left_out
 
 
 def _newest_per_algorithm(loaded: list[tuple[Path, object]]) -> tuple[list, list[_LeftOut]]:
@@ -172,30 +171,23 @@ def _newest_per_algorithm(loaded: list[tuple[Path, object]]) -> tuple[list, list
     return kept, dropped
 
 
-def _study_order(manifest_path: Path | None) -> list[tuple[str, str]]:
-    if manifest_path is None:
-        return []
-    try:
-        from lterror.manifest import Manifest
-
-        with Manifest(manifest_path) as m:
-            return m.pairs()
-    except (LterrorError, ImportError):
-        return []
+def _study_order(d) -> float:
+    """A descriptor's position in its study (recorded by the study's analysis; inf: none)."""
+    order = (getattr(d, "study_facts", None) or {}).get("order")
+    return float(order) if isinstance(order, (int, float)) and not isinstance(order, bool) else math.inf
 
 
-def _sections(descriptors: Sequence, order: list[tuple[str, str]]) -> list[_Section]:
-    rank = {pair: i for i, pair in enumerate(order)}
-    scenes_rank = {}
-    for s, _ in order:
-        scenes_rank.setdefault(s, len(scenes_rank))
-
-    def alg(d):
-        return getattr(d, "algorithm", None) or d.name
+def _sections(descriptors: Sequence) -> list[_Section]:
+    """Sections in the study's order of (scene, algorithm), as its descriptors record it; scenes
+    and algorithms without one follow, by name."""
+    scenes_rank: dict[str, float] = {}
+    for d in descriptors:
+        scene = getattr(d, "scene", None) or ""
+        scenes_rank[scene] = min(scenes_rank.get(scene, math.inf), _study_order(d))
 
     def key(d):
         scene = getattr(d, "scene", None) or ""
-        return (scenes_rank.get(scene, len(scenes_rank)), scene, rank.get((scene, alg(d)), len(rank)), d.name)
+        return (scenes_rank[scene], scene, _study_order(d), d.name)
 
     sections: dict[tuple, _Section] = {}
     for d in sorted(descriptors, key=key):
@@ -228,10 +220,6 @@ def _sections(descriptors: Sequence, order: list[tuple[str, str]]) -> list[_Sect
 
 
 # -- where "per second" does not hold (METHOD.md section 4) --------------------------------------
-
-#: the facts of an algorithm the per-second rules read (RenderBackend.facts, recorded in each run's extra)
-FACT_KEYS = ("integrator", "sampler", "sampler_kind", "consistent_biased")
-
 
 def per_second_reasons(facts: Iterable[Mapping[str, Any]]) -> list[str]:
     """Why the per-second normalisation does not hold for an algorithm whose runs have these facts.
@@ -266,83 +254,12 @@ def per_second_reasons(facts: Iterable[Mapping[str, Any]]) -> list[str]:
     return reasons
 
 
-def _backend_facts(renderer: Any, options: Mapping[str, Any]) -> dict[str, Any] | None:
-    """The backend's facts of an [[algorithm]] table (None: the renderer is not one lterror knows)."""
-    from lterror.render import BACKENDS, get_backend
-
-    if not isinstance(renderer, str) or renderer not in BACKENDS:
-        return None
-    try:
-        return get_backend(renderer).facts(dict(options))
-    except (LterrorError, ImportError, AttributeError, TypeError):
-        return None
-
-
-def _run_facts(run: Mapping[str, Any], table: Mapping[str, Any]) -> dict[str, Any] | None:
-    """A run's facts: those its ``extra`` records or, in a manifest older than the facts, its
-    backend's facts of the integrator and sampler it recorded (over its ``[[algorithm]]`` table;
-    None: it recorded neither)."""
-    extra = run.get("extra") or {}
-    if "sampler_kind" in extra or "consistent_biased" in extra:
-        return {k: extra.get(k) for k in FACT_KEYS}
-    recorded = {k: extra[k] for k in ("integrator", "sampler") if isinstance(extra.get(k), str)}
-    if not recorded:
-        return None
-    return (_backend_facts(run.get("renderer"), {**table, **recorded})
-            or {**dict.fromkeys(FACT_KEYS), **recorded})
-
-
-def _algorithm_settings(manifests: Sequence[Path]) -> dict[str, list[dict[str, Any]]]:
-    """The distinct facts (:meth:`RenderBackend.facts`) per algorithm label: what its runs recorded
-    in the manifest's ``extra`` or, where they recorded nothing, the backend's facts of the study
-    file's ``[[algorithm]]`` table. An unreadable manifest gives nothing, with a warning (the report
-    still has the general caveat)."""
-    from lterror.manifest import Manifest
-
-    out: dict[str, list[dict[str, Any]]] = {}
-
-    def add(label: str, facts: dict[str, Any]) -> None:
-        got = out.setdefault(label, [])
-        if facts not in got:
-            got.append(facts)
-
-    for path in manifests:
-        try:
-            with Manifest(path) as m:
-                rows = m.runs(status="done")
-                text = m.study_text()
-        except (LterrorError, OSError) as exc:
-            warn(f"{path}: the study's samplers and integrators cannot be read ({exc}); the report's notes on "
-                 "where per second does not hold may be missing for its algorithms")
-            continue
-        try:
-            from lterror.study import tomllib
-
-            tables = tomllib.loads(text or "").get("algorithm", [])
-        except (ValueError, ImportError):
-            tables = []
-        tables = {t["name"]: t for t in (tables if isinstance(tables, list) else [])
-                  if isinstance(t, dict) and isinstance(t.get("name"), str)}
-        for r in rows:
-            facts = _run_facts(r, tables.get(r["algorithm"], {}))
-            out.setdefault(r["algorithm"], [])
-            if facts is not None:
-                add(r["algorithm"], facts)
-        for name, table in tables.items():
-            if not out.get(name):  # its runs recorded no facts
-                facts = _backend_facts(table.get("renderer"), table)
-                if facts is not None:
-                    add(name, facts)
-    return out
-
-
-def per_second_notes(descriptors: Sequence, settings: dict[str, list[dict[str, Any]]]) -> dict[str, str]:
-    """The report's note, per descriptor name, for algorithms where "per second" does not hold."""
+def per_second_notes(descriptors: Sequence) -> dict[str, str]:
+    """The report's note, per descriptor name, for algorithms where "per second" does not hold:
+    from the facts its descriptor records (:func:`lterror.analysis.study.study_facts`)."""
     notes = {}
     for d in descriptors:
-        got = settings.get(getattr(d, "algorithm", None) or d.name) or settings.get(d.name)
-        if not got and getattr(d, "study_facts", None):  # no manifest: what the descriptor recorded
-            got = list(d.study_facts.get("facts") or [])
+        got = list((getattr(d, "study_facts", None) or {}).get("facts") or [])
         reasons = per_second_reasons(got) if got else []
         if reasons:
             spp = float(d.mean_spp)
@@ -371,45 +288,22 @@ def _renderer_text(name, version) -> str:
     return f"{name} {version}".strip() or "not recorded"
 
 
-def _settings_rows(manifest_path: Path | None, descriptors: Sequence) -> tuple[list[list[str]], dict]:
-    """Per (scene, algorithm): renderer and version, runs, spp, seconds, seeds, host, threads."""
-    info: dict = {}
-    rows: list[list[str]] = []
-    if manifest_path is not None:
-        from lterror.manifest import Manifest
-
-        with Manifest(manifest_path) as m:
-            all_runs = m.runs(status=None)
-            info["study text"] = m.study_text()
-            info["created"] = m.study_value("created")
-            info["updated"] = m.study_value("updated")
-            pairs = m.pairs()
-        by_pair: dict = {}
-        for r in all_runs:
-            by_pair.setdefault((r["scene"], r["algorithm"]), []).append(r)
-        for pair in pairs + [p for p in by_pair if p not in pairs]:
-            rs = by_pair.get(pair, [])
-            done = [r for r in rs if r["status"] == "done"]
-            renderers = sorted({_renderer_text(r.get("renderer"), r.get("renderer_version")) for r in rs})
-            hosts = sorted({r["host"] for r in rs if r.get("host")})
-            rows.append([pair[0], pair[1], ", ".join(renderers) or "not recorded",
-                         f"{len(done)} done" + (f", {len(rs) - len(done)} failed" if len(rs) > len(done) else ""),
-                         _range([r["spp"] for r in done]), _range([r["seconds"] for r in done]),
-                         _range([r["seed"] for r in done]), ", ".join(hosts) or "not recorded",
-                         _range([r.get("threads") for r in done])])
-        info["source"] = "manifest"
-    else:
-        for d in descriptors:
-            runs = d.runs or []
-            facts = getattr(d, "study_facts", None) or {}
-            renderer = ", ".join(_renderer_text(name, version) for name, version in
-                                 zip(facts.get("renderers") or [], facts.get("renderer_versions") or []))
-            rows.append([getattr(d, "scene", None) or "", d.name, renderer or "not recorded", f"{d.n} analysed",
-                         _range([float(r["spp"]) for r in runs]), _range([float(r["seconds"]) for r in runs]),
-                         _range([r.get("seed") for r in runs]), ", ".join(map(str, facts.get("hosts") or []))
-                         or "not recorded", _range(facts.get("threads") or [])])
-        info["source"] = "descriptors"
-    return rows, info
+def _settings_rows(descriptors: Sequence) -> list[list[str]]:
+    """Per (scene, algorithm), in the study's order: renderer and version, runs, spp, seconds,
+    seeds, host, threads, as each descriptor records them."""
+    rows = []
+    for d in sorted(descriptors, key=lambda d: (_study_order(d), getattr(d, "scene", None) or "", d.name)):
+        runs = d.runs or []
+        facts = getattr(d, "study_facts", None) or {}
+        renderer = ", ".join(_renderer_text(name, version) for name, version in
+                             zip(facts.get("renderers") or [], facts.get("renderer_versions") or []))
+        failed = int(facts.get("runs_failed") or 0)
+        rows.append([getattr(d, "scene", None) or "", d.name, renderer or "not recorded",
+                     f"{d.n} analysed" + (f", {failed} failed" if failed else ""),
+                     _range([float(r["spp"]) for r in runs]), _range([float(r["seconds"]) for r in runs]),
+                     _range([r.get("seed") for r in runs]), ", ".join(map(str, facts.get("hosts") or []))
+                     or "not recorded", _range(facts.get("threads") or [])])
+    return rows
 
 
 # -- templates ------------------------------------------------------------------------------------
@@ -649,10 +543,7 @@ def _planned_files(sections: Sequence[_Section]) -> list[str]:
                              for base, suffixes in _section_figures(sec, i).values() for sfx in suffixes]
 
 
-
-
-def _section_context(sec: _Section, folder: ReportFolder, colors: dict, idx: int,
-                     settings: dict[str, list[dict[str, Any]]] | None = None) -> dict[str, Any]:
+def _section_context(sec: _Section, folder: ReportFolder, colors: dict, idx: int) -> dict[str, Any]:
     """One section's data for section.html; writes its figures (and records them in the folder)."""
     ds = sec.descriptors
     out = folder.path
@@ -667,7 +558,7 @@ def _section_context(sec: _Section, folder: ReportFolder, colors: dict, idx: int
     refs = sorted({"mean of the runs (reference-less)" if str(d.reference) == "mean" else Path(d.reference).name
                    for d in ds})
     rows = compare(ds)
-    caveats = per_second_notes(ds, settings or {})
+    caveats = per_second_notes(ds)
     ctx: dict[str, Any] = {
         "index": idx, "title": sec.title, "width": sec.size[1], "height": sec.size[0],
         "references": ", ".join(refs), "errors": " and ".join(sorted({d.error for d in ds})),
@@ -726,11 +617,13 @@ def _not_shown(sec: _Section, d, what: str, exc: Exception) -> dict[str, str]:
     return {"name": d.name, "what": what, "why": str(exc)}
 
 
-def _settings_context(manifest_path: Path | None, descriptors: Sequence) -> dict[str, Any]:
-    rows, info = _settings_rows(manifest_path, descriptors)
-    return {"rows": [[str(c) for c in r] for r in rows], "source": info["source"],
-            "manifest": str(manifest_path) if manifest_path is not None else None,
-            "created": info.get("created"), "updated": info.get("updated"), "study_text": info.get("study text")}
+def _settings_context(descriptors: Sequence) -> dict[str, Any]:
+    """The settings section: the rows and, for descriptors of a study, the study's times and file."""
+    study = next((f["study"] for d in descriptors if (f := getattr(d, "study_facts", None) or {}).get("study")),
+                 {})
+    return {"rows": [[str(c) for c in r] for r in _settings_rows(descriptors)],
+            "from_study": bool(study), "created": study.get("created"), "updated": study.get("updated"),
+            "study_text": study.get("text")}
 
 
 def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
@@ -764,18 +657,10 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
     """
     src = Path(source)
     out_dir = Path(out) if out is not None else StudyDir(src).report
-    descriptors, manifest_path, left_out = _load_all(src, out_dir)
-    order = _study_order(manifest_path)
-    sections = _sections(descriptors, order)
+    descriptors, left_out = _load_all(src, out_dir)
+    sections = _sections(descriptors)
     colors = palette([d.name for s in sections for d in s.descriptors])
-    # the manifests that know the algorithms' samplers and integrators: the study's own, or those
-    # of the studies a folder of descriptors came from
-    manifests = [manifest_path] if manifest_path is not None else sorted(
-        {StudyDir(d.source).manifest_path for d in descriptors
-         if getattr(d, "source", None) and StudyDir(d.source).manifest_path.is_file()})
-    settings = _algorithm_settings(manifests)
-    # read before anything is written: an unreadable manifest stops the report with nothing written
-    study_settings = _settings_context(manifest_path, descriptors)
+    study_settings = _settings_context(descriptors)
     folder = ReportFolder(out_dir, _planned_files(sections), force=force,
                           default=out_dir.resolve() == StudyDir(src).report.resolve())
     page_title = title or f"lterror report: {src.resolve().name}"
@@ -785,7 +670,7 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
         "source": str(src.resolve()), "per_second_caveat": PER_SECOND_CAVEAT,
         "left_out": [{"path": str(lo.path), "why": lo.why} for lo in left_out],
         "nav": [{"title": s.title, "count": len(s.descriptors)} for s in sections],
-        "sections": [_section_context(sec, folder, colors, i, settings) for i, sec in enumerate(sections)],
+        "sections": [_section_context(sec, folder, colors, i) for i, sec in enumerate(sections)],
         "study_settings": study_settings}
     page = _env().get_template("page.html").render(context)
     index = out_dir / "index.html"
