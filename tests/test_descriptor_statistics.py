@@ -112,3 +112,21 @@ def test_the_noise_of_an_lterror_reference_is_subtracted(tmp_path):
     write(tmp_path / "mine.exr", MODEL.mean_image().astype(np.float32))
     own = lterror.analyze(runs[:20], reference=tmp_path / "mine.exr", spp=4, seconds=secs[:20])
     assert own.reference_noise_known is False and own.reference_noise_mse is None
+
+
+def test_ese_runs_are_the_curves_the_mean_and_bands_average(tmp_path):
+    """ese_runs holds each run's time-normalised a_n in input order: their mean is ese_mean, the
+    means over the rank groups of m_n are ese_bands (METHOD.md 3.11), and it round-trips."""
+    from lterror.ensemble import band_groups
+
+    runs, secs = _runs(23)
+    d = lterror.analyze(runs, reference=MODEL.mean_image(), spp=4, seconds=secs, name="pt")
+    assert d.ese_runs.shape == (23, d.frequency.size)
+    np.testing.assert_allclose(d.ese_runs.mean(axis=0), d.ese_mean, rtol=1e-12)
+    ranks = np.argsort(d.mse_per_run, kind="stable")
+    for g, (lo, hi) in enumerate(band_groups(23)):
+        np.testing.assert_allclose(d.ese_runs[ranks[lo:hi]].mean(axis=0), d.ese_bands[g], rtol=1e-12)
+    # Parseval: a_n's level tracks s^2 m_n, so the worst run by m_n has more power than the best
+    worst, best = int(np.argmax(d.mse_per_run)), int(np.argmin(d.mse_per_run))
+    assert d.ese_runs[worst].sum() > d.ese_runs[best].sum()
+    np.testing.assert_array_equal(lterror.load(d.save(tmp_path)).ese_runs, d.ese_runs)

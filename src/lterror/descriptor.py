@@ -25,7 +25,7 @@ from lterror.io.atomic import atomic_write_bytes, atomic_write_text
 ARRAY_KEYS = ("frequency", "ese_mean", "ese_bands", "sdpp", "covariance", "mse_per_run", "mean_image")
 #: arrays lterror adds beside METHOD.md's (present when computed)
 OPTIONAL_ARRAY_KEYS = ("ese_mean_ci95", "mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_n_naive", "run_errors",
-                       "run_errors_index")
+                       "run_errors_index", "ese_runs")
 #: scalars stored in both the NPZ and the JSON
 SCALAR_KEYS = ("n", "mse", "mse_variance", "rmse", "rmse_std", "time_per_sample", "mean_spp",
                "expected_mse_combined", "bias2")
@@ -121,6 +121,10 @@ class Descriptor:
     run_errors, run_errors_index : numpy.ndarray or None
         ``3 x region`` float32: the time-normalised error images E_n of the best, median and worst
         run by m_n, and those runs' indices (input order).
+    ese_runs : numpy.ndarray or None
+        ``N x bins``: each run's time-normalised radial average a_n (METHOD.md 3.10, the curves the
+        bands and the ensemble mean average), in input order: a statistic of the spectrum over runs
+        (a band's power, a low/high ratio) gets its bootstrap interval from the descriptor alone.
     study_facts : dict or None
         For a study's descriptor: what its runs' manifest rows say (``renderers``,
         ``renderer_versions``, ``facts``: the distinct algorithm facts the backend recorded
@@ -180,6 +184,7 @@ class Descriptor:
     mse_vs_n_naive: np.ndarray | None = None
     run_errors: np.ndarray | None = None
     run_errors_index: np.ndarray | None = None
+    ese_runs: np.ndarray | None = None
     study_facts: dict | None = None
     channels: dict = field(default_factory=dict, repr=False)
 
@@ -480,6 +485,7 @@ def load(path: str | os.PathLike) -> Descriptor:
         mse_vs_n_k=arrays.get("mse_vs_n_k"), mse_vs_n_proxy=arrays.get("mse_vs_n_proxy"),
         mse_vs_n_naive=arrays.get("mse_vs_n_naive") if bias2 is not None else None,
         run_errors=arrays.get("run_errors"), run_errors_index=arrays.get("run_errors_index"),
+        ese_runs=arrays.get("ese_runs"),
         drop_nonfinite_runs=bool(meta.get("drop_nonfinite_runs", False)),
         reference_noise_known=meta.get("reference_noise_known"),
         reference_noise_mse=meta.get("reference_noise_mse"), reference_noise_bias2=meta.get("reference_noise_bias2"),

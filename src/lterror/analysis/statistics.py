@@ -71,7 +71,7 @@ def statistics(res: EnsembleResult, *, with_reference: bool, spp: Sequence[float
         mse_ci95=(low, high), interval_method=mean_interval_method(len(m)), refless_factor=factor,
         mse_corrected=(res.mse - share_mse) / factor,
         mse_corrected_ci95=((low - share_mse) / factor, (high - share_mse) / factor),
-        ese_mean_ci95=column_mean_intervals(res.spectra),
+        ese_mean_ci95=column_mean_intervals(res.spectra), ese_runs=res.spectra,
         mse_vs_n_k=res.mse_vs_n_k, mse_vs_n_proxy=res.mse_vs_n_proxy,
         mse_vs_n_naive=res.mse_vs_n_naive if with_reference else None,
         reference_noise_known=noise is not None if with_reference else None,
