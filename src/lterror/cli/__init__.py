@@ -25,6 +25,7 @@ _COMMANDS = [
     ("lterror.cli.report", "report"),
     ("lterror.cli.generate", "generate"),
     ("lterror.cli.generate", "demo"),
+    ("lterror.cli.reproduce", "reproduce"),
 ]
 
 
