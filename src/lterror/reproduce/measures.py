@@ -169,7 +169,10 @@ def band_power(desc, band: str, *, confidence: float = 0.95, seed: int = 0,
 
     spectra = _spectra(desc)
     per_run = _band_stat(band, spectra.shape[1])(spectra, None)
-    lo, hi = mean_interval(per_run, confidence=confidence, resamples=resamples, seed=seed)
+    # the descriptor's tau is itself measured on the runs: for the interval each run is normalised
+    # by its own t_n / spp_n, so that the spread of the times is in the values resampled
+    own = per_run * _tau_factor(desc, np.arange(per_run.size)[:, None])
+    lo, hi = mean_interval(own, confidence=confidence, resamples=resamples, seed=seed)
     return Measured(float(per_run.mean()), float(lo), float(hi), confidence)
 
 
