@@ -6,6 +6,9 @@ replacement (Efron's bootstrap, percentile interval on the log scale, where the 
 ratios). Two descriptors are independent ensembles: each is resampled on its own.
 ``benchmarks/reproduce_measures.py`` measures the intervals' coverage (docs/reproduce.md).
 
+Ratios of two means (the low/high ratio, and its ratio between two ensembles) get a studentized
+bootstrap interval on the log scale, which covers better in heavy tails.
+
 - :func:`low_high_ratio`: the ESE mean's power at low frequencies (r in [1, 8]) over its power in
   the upper half of the bins: about 1 for white error, large for correlated (blotchy) error.
 - :func:`tail_over_mean`: the 90-100 % band (G6, METHOD.md 3.11) over the ensemble mean, each
@@ -100,12 +103,6 @@ def _one(desc, stat: Callable[[np.ndarray, np.ndarray], np.ndarray], *, confiden
     return _interval(estimate, reps, confidence, log=True)
 
 
-def _ratio_of_means(spectra: np.ndarray, _m: np.ndarray) -> np.ndarray:
-    low, high = _low_high(spectra)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return low.mean(axis=-1) / high.mean(axis=-1)
-
-
 def low_high_ratio(desc, *, confidence: float = 0.95, seed: int = 0, resamples: int = RESAMPLES) -> Measured:
     """The ESE mean's low-to-high-frequency power ratio, with its bootstrap interval.
 
@@ -113,7 +110,48 @@ def low_high_ratio(desc, *, confidence: float = 0.95, seed: int = 0, resamples: 
     the two bands' mean powers over runs. White error gives 1 (METHOD.md 3.9: a flat spectrum);
     correlated error (Metropolis chains, a smooth bias of a single run) gives more.
     """
-    return _one(desc, _ratio_of_means, confidence=confidence, seed=seed, resamples=resamples)
+    low, high = _low_high(_spectra(desc))
+    return _studentized_log_ratio([(low, high)], confidence=confidence, seed=seed, resamples=resamples)
+
+
+def _log_ratio_and_se(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """log(mean(low) / mean(high)) over the last axis, and its delta-method standard error from
+    the influence values u_n = low_n / mean(low) - high_n / mean(high)."""
+    ml, mh = low.mean(axis=-1), high.mean(axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = low / ml[..., None] - high / mh[..., None]
+        return np.log(ml / mh), u.std(axis=-1, ddof=1) / np.sqrt(low.shape[-1])
+
+
+def _studentized_log_ratio(parts: list[tuple[np.ndarray, np.ndarray]], *, confidence: float, seed: int,
+                           resamples: int, signs: tuple[int, ...] = (1,)) -> Measured:
+    """Bootstrap-t interval of ``exp(sum_j sign_j log(mean(low_j) / mean(high_j)))`` over
+    independent ensembles ``j`` (each a pair of per-run values, resampled on its own).
+
+    Studentized on the log scale with the delta-method standard error (Efron and Tibshirani, *An
+    Introduction to the Bootstrap*, 1993, ch. 12): the percentile interval of the same ratio
+    covered 0.80 where one run in three holds a firefly (benchmarks/reproduce_measures.py)."""
+    rng = np.random.default_rng(seed)
+    est = se2 = 0.0
+    t_num = np.zeros(resamples)
+    t_se2 = np.zeros(resamples)
+    for (low, high), sign in zip(parts, signs):
+        lr, se = _log_ratio_and_se(low, high)
+        idx = _indices(low.size, rng, resamples)
+        lr_b, se_b = _log_ratio_and_se(low[idx], high[idx])
+        est, se2 = est + sign * lr, se2 + se ** 2
+        t_num += sign * (lr_b - lr)
+        t_se2 += se_b ** 2
+    value = float(np.exp(est))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = t_num / np.sqrt(t_se2)
+    t = t[np.isfinite(t)]
+    if t.size < 0.9 * resamples or not np.isfinite(est) or not se2 > 0:
+        return Measured(value, float("nan"), float("nan"), confidence)
+    alpha = (1.0 - confidence) / 2.0
+    t_lo, t_hi = np.quantile(t, [alpha, 1.0 - alpha])
+    se = np.sqrt(se2)
+    return Measured(value, float(np.exp(est - t_hi * se)), float(np.exp(est - t_lo * se)), confidence)
 
 
 def _tail_over_mean(spectra: np.ndarray, m: np.ndarray) -> np.ndarray:
@@ -185,13 +223,16 @@ def ratio_of_measures(a, b, measure: str, *, confidence: float = 0.95, seed: int
     ``"low"``, ``"mid"``, ``"high"`` (:func:`band_power`; both descriptors need the same bins).
     """
     bins = _spectra(a).shape[1]
+    if measure == "low_high":
+        return _studentized_log_ratio([_low_high(_spectra(a)), _low_high(_spectra(b))], confidence=confidence,
+                                      seed=seed, resamples=resamples, signs=(1, -1))
     if measure in ("low", "mid", "high"):
         if _spectra(b).shape[1] != bins:
             raise InputError(f"{a.name!r} and {b.name!r} have different frequency bins; compare descriptors "
                              "of the same region size")
         stat = _band_stat(measure, bins)
     else:
-        stat = {"low_high": _ratio_of_means, "tail": _tail_over_mean}.get(measure)
+        stat = {"tail": _tail_over_mean}.get(measure)
         if stat is None:
             raise ValueError(f"measure must be 'low_high', 'tail', 'low', 'mid' or 'high', not {measure!r}")
     rng = np.random.default_rng(seed)
