@@ -11,6 +11,7 @@ BACKENDS = {
     "mitsuba": "lterror.render.mitsuba:MitsubaBackend",
     "command": "lterror.render.command:CommandBackend",
     "luxcore": "lterror.render.luxcore:LuxCoreBackend",
+    "cycles": "lterror.render.cycles:CyclesBackend",
 }
 
 

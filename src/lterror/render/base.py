@@ -179,6 +179,9 @@ class RenderBackend(abc.ABC):
     #: whether the worker renders each new budget once, untimed, before timing it (Dr.Jit may
     #: compile a kernel per budget); off for backends whose every run starts from scratch
     warm_per_budget: ClassVar[bool] = True
+    #: threads per run this renderer wants when neither the [[algorithm]] table nor the study
+    #: sets ``threads`` (Cycles: 2, since a one-thread Cycles render keeps two OS threads busy)
+    preferred_threads: ClassVar[int] = 1
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
