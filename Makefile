@@ -1,20 +1,31 @@
 # Two entry points for a fresh clone: `make demo` (the main job) and `make test` (the whole suite).
-# Both run scripts/setup.sh first, which creates .venv and installs what the project needs.
+# Both run scripts/setup.sh first, which creates .venv and installs what the project needs; `make
+# test` also runs scripts/setup-cycles.sh (.venv-cycles: bpy 4.5 for the Cycles backend, which pins
+# numpy < 2) and then the Cycles tests there, so lterror is tested on both numpy lines.
 # `make check` is the fast lane while working: the suite without the tests marked slow (about a
 # minute); CI and a change's last run use `make test`.
 VENV ?= .venv
 BIN := $(VENV)/bin
+CYCLES_VENV ?= .venv-cycles
+CYCLES_TESTS := tests/render/test_cycles.py
 
-.PHONY: setup demo test check bench clean
+.PHONY: setup setup-cycles demo test test-cycles check bench clean
 
 setup:
 	@bash scripts/setup.sh "$(VENV)"
 
+setup-cycles:
+	@bash scripts/setup-cycles.sh "$(CYCLES_VENV)"
+
 demo: setup
 	$(BIN)/lterror demo
 
-test: setup
+test: setup setup-cycles
 	$(BIN)/python -m pytest -q
+	$(CYCLES_VENV)/bin/python -m pytest -q $(CYCLES_TESTS)
+
+test-cycles: setup-cycles
+	$(CYCLES_VENV)/bin/python -m pytest -q $(CYCLES_TESTS)
 
 check: setup
 	$(BIN)/python -m pytest -q -m "not slow"
@@ -23,4 +34,4 @@ bench: setup
 	$(BIN)/python benchmarks/analyze.py
 
 clean:
-	rm -rf "$(VENV)" build src/*.egg-info .pytest_cache
+	rm -rf "$(VENV)" "$(CYCLES_VENV)" build src/*.egg-info .pytest_cache

@@ -52,6 +52,17 @@ def test_good_study_parses():
     assert s.identity() != parse_study(GOOD.replace("spp = 4", "spp = 8")).identity()
 
 
+def test_threads_per_algorithm():
+    """An [[algorithm]]'s threads: its own key, else the study's, else its renderer's preference
+    (1 for Mitsuba; Cycles' 2 is tested in tests/render/test_cycles.py)."""
+    s = parse_study(GOOD.replace('spp = 4\n', 'spp = 4\nthreads = 2\n'))
+    assert [a.threads for a in s.algorithms] == [2, 1] and s.max_threads() == 2
+    s = parse_study(GOOD.replace("runs = 4", "runs = 4\nthreads = 3"))
+    assert [a.threads for a in s.algorithms] == [3, 3]
+    with pytest.raises(StudyError, match=r"algorithm\[0\]\.threads = 0 must be an integer >= 1"):
+        parse_study(GOOD.replace('spp = 4\n', 'spp = 4\nthreads = 0\n'))
+
+
 def test_file_scene_resolves_relative_to_the_study(tmp_path):
     (tmp_path / "scenes").mkdir()
     (tmp_path / "scenes" / "x.xml").write_text("<scene version='3.0.0'/>")

@@ -427,7 +427,8 @@ def generate(study: Study | str | os.PathLike, *, out: str | os.PathLike, worker
     out : path-like
         The study directory (created if needed; resumed if it holds this study's manifest).
     workers : int, optional
-        Worker processes; default: fill the usable cores given the study's ``threads`` per run.
+        Worker processes; default: fill the usable cores given the most ``threads`` per run of any
+        algorithm (:meth:`Study.max_threads`).
     progress : bool, optional
         Show a progress bar (runs done, failures, ETA) on stderr.
     executor : Executor, optional
@@ -541,7 +542,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
         summary.seconds = time.perf_counter() - t_start
         return summary
 
-    k = workers if workers is not None else default_workers(study.threads)
+    k = workers if workers is not None else default_workers(study.max_threads())
     own = executor is None
     ex = executor if executor is not None else LocalExecutor(min(k, n_todo))
     summary.workers = ex.n_workers
@@ -554,11 +555,11 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
     try:
         for pos, (s, a) in enumerate(pairs):
             ex.register(Job(key=_pair_key(pos), renderer=a.renderer, scene=s, algorithm=a.options,
-                            resolution=resolutions[s.name], threads=study.threads))
+                            resolution=resolutions[s.name], threads=a.threads))
         for r in refs:
             ex.register(Job(key=r.job, renderer=r.algorithm.renderer, scene=r.scene,
                             algorithm=reference_options(r.algorithm, r.spec), resolution=resolutions[r.scene.name],
-                            threads=study.threads, timed=False))
+                            threads=r.algorithm.threads, timed=False))
         # budgets: fixed, cached, or calibrated now (before any run, under the runs' concurrency)
         budgets: dict[int, int] = {}
         for pos, (s, a) in enumerate(pairs):
@@ -571,7 +572,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
                 cal = calibrate(ex, _pair_key(pos), a.target_seconds, label=f"{s.name}/{a.name}")
                 man.save_calibration(scene=s.name, algorithm=a.name, target_seconds=a.target_seconds,
                                      spp=cal["spp"], seconds=cal["seconds"], measurements=cal["measurements"],
-                                     workers=ex.n_workers, threads=study.threads,
+                                     workers=ex.n_workers, threads=a.threads,
                                      renderer_version=cal.get("version"))
                 cal = {"scene": s.name, "algorithm": a.name, "target_seconds": a.target_seconds,
                        "cached": False, **cal}
@@ -634,7 +635,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
                     if r.mean is not None:
                         bar.note(f"{r.spec.describe(s.name)}: written to {r.mean}")
                 continue
-            n = record(status="failed", spp=o.task.spp, error=o.error, threads=study.threads,
+            n = record(status="failed", spp=o.task.spp, error=o.error, threads=a.threads,
                        extra={"worker": o.worker})
             attempts[o.task.tag] = attempts.get(o.task.tag, 0) + 1
             if attempts[o.task.tag] <= study.retries:

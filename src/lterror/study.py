@@ -25,6 +25,8 @@ A study is a TOML file (the contract; it may grow but not change)::
     spp = 4                      # a fixed budget ...
     # target_seconds = 0.5       # ... or a time budget, calibrated to an spp
     # timeout = 60               # optional: seconds a render may take before it is stopped (failed)
+    # threads = 2                # optional: this algorithm's threads per run (default: the study's
+                                 # threads if set, else what the renderer prefers: cycles 2, others 1)
 
 Names are labels; where they become paths they go through :func:`lterror.naming.slugify`, and two
 labels with the same slug are refused. Every problem raises :class:`lterror.errors.StudyError`
@@ -77,7 +79,7 @@ SCENE_KEYS = {"name", "builtin", "file", "reference"}
 REFERENCE_KEYS = {"algorithm", "spp", "runs", "timeout"}
 #: keys every [[algorithm]] table may have; a backend adds its own (RenderBackend.option_keys)
 ALGORITHM_KEYS = {"name", "renderer", "integrator", "sampler", "max_depth", "spp", "target_seconds",
-                  "timeout", "description"}
+                  "timeout", "threads", "description"}
 
 
 @dataclass(frozen=True)
@@ -144,7 +146,11 @@ class SceneSpec:
 
 @dataclass(frozen=True)
 class AlgorithmSpec:
-    """One ``[[algorithm]]`` table; ``options`` is the whole table as written (what a backend gets)."""
+    """One ``[[algorithm]]`` table; ``options`` is the whole table as written (what a backend gets).
+
+    ``threads`` is its threads per run: the table's ``threads``, else the study's, else the
+    renderer's :attr:`~lterror.render.base.RenderBackend.preferred_threads`.
+    """
 
     name: str
     slug: str
@@ -152,6 +158,7 @@ class AlgorithmSpec:
     options: dict[str, Any]
     spp: int | None = None
     target_seconds: float | None = None
+    threads: int = 1
 
 
 @dataclass(frozen=True)
@@ -177,6 +184,10 @@ class Study:
     @property
     def slug(self) -> str:
         return slugify(self.name)
+
+    def max_threads(self) -> int:
+        """The most threads any algorithm's runs use (what the default worker count is sized for)."""
+        return max(a.threads for a in self.algorithms)
 
     def pairs(self) -> list[tuple[SceneSpec, AlgorithmSpec]]:
         """Every (scene, algorithm) in study order: scenes outer, algorithms inner."""
@@ -273,13 +284,14 @@ def parse_study(text: str, *, source: str | Path | None = None) -> Study:
     scene_tables = v.tables(data, "scene")
     algo_tables = v.tables(data, "algorithm")
     scenes = tuple(_parse_scene(v, t, i, base) for i, t in enumerate(scene_tables))
-    algorithms = tuple(_parse_algorithm(v, t, i, threads) for i, t in enumerate(algo_tables))
+    study_threads = threads if "threads" in data else None
+    algorithms = tuple(_parse_algorithm(v, t, i, study_threads) for i, t in enumerate(algo_tables))
     v.unique_slugs("scene", [s.name for s in scenes])
     v.unique_slugs("algorithm", [a.name for a in algorithms])
     if len(scenes) * len(algorithms) > MAX_PAIRS:
         raise StudyError(f"{where}: {len(scenes)} scenes x {len(algorithms)} algorithms is more than "
                          f"{MAX_PAIRS} pairs; split the study")
-    scenes = _resolve_references(v, scenes, algorithms, threads)
+    scenes = _resolve_references(v, scenes, algorithms)
     _check_pairs(v, scenes, algorithms, resolution)
     return Study(name=name, seed=seed, runs=runs, scenes=scenes, algorithms=algorithms,
                  resolution=resolution, threads=threads, retries=retries, text=text,
@@ -369,8 +381,8 @@ def _parse_reference(v: "_Validator", t: dict[str, Any], at: str) -> ReferenceSp
     return ReferenceSpec(algorithm=algorithm, spp=spp, runs=int(runs), timeout=timeout)
 
 
-def _resolve_references(v: "_Validator", scenes: tuple[SceneSpec, ...], algorithms: tuple[AlgorithmSpec, ...],
-                        threads: int) -> tuple[SceneSpec, ...]:
+def _resolve_references(v: "_Validator", scenes: tuple[SceneSpec, ...],
+                        algorithms: tuple[AlgorithmSpec, ...]) -> tuple[SceneSpec, ...]:
     """Check every rendered reference against the study: its algorithm exists and takes its spp,
     its seeds fit the layout, its files do not collide with another scene's."""
     from lterror.render import get_backend
@@ -388,7 +400,7 @@ def _resolve_references(v: "_Validator", scenes: tuple[SceneSpec, ...], algorith
         a = algorithms[names.index(r.algorithm)]
         options = reference_options(a, r)
         try:
-            get_backend(a.renderer).validate(dict(options), threads=threads)
+            get_backend(a.renderer).validate(dict(options), threads=a.threads)
         except StudyError as exc:
             raise StudyError(f"{v.where}: {at}: algorithm {a.name!r} cannot render the reference at spp = "
                              f"{r.spp}: {exc}") from None
@@ -451,7 +463,7 @@ def _check_builtin(v: "_Validator", at: str, name: str, params: dict[str, Any], 
                          f"({', '.join(sorted(params)) or 'none'}): {exc}") from None
 
 
-def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int, threads: int) -> AlgorithmSpec:
+def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int, study_threads: int | None) -> AlgorithmSpec:
     from lterror.render import BACKENDS, get_backend
 
     at = f"algorithm[{i}]"
@@ -474,6 +486,9 @@ def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int, threads: int) -
     spp = v.integer(t, "spp", at, minimum=1, maximum=MAX_COUNT) if has_spp else None
     target = v.seconds(t, "target_seconds", at)
     v.seconds(t, "timeout", at, why="the longest a run may render before it is stopped and counted failed")
+    threads = v.integer(t, "threads", at, minimum=1, maximum=MAX_THREADS)
+    if threads is None:
+        threads = study_threads if study_threads is not None else int(backend.preferred_threads)
     if "max_depth" in t:
         v.integer(t, "max_depth", at, minimum=-1, maximum=MAX_COUNT)
         if t["max_depth"] == 0:
@@ -489,7 +504,7 @@ def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int, threads: int) -
         msg = f"{at}.{exc}" if key is not None and key in t else f"{at}: {exc}"
         raise StudyError(f"{v.where}: {msg} (algorithm {name!r})") from None
     return AlgorithmSpec(name=name, slug=slugify(name), renderer=renderer, options=dict(t), spp=spp,
-                         target_seconds=target)
+                         target_seconds=target, threads=threads)
 
 
 def _path(v: "_Validator", t: dict[str, Any], key: str, at: str, base: Path) -> Path:

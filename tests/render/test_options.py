@@ -83,6 +83,9 @@ FACTS = [
     ("luxcore", {"sampler": "nonsense"}, dict(integrator="path", sampler="nonsense", sampler_kind=None,
                                               consistent_biased=False)),
     ("command", {"command": ["x"]}, dict(integrator=None, sampler=None, sampler_kind=None, consistent_biased=None)),
+    ("cycles", {}, dict(integrator="path", sampler="blue_noise", sampler_kind="qmc", consistent_biased=False)),
+    ("cycles", {"denoise": "oidn"}, dict(integrator="path+oidn", sampler="blue_noise", sampler_kind="qmc",
+                                         consistent_biased=True)),
     ("command", {"command": ["x"], "sampler": "zsobol", "sampler_kind": "qmc"},
      dict(integrator=None, sampler="zsobol", sampler_kind="qmc", consistent_biased=None)),
 ]
@@ -96,7 +99,7 @@ def test_facts(renderer, table, facts):
 
 
 def test_every_declared_sampler_has_a_kind():
-    for renderer in ("mitsuba", "luxcore"):
+    for renderer in ("mitsuba", "luxcore", "cycles"):
         backend = get_backend(renderer)
         for sampler in backend.option("sampler").choices:
             for integrator in backend.option("integrator").choices:
@@ -112,7 +115,7 @@ def test_what_a_backend_needs_of_the_study():
     assert get_backend("mitsuba").uses_resolution({}) is None
 
 
-@pytest.mark.parametrize("renderer,doc", [("luxcore", "luxcore.md"), ("mitsuba", "scenes.md")])
+@pytest.mark.parametrize("renderer,doc", [("luxcore", "luxcore.md"), ("mitsuba", "scenes.md"), ("cycles", "cycles.md")])
 def test_documented_options_are_the_declared_ones(renderer, doc):
     """The docs hold each backend's generated table (options_markdown) between markers."""
     text = (DOCS / doc).read_text()

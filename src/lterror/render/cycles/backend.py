@@ -18,6 +18,9 @@ from lterror.scenes.model import Scene
 
 #: Cycles' seed is a signed 32-bit integer property
 SEED_LIMIT = 2**31
+#: the backend whose scene Blender holds: Blender's data is one per process, and a worker may
+#: keep two backends (two algorithms) loaded and alternate between them
+_LOADED: "CyclesBackend | None" = None
 
 
 class CyclesBackend(RenderBackend):
@@ -35,6 +38,9 @@ class CyclesBackend(RenderBackend):
 
     Scenes: built-in scenes (:mod:`.scene`), or a ``.blend`` file, whose camera, objects and
     materials are used as they are; only the render settings are lterror's.
+
+    Blender holds one scene per process: when another backend in the same worker has loaded its
+    own since, :meth:`render` loads this one again and renders once untimed before the run.
     """
 
     name = "cycles"
@@ -44,7 +50,7 @@ class CyclesBackend(RenderBackend):
     warm_per_budget = False
 
     def __init__(self) -> None:
-        self._ready = False
+        self._source: tuple | None = None
         self._folder: Path | None = None
         self._threads = 1
         self._info: dict[str, Any] = {}
@@ -70,28 +76,37 @@ class CyclesBackend(RenderBackend):
         s = settings(algorithm)
         if not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
             raise RenderError(f"threads = {threads!r}: need a positive integer")
+        if not isinstance(scene, (Scene, str, Path)):
+            raise RenderError(f"scene of type {type(scene).__name__}: give a built-in Scene or the path "
+                              "of a .blend file")
+        self._source = (scene, algorithm, s, resolution, threads)
+        self._threads = threads
+        self._load()
+
+    def _load(self) -> None:
+        """Put this backend's scene and settings into Blender (whose data is one per process)."""
+        global _LOADED
+        scene, algorithm, s, resolution, threads = self._source
         bpy = _bpy()
+        _LOADED = None
         with silenced_stdout():
             if isinstance(scene, Scene):
                 bpy.ops.wm.read_factory_settings(use_empty=True)
                 size = tuple(resolution or scene.resolution)
                 build_scene(bpy, scene, size)
                 depth = scene.max_depth if s["max_depth"] is None else s["max_depth"]
-            elif isinstance(scene, (str, Path)):
+            else:
                 depth = self._open(bpy, Path(scene), s["max_depth"])
                 size = resolution
-            else:
-                raise RenderError(f"scene of type {type(scene).__name__}: give a built-in Scene or the path "
-                                  "of a .blend file")
-            if depth is not None and depth != -1 and depth < 2:
+            if depth != -1 and depth < 2:
                 raise StudyError(f"scene {getattr(scene, 'name', scene)!r} has max_depth = {depth}; the cycles "
                                  "renderer needs max_depth >= 2 (set max_depth in the [[algorithm]] table)")
             set_info = configure(bpy, s, max_depth=depth, threads=threads, resolution=size)
-        self._threads = threads
-        self._folder = ram_folder()
+        if self._folder is None:
+            self._folder = ram_folder()
         r = bpy.context.scene.render
         r.filepath = str(self._folder / "run.exr")
-        self._ready = True
+        _LOADED = self
         self._info = {**self.facts(algorithm), **{k: v for k, v in s.items() if k not in ("integrator", "sampler")},
                       "max_depth": depth, **set_info, "width": int(r.resolution_x), "height": int(r.resolution_y)}
 
@@ -117,13 +132,19 @@ class CyclesBackend(RenderBackend):
         self.render(seed=0, spp=1)
 
     def render(self, *, seed: int, spp: int) -> RenderResult:
-        if not self._ready:
+        if self._source is None:
             raise RenderError("CyclesBackend.render() called before prepare()")
         if not (isinstance(seed, int) and 0 <= seed < SEED_LIMIT):
             raise RenderError(f"seed = {seed!r}: Cycles takes seeds in [0, 2^31)")
         if not (isinstance(spp, int) and spp >= 1):
             raise RenderError(f"spp = {spp!r}: need a positive integer")
         bpy = _bpy()
+        if _LOADED is not self:  # another backend of this worker loaded its scene since
+            self._load()
+            self._render(bpy, seed=0, spp=1)  # untimed, as the warm-up: Cycles' scene is built anew
+        return self._render(bpy, seed=seed, spp=spp)
+
+    def _render(self, bpy, *, seed: int, spp: int) -> RenderResult:
         set_run(bpy, seed=seed, spp=spp)
         out = Path(bpy.context.scene.render.filepath)
         wall0, cpu0 = time.perf_counter(), time.process_time()
@@ -132,16 +153,19 @@ class CyclesBackend(RenderBackend):
                 bpy.ops.render.render(write_still=True)
             except RuntimeError as exc:
                 raise RenderError(f"Cycles render failed (seed {seed}, spp {spp}): {str(exc).strip()}") from None
-        image = read_render(out)
-        seconds = time.perf_counter() - wall0
+        seconds = time.perf_counter() - wall0  # the render and Blender's write into RAM, not our read
         cpu = time.process_time() - cpu0
+        image = read_render(out)
         return RenderResult(image=image, seconds=seconds, cpu_seconds=cpu, threads=self._threads, spp=spp,
                             extra=dict(self._info))
 
     def close(self) -> None:
+        global _LOADED
         remove_folder(self._folder)
         self._folder = None
-        self._ready = False
+        self._source = None
+        if _LOADED is self:
+            _LOADED = None
 
     def abort(self) -> None:
         remove_folder(self._folder)

@@ -13,6 +13,7 @@ import contextlib
 import importlib.metadata
 import importlib.util
 import os
+import re
 import sys
 
 from lterror.errors import RenderError
@@ -36,8 +37,17 @@ def check_installed() -> None:
                           f"environment: {INSTALL}")
 
 
+#: sys.path entries ``import bpy`` adds (its script folders, the user's add-on modules). A process
+#: spawned by one that imported bpy inherits them, and there ``bpy/<version>/scripts/modules/bpy``
+#: (Blender's Python half, which needs ``_bpy``) shadows the package: "No module named '_bpy'"
+_BLENDER_PATHS = re.compile(r"[/\\](bpy[/\\]\d+\.\d+[/\\]scripts|\.config[/\\]blender)([/\\]|$)")
+
+
 def _bpy():
-    """``bpy``, imported on first use (in a worker)."""
+    """``bpy``, imported on first use (in a worker), without the script folders an earlier
+    process's ``import bpy`` may have left on an inherited ``sys.path``."""
+    if "bpy" not in sys.modules:
+        sys.path[:] = [p for p in sys.path if not _BLENDER_PATHS.search(p)]
     try:
         import bpy
     except ImportError as exc:

@@ -6,8 +6,10 @@ Translation (checked against Mitsuba 3 on ``cornell`` and ``caustic``, docs/cycl
 
 - ``diffuse``: Diffuse BSDF with roughness 0 (Lambert); ``dielectric``/``rough_dielectric``:
   Glass BSDF (GGX, roughness = sqrt(alpha): Blender's roughness is the square root of the GGX
-  alpha); ``conductor``/``rough_conductor``: Glossy BSDF (GGX, no Fresnel, tinted by the
-  reflectance), as Mitsuba's ``conductor`` with ``material = "none"``.
+  alpha; IOR = ``ior / exterior_ior``, the back side's index over the front side's);
+  ``conductor``/``rough_conductor``: Glossy BSDF (GGX, no Fresnel, tinted by the reflectance), as
+  Mitsuba's ``conductor`` with ``material = "none"``; ``glossy``: a Mix Shader (factor
+  ``specular``) of the diffuse base and a white GGX Glossy BSDF.
 - An emitter: its material plus an Emission shader of strength 1 (radiance = the colour) on the
   front side only (a Backfacing mix), with emission sampling ``FRONT``: the model's lights are
   one-sided, Cycles' emission is two-sided.
@@ -28,7 +30,7 @@ from lterror.render.base import check_scene
 from lterror.scenes.model import Material, Scene
 
 #: the material kinds this module translates; any other is refused by name
-KINDS = ("diffuse", "dielectric", "rough_dielectric", "conductor", "rough_conductor")
+KINDS = ("diffuse", "dielectric", "rough_dielectric", "conductor", "rough_conductor", "glossy")
 
 
 def _bsdf(nodes, material: Material):
@@ -41,13 +43,23 @@ def _bsdf(nodes, material: Material):
         node = nodes.new("ShaderNodeBsdfGlass")
         node.distribution = "GGX"
         node.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-        node.inputs["IOR"].default_value = float(material.ior)
+        # Cycles' IOR is the ratio of the back side's index to the front side's
+        node.inputs["IOR"].default_value = float(material.ior) / float(getattr(material, "exterior_ior", 1.0))
         node.inputs["Roughness"].default_value = 0.0 if k == "dielectric" else math.sqrt(float(material.alpha))
     elif k in ("conductor", "rough_conductor"):
         node = nodes.new("ShaderNodeBsdfAnisotropic")  # "Glossy BSDF" in Blender 4
         node.distribution = "GGX"
         node.inputs["Color"].default_value = (*map(float, material.reflectance), 1.0)
         node.inputs["Roughness"].default_value = 0.0 if k == "conductor" else math.sqrt(float(material.alpha))
+    elif k == "glossy":
+        # (1 - w) Lambert(reflectance) + w white GGX, no Fresnel: a Mix Shader with factor w
+        node = nodes.new("ShaderNodeMixShader")
+        node.inputs[0].default_value = float(getattr(material, "specular", 0.0))
+        base = _bsdf(nodes, Material("diffuse", reflectance=material.reflectance))
+        lobe = _bsdf(nodes, Material("rough_conductor", reflectance=(1.0, 1.0, 1.0), alpha=material.alpha))
+        links = nodes.id_data.links
+        links.new(base.outputs[0], node.inputs[1])
+        links.new(lobe.outputs[0], node.inputs[2])
     else:
         raise RenderError(f"material kind {k!r} has no Cycles translation; the cycles renderer takes "
                           f"{', '.join(KINDS)}")
