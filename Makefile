@@ -7,7 +7,8 @@
 VENV ?= .venv
 BIN := $(VENV)/bin
 CYCLES_VENV ?= .venv-cycles
-CYCLES_TESTS := tests/render/test_cycles.py
+# the Cycles backend, and the golden cases again (lterror's numbers on numpy 1.26)
+CYCLES_TESTS := tests/render/test_cycles.py tests/test_golden.py
 
 .PHONY: setup setup-cycles demo test test-cycles check bench clean
 
