@@ -185,12 +185,19 @@ class ErrorAccumulator:
 
     Per pixel it holds ``sum_n e_n**2`` (for SDpp), ``sum_n e_n**2 (mu_n - K)`` with a shift ``K``
     (for the covariance image, shifted so the final subtraction does not cancel digits), and
-    ``sum_n (d_n - D)``, ``sum_n (d_n - D)**2`` with ``d_n = Y_n - Y_ref`` and the first run's
-    ``d`` as the per-pixel shift ``D`` (for the proxy expected MSE of the combined render: shifted
-    data keep ``sum (d - dbar)**2`` exact to rounding even where a bias is 10**6 times the noise,
-    where ``sum d**2 - (sum d)**2 / N`` loses every digit; ``d_n - D`` is exact there, Sterbenz).
+    ``sum_n (d_n - D)`` with ``d_n = Y_n - Y_ref`` and the first run's ``d`` as the per-pixel shift
+    ``D`` (for the proxy expected MSE of the combined render: shifted data keep
+    ``sum (d - dbar)**2`` exact to rounding even where a bias is 10**6 times the noise, where
+    ``sum d**2 - (sum d)**2 / N`` loses every digit; ``d_n - D`` is exact there, Sterbenz). The
+    squares enter that formula only through their mean over the pixels, so they are kept as one
+    number per run, ``q_n = sum_pixels (w (d_n - D))**2`` (``w = 1 / (Y_ref + 0.001)`` for relative
+    errors, else 1), summed per bias group and per curve bin: no per-pixel sum of squares at all.
     Per run it holds ``mu_n = mean(e_n**2)`` and the radial average of ``|FFT(e_n)|**2``, keyed by
     the run's index in the input order.
+
+    One run's update reads its plane once and makes about ten passes over region-sized arrays
+    in three reused buffers (no fresh temporaries, so no page faults): ``d``, ``x = w d`` (relative
+    only), ``x**2``, the two shifted sums, ``d - D`` and its group, bin and square.
     """
 
     context: ErrorContext
@@ -203,13 +210,16 @@ class ErrorAccumulator:
     sum_e2: np.ndarray | None = None
     sum_e2_mu: np.ndarray | None = None
     shift_d: np.ndarray | None = None
+    #: sum_n (d_n - D), kept only without groups and curves (else the sum over a partition)
     sum_d: np.ndarray | None = None
-    sum_d2: np.ndarray | None = None
+    #: sum_n q_n over all runs
+    sum_q: float = 0.0
     group_sum_d: np.ndarray | None = None
-    group_sum_d2: np.ndarray | None = None
+    group_q: np.ndarray | None = None
     group_count: np.ndarray | None = None
     bin_sum_d: dict[int, np.ndarray] = field(default_factory=dict)
-    bin_sum_d2: dict[int, np.ndarray] = field(default_factory=dict)
+    bin_q: dict[int, float] = field(default_factory=dict)
+    bin_count: dict[int, int] = field(default_factory=dict)
     run_mse: dict[int, float] = field(default_factory=dict)
     run_spectrum: dict[int, np.ndarray] = field(default_factory=dict)
 
@@ -217,20 +227,23 @@ class ErrorAccumulator:
         shape = self.context.reference.shape
         self.sum_e2 = np.zeros(shape)
         self.sum_e2_mu = np.zeros(shape)
-        if not self.groups and not self.curves:  # else the totals are the sums over a partition
+        if not self.groups and not self.curves:  # else the total is the sum over a partition
             self.sum_d = np.zeros(shape)
-            self.sum_d2 = np.zeros(shape)
         if self.groups:
+            # untouched groups cost no memory (zeros are mapped lazily): a thread that sees only
+            # even indices touches only the even groups
             self.group_sum_d = np.zeros((self.groups, *shape))
-            self.group_sum_d2 = np.zeros((self.groups, *shape))
+            self.group_q = np.zeros(self.groups)
             self.group_count = np.zeros(self.groups, dtype=np.int64)
 
-    def _scratch(self) -> tuple[np.ndarray, np.ndarray]:
+    def _scratch(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         # reused between runs: fresh 2 MB temporaries per run cost page faults, not arithmetic
         scratch = self.__dict__.get("_scratch_buffers")
         if scratch is None:
             shape = self.context.reference.shape
-            scratch = self.__dict__["_scratch_buffers"] = (np.empty(shape), np.empty(shape))
+            scratch = self.__dict__["_scratch_buffers"] = (
+                np.empty(shape), np.empty(shape), np.empty(shape),
+                np.empty((shape[0], shape[1] // 2 + 1), dtype=np.complex128))
         return scratch
 
     def __getstate__(self):
@@ -239,42 +252,60 @@ class ErrorAccumulator:
         return state
 
     def add(self, index: int, region: np.ndarray, spp: float) -> None:
-        """Accumulate run ``index`` given its float64 region plane and its sample budget."""
+        """Accumulate run ``index`` given its float64 region plane and its sample budget.
+
+        With ``x = w (Y_n - Y_ref)`` the error is ``e = sqrt(spp) x``, so ``e**2 = spp x**2`` and
+        ``|FFT(e)|**2 = spp |FFT(x)|**2``: the scale enters as one factor where it is needed.
+        """
         ctx = self.context
         if self.sum_e2 is None:
             self._allocate()
-        d, e = self._scratch()
-        ctx.error(region, spp, out=e, difference=d)
+        d, x, sq, spectrum = self._scratch()
+        np.subtract(region, ctx.reference, out=d)
+        if ctx.inverse is not None:
+            np.multiply(d, ctx.inverse, out=x)
+        else:
+            x = d
+        self.run_spectrum[index] = ctx.operator.radial_average(x, out=spectrum, scale=spp)
+        np.multiply(x, x, out=sq)
+        mu = spp * float(sq.sum()) / sq.size
+        self.run_mse[index] = mu
+        if self.shift is None:
+            self.shift = mu
+        sq *= spp  # e**2
+        self.sum_e2 += sq
+        sq *= mu - self.shift
+        self.sum_e2_mu += sq
         if self.shift_d is None:
             self.shift_d = d.copy()
-        d -= self.shift_d
+        d -= self.shift_d  # d - D; x (relative) is done with
+        if ctx.inverse is not None:
+            wd = np.multiply(d, ctx.inverse, out=sq).ravel()
+        else:
+            wd = d.ravel()
+        q = float(np.dot(wd, wd))
+        self.sum_q += q
         if self.sum_d is not None:
             self.sum_d += d
         if self.groups:
             g = index % self.groups
             self.group_sum_d[g] += d
+            self.group_q[g] += q
             self.group_count[g] += 1
         if self.curves:
             b = curve_bin(index)
             if b not in self.bin_sum_d:
-                self.bin_sum_d[b], self.bin_sum_d2[b] = np.zeros_like(d), np.zeros_like(d)
+                self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = np.zeros_like(d), 0.0, 0
             self.bin_sum_d[b] += d
-        self.run_spectrum[index] = ctx.operator.radial_average(e)
-        np.multiply(d, d, out=d)
-        if self.sum_d2 is not None:
-            self.sum_d2 += d
-        if self.groups:
-            self.group_sum_d2[g] += d
-        if self.curves:
-            self.bin_sum_d2[b] += d
-        np.multiply(e, e, out=e)
-        mu = float(e.mean())
-        self.run_mse[index] = mu
-        if self.shift is None:
-            self.shift = mu
-        self.sum_e2 += e
-        e *= mu - self.shift
-        self.sum_e2_mu += e
+            self.bin_q[b] += q
+            self.bin_count[b] += 1
+
+    def _weighted(self, a: np.ndarray, b: np.ndarray) -> float:
+        """``sum_pixels w**2 a b``, the inner product the q_n live in."""
+        inv = self.context.inverse
+        if inv is None:
+            return float(np.vdot(a, b))
+        return float(np.vdot(a * inv, b * inv))
 
     def merge(self, other: "ErrorAccumulator") -> "ErrorAccumulator":
         if other.sum_e2 is None:
@@ -290,26 +321,31 @@ class ErrorAccumulator:
         self.sum_e2_mu += other.sum_e2_mu + (other.shift - self.shift) * other.sum_e2
         self.sum_e2 += other.sum_e2
         # the same for the shifted d: with c = D2 - D1, sum (d - D1) = sum (d - D2) + n c and
-        # sum (d - D1)^2 = sum (d - D2)^2 + 2 c sum (d - D2) + n c^2
+        # sum w^2 (d - D1)^2 = sum w^2 (d - D2)^2 + 2 <c, sum (d - D2)> + n <c, c>
         c = other.shift_d - self.shift_d
+        cc = self._weighted(c, c)
+
+        def moved(sum_d, q, count):
+            return sum_d + count * c, q + 2.0 * self._weighted(c, sum_d) + count * cc
+
         n_other = len(other.run_mse)
+        self.sum_q += other.sum_q + 2.0 * self._weighted(c, other._total_d()) + n_other * cc
         if self.sum_d is not None:
-            self.sum_d2 += other.sum_d2 + 2.0 * c * other.sum_d + n_other * c * c
             self.sum_d += other.sum_d + n_other * c
         if self.groups:
-            counts = other.group_count.reshape(-1, *([1] * c.ndim))
-            self.group_sum_d2 += other.group_sum_d2 + 2.0 * c * other.group_sum_d + counts * c * c
-            self.group_sum_d += other.group_sum_d + counts * c
+            for g in np.flatnonzero(other.group_count):
+                moved_d, moved_q = moved(other.group_sum_d[g], other.group_q[g], int(other.group_count[g]))
+                self.group_sum_d[g] += moved_d
+                self.group_q[g] += moved_q
             self.group_count += other.group_count
         for b, other_d in other.bin_sum_d.items():
-            n_b = sum(1 for i in other.run_mse if curve_bin(i) == b)
-            moved_d2 = other.bin_sum_d2[b] + 2.0 * c * other_d + n_b * c * c
-            moved_d = other_d + n_b * c
+            moved_d, moved_q = moved(other_d, other.bin_q[b], other.bin_count[b])
             if b in self.bin_sum_d:
                 self.bin_sum_d[b] += moved_d
-                self.bin_sum_d2[b] += moved_d2
+                self.bin_q[b] += moved_q
+                self.bin_count[b] += other.bin_count[b]
             else:
-                self.bin_sum_d[b], self.bin_sum_d2[b] = moved_d, moved_d2
+                self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = moved_d, moved_q, other.bin_count[b]
         self.run_mse.update(other.run_mse)
         self.run_spectrum.update(other.run_spectrum)
         return self
@@ -332,7 +368,7 @@ class ErrorAccumulator:
             if hi > lo:
                 bands[g] = spectra[ranks[lo:hi]].mean(axis=0)
         # proxy E(MSE) of the combined render (METHOD.md 4), in image units
-        var_combined, bias2 = self._combined(*self._totals(), n)
+        var_combined, bias2 = self._combined(self._total_d(), self.sum_q, n)
         return EnsembleResult(
             n=n, mse=mse, mse_variance=float(m.var(ddof=1)), rmse=math.sqrt(mse),
             rmse_std=float(np.sqrt(m).std(ddof=1)), mse_per_run=m, sdpp=np.sqrt(v), covariance=cov,
@@ -349,49 +385,46 @@ class ErrorAccumulator:
         if not self.curves or not self.bin_sum_d:
             return {}
         inv2 = None if self.context.inverse is None else self.context.inverse * self.context.inverse
-        kept = sorted(self.run_mse)
+        pixels = self.shift_d.size
         s1 = np.zeros_like(self.shift_d)
-        s2 = np.zeros_like(self.shift_d)
+        q, k = 0.0, 0
         ks, proxy, naive = [], [], []
         for b in sorted(self.bin_sum_d):
             s1 += self.bin_sum_d[b]
-            s2 += self.bin_sum_d2[b]
-            k = sum(1 for i in kept if curve_bin(i) <= b)
+            q += self.bin_q[b]
+            k += self.bin_count[b]
             if k < 2:
                 continue
-            spread = s2 - s1 * s1 / k
             bias = self.shift_d + s1 / k
+            bias *= bias
             if inv2 is not None:
-                spread, bias2 = spread * inv2, bias * bias * inv2
-            else:
-                bias2 = bias * bias
+                bias *= inv2
             ks.append(k)
-            proxy.append(float(spread.mean()) / (k * (k - 1)))
-            naive.append(float(bias2.mean()))
+            proxy.append((q - self._weighted(s1, s1) / k) / pixels / (k * (k - 1)))
+            naive.append(float(bias.mean()))
         return {"mse_vs_n_k": np.array(ks, dtype=np.float64), "mse_vs_n_proxy": np.array(proxy),
                 "mse_vs_n_naive": np.array(naive)}
 
-    def _totals(self) -> tuple[np.ndarray, np.ndarray]:
-        """``sum_n (d_n - D)`` and ``sum_n (d_n - D)^2`` over all runs: kept as such, or (so that a
-        run costs two array additions, not four) the sums over the bias groups or the curve bins."""
+    def _total_d(self) -> np.ndarray:
+        """``sum_n (d_n - D)`` over all runs: kept as such, or (so that a run costs one array
+        addition per partition, not two) the sum over the bias groups or the curve bins."""
         if self.sum_d is not None:
-            return self.sum_d, self.sum_d2
+            return self.sum_d
         if self.groups:
-            return self.group_sum_d.sum(axis=0), self.group_sum_d2.sum(axis=0)
-        return sum(self.bin_sum_d.values()), sum(self.bin_sum_d2.values())
+            return self.group_sum_d.sum(axis=0)
+        return sum(self.bin_sum_d.values())
 
-    def _combined(self, sum_d: np.ndarray, sum_d2: np.ndarray, n: int) -> tuple[float, float]:
-        """(V_hat, bias2) of METHOD.md section 4 from shifted sums of ``n`` runs' ``d``."""
-        spread = sum_d2 - sum_d * sum_d / n  # sum_n (Y_n - Ybar)^2 per pixel
+    def _combined(self, sum_d: np.ndarray, sum_q: float, n: int) -> tuple[float, float]:
+        """(V_hat, bias2) of METHOD.md section 4 from the shifted sums of ``n`` runs' ``d``:
+        ``mean_pixels w^2 sum_n (d_n - dbar)^2 = (sum_n q_n - <sum_d, sum_d>_w / n) / pixels``."""
+        spread = (sum_q - self._weighted(sum_d, sum_d) / n) / sum_d.size
         bias = self.shift_d + sum_d / n  # Ybar - Y_ref
+        bias *= bias
         if self.context.inverse is not None:
-            inv2 = self.context.inverse * self.context.inverse
-            spread = spread * inv2
-            bias2_pixels = bias * bias * inv2
-        else:
-            bias2_pixels = bias * bias
-        var_combined = float(spread.mean()) / (n * (n - 1))
-        return var_combined, float(bias2_pixels.mean()) - var_combined
+            bias *= self.context.inverse
+            bias *= self.context.inverse
+        var_combined = spread / (n * (n - 1))
+        return var_combined, float(bias.mean()) - var_combined
 
     def _bias2_interval(self) -> tuple[float, float] | None:
         """95 % interval of bias2: delete-a-group jackknife over the non-empty groups (Student t
@@ -403,12 +436,11 @@ class ErrorAccumulator:
         used = [g for g in range(self.groups) if self.group_count[g] > 0]
         if len(used) < 2 or any(n - self.group_count[g] < 2 for g in used):
             return None
-        sum_d, sum_d2 = self._totals()
-        theta = np.array([self._combined(sum_d - self.group_sum_d[g], sum_d2 - self.group_sum_d2[g],
+        sum_d = self._total_d()
+        theta = np.array([self._combined(sum_d - self.group_sum_d[g], self.sum_q - float(self.group_q[g]),
                                          n - int(self.group_count[g]))[1] for g in used])
         k = len(used)
         se = math.sqrt((k - 1) / k * float(np.sum((theta - theta.mean()) ** 2)))
-        estimate = self._combined(sum_d, sum_d2, n)[1]
+        estimate = self._combined(sum_d, self.sum_q, n)[1]
         half = _T975[k - 1] * se
         return estimate - half, estimate + half
-

@@ -2,7 +2,8 @@
 
 The radial average of a power spectrum is a fixed linear map of it, so it is precomputed once per
 image size as a sparse matrix and applied to every run's spectrum with one sparse product. The map
-acts directly on the half spectrum that :func:`scipy.fft.rfft2` returns: the spectrum of a real
+acts directly on the half spectrum that :func:`numpy.fft.rfft2` returns (the same pocketfft as
+:func:`scipy.fft.rfft2`, bit for bit, but it writes into a given buffer and costs no import): the spectrum of a real
 image is symmetric, ``P[-ky, -kx] = P[ky, kx]``, so every sample of the full (shifted) spectrum is
 folded onto the half-spectrum entry that holds the same value. No ``fftshift`` and no per-image
 interpolation is needed.
@@ -17,8 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import scipy.fft
-import scipy.sparse
+
+# scipy.sparse is imported where an operator is built: `lterror --help` and the report need none
 
 
 @dataclass(frozen=True)
@@ -44,12 +45,14 @@ class SpectrumOperator:
 
     height: int
     width: int
-    matrix: scipy.sparse.csr_matrix
+    matrix: "scipy.sparse.csr_matrix"
     frequency: np.ndarray
     mode: str
-    interleaved: scipy.sparse.csr_matrix = None
+    interleaved: "scipy.sparse.csr_matrix" = None
 
     def __post_init__(self):
+        import scipy.sparse
+
         # each stored entry (bin, k) becomes (bin, 2k) and (bin, 2k + 1): same order, no sorting
         m = self.matrix
         indices = np.stack([2 * m.indices, 2 * m.indices + 1], axis=1).ravel()
@@ -62,15 +65,39 @@ class SpectrumOperator:
         return self.matrix.shape[0]
 
     def power_spectrum(self, error: np.ndarray, *, workers: int = 1) -> np.ndarray:
-        """Half power spectrum ``|rfft2(error)|**2`` (unnormalised), float64, flattened."""
-        f = scipy.fft.rfft2(error, workers=workers)
+        """Half power spectrum ``|rfft2(error)|**2`` (unnormalised), float64, flattened
+        (``workers > 1``: scipy's threaded FFT, the same numbers)."""
+        f = _rfft2(error, workers=workers)
         return (f.real * f.real + f.imag * f.imag).ravel()
 
-    def radial_average(self, error: np.ndarray, *, workers: int = 1) -> np.ndarray:
-        """The radially averaged power spectrum ``a[r]`` of one error image."""
-        v = scipy.fft.rfft2(error, workers=workers).view(np.float64).ravel()
+    def radial_average(self, error: np.ndarray, *, workers: int = 1, out: np.ndarray | None = None,
+                       scale: float = 1.0) -> np.ndarray:
+        """The radially averaged power spectrum ``a[r]`` of one error image, times ``scale``.
+
+        ``out`` is an optional complex128 buffer of shape ``(height, width // 2 + 1)`` for the
+        half spectrum (the analysis reuses one per thread: a fresh 2 MB array per run costs page
+        faults); it is overwritten with the squared real and imaginary parts.
+        """
+        f = _rfft2(error, workers=workers, out=out)
+        v = f.view(np.float64).ravel()
         np.square(v, out=v)
-        return self.interleaved @ v
+        a = self.interleaved @ v
+        if scale != 1.0:
+            a *= scale
+        return a
+
+
+def _rfft2(x: np.ndarray, *, workers: int = 1, out: np.ndarray | None = None) -> np.ndarray:
+    """``rfft2`` of a real float64 image: numpy's (into ``out``), or scipy's with ``workers > 1``."""
+    if workers > 1:
+        import scipy.fft
+
+        f = scipy.fft.rfft2(x, workers=workers)
+        if out is None:
+            return f
+        out[...] = f
+        return out
+    return np.fft.rfft2(x, out=out)
 
 
 def _fold_to_half(rows: np.ndarray, cols: np.ndarray, height: int, width: int) -> np.ndarray:
@@ -91,8 +118,10 @@ def _cache_dir() -> Path:
     return Path(base) / "lterror"
 
 
-def _cached_matrix(key: str, build) -> scipy.sparse.csr_matrix:
+def _cached_matrix(key: str, build) -> "scipy.sparse.csr_matrix":
     """A fixed operator matrix from the disk cache, built and stored (atomically) on first use."""
+    import scipy.sparse
+
     path = _cache_dir() / f"{key}-v{_CACHE_VERSION}.npz"
     with contextlib.suppress(OSError, ValueError, KeyError):
         with np.load(path, allow_pickle=False) as z:
@@ -125,7 +154,9 @@ def radial_operator(size: int) -> SpectrumOperator:
     return SpectrumOperator(s, s, m, np.arange(s // 2) / s, "radial")
 
 
-def _build_radial(s: int) -> scipy.sparse.csr_matrix:
+def _build_radial(s: int) -> "scipy.sparse.csr_matrix":
+    import scipy.sparse
+
     n_angles = 4 * s
     r = np.arange(s // 2, dtype=np.float64)[:, None]
     phi = 2.0 * np.pi * np.arange(n_angles, dtype=np.float64)[None, :] / n_angles
@@ -163,6 +194,8 @@ def annular_operator(height: int, width: int) -> SpectrumOperator:
     ``r / s`` as the authors' radial average, whose bilinear samples they replace by exact grid
     averages. Entries beyond ``(L//2 - 1/2) / L`` (the corners) are not used.
     """
+    import scipy.sparse
+
     h, w = int(height), int(width)
     if h < 2 or w < 2:
         raise ValueError(f"annular_operator: region must be at least 2x2, got {h}x{w}")

@@ -2,6 +2,7 @@
 
 - :mod:`~lterror.analysis.driver`: :func:`analyze`, which validates, plans and schedules;
 - :mod:`~lterror.analysis.kernel`: the chunk functions and their mergeable partial states;
+- :mod:`~lterror.analysis.cache`: the reference-less cache, in huge-page memory or a file;
 - :mod:`~lterror.analysis.inputs`: runs as files, folders or arrays, each counted once; references;
 - :mod:`~lterror.analysis.statistics`: intervals, the tail diagnosis and the corrections;
 - :mod:`~lterror.analysis.study`: :func:`analyze_study`, a whole study directory.

@@ -19,7 +19,7 @@ import numpy as np
 
 from lterror.analysis.inputs import (as_runs, check_folder, reference_name, reference_pixels,
                                      refuse_identical_runs, refuse_repeated_runs)
-from lterror.analysis.kernel import Cache, Plan, ThreadDriver, decode_chunk, error_chunk, merge_errors
+from lterror.analysis.kernel import Plan, ThreadDriver, decode_chunk, error_chunk, open_cache
 from lterror.analysis.statistics import extreme_runs, noise_share, reference_noise, run_errors, statistics
 from lterror.descriptor import Descriptor
 from lterror.ensemble import plane
@@ -40,6 +40,17 @@ def _progress(enabled: bool):
 
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TimeRemainingColumn(), transient=True)
+
+
+def _single_threaded_blas():
+    """BLAS on one thread while the analysis' own threads run: OpenBLAS would otherwise start
+    its threads inside every luminance product and dot product of every worker, which spin
+    waiting for each other (measured: 2x the CPU time of the analysis on 2 cores)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # the numbers are the same, only slower
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _advancer(bar, description: str, total: int):
@@ -185,11 +196,11 @@ def analyze(
 
     n = len(run_list)
     cached_y = None  # reference-less: the shown single runs' Y planes, taken from the cache
-    cache = None if ref_planes is not None else Cache(n, (len(planes), reg.height, reg.width),
-                                                        None if cache_dir is None else str(cache_dir))
+    cache = None if ref_planes is not None else open_cache(n, (len(planes), reg.height, reg.width),
+                                                             directory=cache_dir)
     try:
-        with _progress(progress) as bar:
-            advance = _advancer(bar, "decoding", n)
+        with _progress(progress) as bar, _single_threaded_blas():
+            advance = _advancer(bar, "decoding" if cache is None else f"decoding (cache: {cache.where})", n)
             contexts = None if ref_planes is None else plan.contexts(ref_planes)
             parts = driver.map(lambda chunk: decode_chunk(plan, chunk, contexts=contexts, cache=cache,
                                                           progress=advance), range(n))
@@ -213,9 +224,9 @@ def analyze(
             if contexts is None:  # reference-less: pass 2 against the mean of the runs
                 contexts = plan.contexts({ch: plane(reg.crop(mean_image), ch) for ch in planes})
                 advance = _advancer(bar, "errors", len(kept))
-                for errors in driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts, cache=cache,
-                                                                   progress=advance), kept):
-                    merge_errors(total.errors, errors)
+                for part in driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts, cache=cache,
+                                                                 progress=advance), kept):
+                    total.merge(part)
                 # the single runs the descriptor shows are still in the cache: no decoding them again
                 run_mse = total.errors["Y"].run_mse
                 cached_y = {j: np.array(cache.read(kept[j])[0]) for j in extreme_runs([run_mse[i] for i in kept])}

@@ -4,28 +4,31 @@ partial state, and a driver that only schedules chunks and merges them.
 Pass 1 (:func:`decode_chunk`) decodes each run of its chunk once: the float64 pixels go into the
 mean image, their luminance sum into the finite check (and the identical-run check); with a
 reference, their errors go into the error accumulators at once; without one, their region planes
-go to a :class:`Cache` for pass 2 (:func:`error_chunk`), which needs the mean of all runs as the
-reference. Every partial state merges in any order with the same numbers up to float rounding,
-so a chunk can run on a thread (:class:`ThreadDriver`, the default) or elsewhere.
+go to a :class:`~lterror.analysis.cache.Cache` for pass 2 (:func:`error_chunk`), which needs the
+mean of all runs as the reference. Both return a :class:`Partial`; partial states merge in any
+order with the same numbers up to float rounding, so a chunk can run on a thread
+(:class:`ThreadDriver`, the default) or elsewhere (a :class:`Plan`, a :class:`Partial` and a
+:class:`~lterror.analysis.cache.FileCache` pickle).
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
 
+from lterror.analysis.cache import Cache, FileCache, MemoryCache, open_cache
 from lterror.ensemble import ErrorAccumulator, ErrorContext, MeanAccumulator, luminance
 from lterror.errors import InputError
 from lterror.io.runsets import Run
 from lterror.region import Region
 from lterror.spectrum import SpectrumOperator
+
+__all__ = ["BIAS_GROUPS", "Cache", "FileCache", "MemoryCache", "Partial", "Plan", "ThreadDriver",
+           "decode_chunk", "error_chunk", "merge_errors", "open_cache"]
 
 #: groups of runs for the jackknife interval of bias2 (run index mod 10)
 BIAS_GROUPS = 10
@@ -64,17 +67,21 @@ class Plan:
 
 @dataclass
 class Partial:
-    """The mergeable state of a chunk of runs: the mean image, the error accumulators (after pass
-    1 with a reference, after pass 2 without), the runs with non-finite pixels (index: count) and
-    every finite run's luminance sum."""
+    """The mergeable state of a chunk of runs: the mean image (pass 1; None after pass 2), the
+    error accumulators (after pass 1 with a reference, after pass 2 without), the runs with
+    non-finite pixels (index: count) and every finite run's luminance sum."""
 
-    mean: MeanAccumulator
+    mean: MeanAccumulator | None = None
     errors: dict[str, ErrorAccumulator] = field(default_factory=dict)
     nonfinite: dict[int, int] = field(default_factory=dict)
     sums: dict[int, float] = field(default_factory=dict)
 
     def merge(self, other: "Partial") -> "Partial":
-        self.mean.merge(other.mean)
+        if other.mean is not None:
+            if self.mean is None:
+                self.mean = other.mean
+            else:
+                self.mean.merge(other.mean)
         self.nonfinite.update(other.nonfinite)
         self.sums.update(other.sums)
         merge_errors(self.errors, other.errors)
@@ -82,6 +89,7 @@ class Partial:
 
 
 def merge_errors(into: dict[str, ErrorAccumulator], other: dict[str, ErrorAccumulator]) -> dict:
+    """Merge the accumulators of ``other`` into those of ``into``, plane by plane."""
     for ch, acc in other.items():
         if ch in into:
             into[ch].merge(acc)
@@ -90,58 +98,20 @@ def merge_errors(into: dict[str, ErrorAccumulator], other: dict[str, ErrorAccumu
     return into
 
 
-class Cache:
-    """Temporary file with one slot of float64 region planes per run.
-
-    The file's blocks are allocated up front; slots are written with ``pwrite`` (no mapping, so no
-    page faults in this process) and read back memory-mapped one slot at a time, so resident memory
-    does not grow with N.
-    """
-
-    def __init__(self, n: int, shape: tuple[int, ...], directory: str | None):
-        self.shape = shape
-        self.slot_bytes = int(np.prod(shape)) * 8
-        self.fd, self.path = tempfile.mkstemp(prefix="lterror-cache-", suffix=".f64", dir=directory)
-        try:
-            # allocate the file's blocks up front: ext4 then writes 10x faster than into a sparse
-            # file (measured), and a full disk is reported now rather than half-way through
-            os.posix_fallocate(self.fd, 0, self.slot_bytes * n)
-        except OSError as exc:
-            self.close()
-            raise InputError(f"cannot create the analysis cache in {directory or tempfile.gettempdir()} "
-                             f"({exc}); free disk space or pass cache_dir= / --cache-dir") from None
-
-    def write(self, index: int, planes: Sequence[np.ndarray]) -> None:
-        offset = index * self.slot_bytes
-        for p in planes:
-            data = np.ascontiguousarray(p, dtype=np.float64)
-            written = os.pwrite(self.fd, data, offset)
-            if written != data.nbytes:
-                raise InputError(f"{self.path}: short write to the analysis cache (disk full?); "
-                                 "free disk space or pass --cache-dir")
-            offset += data.nbytes
-
-    def read(self, index: int) -> np.memmap:
-        return np.memmap(self.path, dtype=np.float64, mode="r", offset=index * self.slot_bytes,
-                         shape=self.shape)
-
-    def close(self):
-        with contextlib.suppress(OSError):
-            os.close(self.fd)
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(self.path)
-
-
-
-def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext] | None,
-                 cache: Cache | None, progress: Callable[[], None] = _nothing) -> Partial:
+def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext] | None = None,
+                 cache: Cache | None = None, progress: Callable[[], None] = _nothing) -> Partial:
     """Pass 1 over the runs ``indices``: decode each once; with ``contexts`` (a reference) add its
     errors, else write its region planes to ``cache``."""
     height, width, n_channels = plan.shape
     rows, cols = plan.region.rows, plan.region.cols
     part = Partial(MeanAccumulator(plan.shape),
                    errors={} if contexts is None else plan.accumulators(contexts))
-    pixels, lum = np.empty(plan.shape), np.empty(plan.shape[:2])  # float64 buffers, once per chunk
+    pixels = np.empty(plan.shape)  # float64 buffers, once per chunk
+    full = plan.region.height == height and plan.region.width == width
+    # the luminance goes straight into the run's cache slot where the slot is memory and the
+    # region is the whole frame (no copy); else into this buffer
+    direct = contexts is None and full and isinstance(cache, MemoryCache)
+    buffer = None if direct else np.empty(plan.shape[:2])
     first = plan.runs[0]
     for i in indices:
         run = plan.runs[i]
@@ -151,6 +121,7 @@ def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Erro
                              f"{first.path} is {width}x{height}x{n_channels}; all runs of an "
                              "ensemble must have the same size and channels")
         np.copyto(pixels, img)  # float64 once, for the mean and the luminance
+        lum = cache.slot(i)[0] if direct else buffer
         luminance(pixels, out=lum)
         # any NaN or Inf pixel in any channel makes the luminance sum non-finite (all weights are
         # positive)
@@ -172,16 +143,16 @@ def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Erro
 
 
 def error_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext], cache: Cache,
-                progress: Callable[[], None] = _nothing) -> dict[str, ErrorAccumulator]:
+                progress: Callable[[], None] = _nothing) -> Partial:
     """Pass 2 over the runs ``indices`` (reference-less): their errors from the cached planes."""
-    errors = plan.accumulators(contexts)
+    part = Partial(errors=plan.accumulators(contexts))
     for i in indices:
         slot = cache.read(i)
         for c, ch in enumerate(plan.planes):
-            errors[ch].add(i, slot[c], plan.runs[i].spp)
+            part.errors[ch].add(i, slot[c], plan.runs[i].spp)
         del slot
         progress()
-    return errors
+    return part
 
 
 class ThreadDriver:

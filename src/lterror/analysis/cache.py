@@ -1,0 +1,203 @@
+"""The reference-less analysis cache: one slot of float64 region planes per run.
+
+Without a reference, pass 1 decodes every run once and stores its analysis-region planes
+(lossless float64); pass 2 computes the errors from them against the mean of all runs. The cache
+holds ``8 x planes x region pixels x N`` bytes (0.84 GB for 400 runs of 512 x 512 luminance).
+
+Two places, one interface (``write``, ``read``, ``close``, ``where``, ``nbytes``):
+
+- :class:`MemoryCache`: an anonymous shared mapping advised ``MADV_HUGEPAGE``. Touching fresh
+  memory costs the kernel a page fault per page: 2 MB transparent huge pages make that 512 times
+  fewer faults than 4 KB pages (measured on the 2-core VM: 0.16 s instead of 2.5 s for 838 MB).
+- :class:`FileCache`: a temporary file with its blocks allocated up front, written with
+  ``pwrite`` and read back memory-mapped one slot at a time, so resident memory does not grow
+  with N. It pickles (by path), so that worker processes on the same machine can share it.
+
+:func:`open_cache` keeps the cache in memory when it is under a quarter of the available memory
+(and no folder was asked for), else in a file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import mmap
+import os
+import tempfile
+from typing import Sequence
+
+import numpy as np
+
+from lterror.errors import InputError
+
+#: the memory cache is used while it is at most this share of the available memory
+MEMORY_SHARE = 0.25
+
+
+def available_memory() -> int:
+    """Bytes of memory available to new allocations (``MemAvailable`` of /proc/meminfo; elsewhere
+    the free physical pages)."""
+    with contextlib.suppress(OSError, ValueError, IndexError):
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    return 0
+
+
+def _gigabytes(nbytes: int) -> str:
+    return f"{nbytes / 1e9:.2f} GB"
+
+
+class Cache:
+    """The interface of both caches: ``n`` slots of float64 planes of ``shape`` = (planes, h, w)."""
+
+    shape: tuple[int, ...]
+    slot_bytes: int
+    n: int
+
+    @property
+    def nbytes(self) -> int:
+        return self.n * self.slot_bytes
+
+    @property
+    def where(self) -> str:
+        """Where the cache lives, for the progress line and the benchmark."""
+        raise NotImplementedError
+
+    def write(self, index: int, planes: Sequence[np.ndarray]) -> None:
+        """Store run ``index``'s region planes (float64, or converted exactly)."""
+        raise NotImplementedError
+
+    def read(self, index: int) -> np.ndarray:
+        """Run ``index``'s planes, ``shape``, float64 (a read-only view where possible)."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class MemoryCache(Cache):
+    """The cache in anonymous memory advised as transparent huge pages (see the module docstring).
+
+    Threads of this process share it; it cannot be sent to another process (pickling it raises
+    ``TypeError``: use a :class:`FileCache` there)."""
+
+    def __init__(self, n: int, shape: tuple[int, ...]):
+        self.n, self.shape = int(n), tuple(int(s) for s in shape)
+        self.slot_bytes = int(np.prod(self.shape)) * 8
+        self._map = mmap.mmap(-1, max(1, self.nbytes), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        self.huge_pages = False
+        with contextlib.suppress(AttributeError, OSError):  # not on every kernel or platform
+            self._map.madvise(mmap.MADV_HUGEPAGE)
+            self.huge_pages = True
+        self._array = np.frombuffer(self._map, dtype=np.float64, count=self.nbytes // 8).reshape(
+            (self.n, *self.shape))
+
+    @property
+    def where(self) -> str:
+        return f"{_gigabytes(self.nbytes)} in memory" + (" (huge pages)" if self.huge_pages else "")
+
+    def slot(self, index: int) -> np.ndarray:
+        """Run ``index``'s slot itself, writable: a pass may compute its planes straight into it."""
+        return self._array[index]
+
+    def write(self, index: int, planes: Sequence[np.ndarray]) -> None:
+        slot = self._array[index]
+        for c, p in enumerate(planes):
+            dest = slot[c]
+            if not (isinstance(p, np.ndarray) and p.ctypes.data == dest.ctypes.data
+                    and p.strides == dest.strides):  # computed in place already (kernel)
+                np.copyto(dest, p)
+
+    def read(self, index: int) -> np.ndarray:
+        view = self._array[index]
+        view.flags.writeable = False  # this view only; the slot stays writable through slot()
+        return view
+
+    def close(self) -> None:
+        # views handed out keep the mapping alive until they are dropped; the memory goes back
+        # to the system when the last one goes
+        self._array, mapping, self._map = None, self._map, None
+        if mapping is not None:
+            with contextlib.suppress(BufferError):
+                mapping.close()
+
+    def __reduce__(self):
+        raise TypeError("MemoryCache lives in this process's memory and cannot be sent to another "
+                        "process; open a FileCache (open_cache(..., memory=False)) for that")
+
+
+class FileCache(Cache):
+    """The cache in a temporary file (see the module docstring); the creating process owns the
+    file and removes it on :meth:`close`, a copy unpickled elsewhere only opens it."""
+
+    def __init__(self, n: int, shape: tuple[int, ...], directory: str | os.PathLike | None = None):
+        self.n, self.shape = int(n), tuple(int(s) for s in shape)
+        self.slot_bytes = int(np.prod(self.shape)) * 8
+        self.owner = True
+        folder = None if directory is None else str(directory)
+        self.fd, self.path = tempfile.mkstemp(prefix="lterror-cache-", suffix=".f64", dir=folder)
+        try:
+            # allocate the file's blocks up front: ext4 then writes 10x faster than into a sparse
+            # file (measured), and a full disk is reported now rather than half-way through
+            os.posix_fallocate(self.fd, 0, max(1, self.nbytes))
+        except OSError as exc:
+            self.close()
+            raise InputError(f"cannot create the analysis cache of {_gigabytes(self.nbytes)} in "
+                             f"{folder or tempfile.gettempdir()} ({exc}); free disk space or pass "
+                             "cache_dir= / --cache-dir") from None
+
+    @property
+    def where(self) -> str:
+        return f"{_gigabytes(self.nbytes)} in file {self.path}"
+
+    def __getstate__(self):
+        return {"n": self.n, "shape": self.shape, "slot_bytes": self.slot_bytes, "path": self.path}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self.owner = False
+        self.fd = os.open(self.path, os.O_RDWR)
+
+    def write(self, index: int, planes: Sequence[np.ndarray]) -> None:
+        offset = index * self.slot_bytes
+        for p in planes:
+            data = np.ascontiguousarray(p, dtype=np.float64)
+            written = os.pwrite(self.fd, data, offset)
+            if written != data.nbytes:
+                raise InputError(f"{self.path}: short write to the analysis cache (disk full?); "
+                                 "free disk space or pass --cache-dir")
+            offset += data.nbytes
+
+    def read(self, index: int) -> np.memmap:
+        return np.memmap(self.path, dtype=np.float64, mode="r", offset=index * self.slot_bytes,
+                         shape=self.shape)
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            os.close(self.fd)
+        if self.owner:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.path)
+
+
+def open_cache(n: int, shape: tuple[int, ...], *, directory: str | os.PathLike | None = None,
+               memory: bool | None = None) -> Cache:
+    """The cache for ``n`` runs of region planes ``shape`` = (planes, height, width).
+
+    ``memory=None`` (the default) chooses: in memory when no ``directory`` is given and the cache
+    is at most :data:`MEMORY_SHARE` of :func:`available_memory`, else a file in ``directory`` (the
+    system's temporary folder by default). ``True`` or ``False`` forces one.
+    """
+    nbytes = int(n) * int(np.prod(shape)) * 8
+    if memory is None:
+        memory = directory is None and nbytes <= MEMORY_SHARE * available_memory()
+    return MemoryCache(n, shape) if memory else FileCache(n, shape, directory)

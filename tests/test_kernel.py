@@ -1,0 +1,114 @@
+"""The analysis kernel as a driver-agnostic interface (issue 13): the caches, the partial states
+with the bias groups and curve bins merged in any order, and a chunked analysis driven by hand
+through pickles (as a process or Dask driver would) that gives the threaded analysis' numbers."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+
+import lterror
+from lterror.analysis.cache import FileCache, MemoryCache, open_cache
+from lterror.analysis.driver import _plan
+from lterror.analysis.inputs import as_runs
+from lterror.analysis.kernel import Partial, decode_chunk, error_chunk
+from lterror.ensemble import ErrorAccumulator, ErrorContext, plane
+from lterror.spectrum import radial_operator
+
+
+@pytest.mark.parametrize("relative", [False, True])
+def test_groups_and_curve_bins_merge_in_any_order(relative):
+    """With the bias groups and the curve bins (whose squares are kept as one number per run and
+    moved between shifts at a merge), merged parts give the one-accumulator numbers."""
+    rng = np.random.default_rng(4)
+    s = 16
+    ref = rng.uniform(1, 2, (s, s))
+    ctx = ErrorContext(ref, relative, radial_operator(s))
+    # a bias of 50 noise sigmas: the shifts of the parts differ by much more than the noise
+    planes = [ref + 5.0 + rng.normal(0, 0.1, (s, s)) for _ in range(37)]
+    spp = [1 + i % 3 for i in range(37)]
+    whole = ErrorAccumulator(ctx, groups=10, curves=True)
+    for i, p in enumerate(planes):
+        whole.add(i, p, spp[i])
+    parts = [ErrorAccumulator(ctx, groups=10, curves=True) for _ in range(3)]
+    for i, p in enumerate(planes):
+        parts[(i * 7) % 3].add(i, p, spp[i])
+    merged = parts[1].merge(parts[2]).merge(parts[0])
+    a, b = whole.finalize(0.7), merged.finalize(0.7)
+    for key in ("mse", "variance_combined", "bias2"):
+        assert getattr(b, key) == pytest.approx(getattr(a, key), rel=1e-11)
+    np.testing.assert_allclose(b.bias2_ci95, a.bias2_ci95, rtol=1e-9)
+    for key in ("mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_n_naive", "covariance", "sdpp"):
+        np.testing.assert_allclose(getattr(b, key), getattr(a, key), rtol=1e-9,
+                                   atol=1e-13 * np.abs(getattr(a, key)).max())
+    # the proxy curve against a plain two-pass computation of V_hat_k over the first k runs
+    y = np.stack(planes)
+    w2 = 1.0 / (ref + 0.001) ** 2 if relative else 1.0
+    for k, v in zip(a.mse_vs_n_k.astype(int), a.mse_vs_n_proxy):
+        spread = ((y[:k] - y[:k].mean(axis=0)) ** 2).sum(axis=0) * w2
+        assert v == pytest.approx(spread.mean() / (k * (k - 1)), rel=1e-10)
+
+
+@pytest.mark.parametrize("memory", [True, False])
+def test_caches_store_slots_exactly(tmp_path, memory):
+    rng = np.random.default_rng(1)
+    cache = open_cache(5, (2, 8, 6), directory=None if memory else tmp_path, memory=memory)
+    assert isinstance(cache, MemoryCache if memory else FileCache)
+    assert cache.nbytes == 5 * 2 * 8 * 6 * 8
+    assert ("in memory" in cache.where) == memory
+    planes = {i: [rng.standard_normal((8, 6)), rng.standard_normal((8, 6))] for i in (4, 0, 2)}
+    for i, p in planes.items():
+        cache.write(i, p)
+    for i, p in planes.items():
+        np.testing.assert_array_equal(cache.read(i), np.stack(p))
+    if memory:
+        with pytest.raises(TypeError, match="FileCache"):
+            pickle.dumps(cache)
+    else:
+        copy = pickle.loads(pickle.dumps(cache))
+        copy.write(1, [np.ones((8, 6)), np.zeros((8, 6))])
+        copy.close()  # a copy does not remove the owner's file
+        np.testing.assert_array_equal(cache.read(1)[0], 1.0)
+    cache.close()
+    assert not list(tmp_path.iterdir())
+
+
+def test_open_cache_takes_a_file_for_a_folder_or_when_memory_is_short(tmp_path, monkeypatch):
+    with open_cache(3, (1, 4, 4), directory=tmp_path) as cache:
+        assert isinstance(cache, FileCache) and str(tmp_path) in cache.where
+    monkeypatch.setattr("lterror.analysis.cache.available_memory", lambda: 1000)
+    with open_cache(3, (1, 4, 4)) as cache:  # 384 bytes > a quarter of 1000
+        assert isinstance(cache, FileCache)
+    with open_cache(1, (1, 4, 4)) as cache:  # 128 bytes
+        assert isinstance(cache, MemoryCache)
+
+
+def test_chunks_through_pickles_give_the_threaded_numbers(tmp_path):
+    """A driver that sends the plan, the chunks and a file cache through pickle (as processes or
+    Dask would) and merges the partial states in another order gives the numbers of analyze()."""
+    rng = np.random.default_rng(3)
+    runs = rng.uniform(0.5, 1.5, (1, 32, 32, 3)) + 0.2 * rng.standard_normal((12, 32, 32, 3))
+    want = lterror.analyze(list(runs), spp=4, seconds=1, workers=2, channels="rgb")
+    run_list = as_runs(list(runs), reference=None, spp=4, seconds=1)
+    plan = pickle.loads(pickle.dumps(_plan(run_list, region="center", channels="rgb", relative=False,
+                                           with_reference=False)))
+    cache = open_cache(12, (4, 32, 32), directory=tmp_path, memory=False)
+    chunks = [[0, 5, 7], [1, 2, 3, 4], [6, 8, 9, 10, 11]]
+    parts = [pickle.loads(pickle.dumps(decode_chunk(plan, c, cache=pickle.loads(pickle.dumps(cache)))))
+             for c in chunks]
+    total = parts[2].merge(parts[0]).merge(parts[1])
+    assert sorted(total.sums) == list(range(12))
+    mean = total.mean.mean()
+    np.testing.assert_allclose(mean, want.mean_image, rtol=1e-14)
+    contexts = plan.contexts({ch: plane(plan.region.crop(mean), ch) for ch in plan.planes})
+    errors = Partial()
+    for c in reversed(chunks):
+        errors.merge(pickle.loads(pickle.dumps(error_chunk(plan, c, contexts=contexts, cache=cache))))
+    cache.close()
+    res = errors.errors["Y"].finalize(1 / 4)
+    assert res.mse == pytest.approx(want.mse, rel=1e-12)
+    np.testing.assert_allclose(res.mse_per_run, want.mse_per_run, rtol=1e-12)
+    np.testing.assert_allclose(res.covariance, want.covariance, rtol=1e-9, atol=1e-12 * np.abs(want.covariance).max())
+    assert errors.errors["G"].finalize(1 / 4).mse == pytest.approx(want.channels["G"].mse, rel=1e-12)
