@@ -1,92 +1,211 @@
-"""Benchmark: lterror's analysis against the decode-plus-one-FFT bound, in one run.
+"""Benchmark: the whole `lterror analyze` command against the decode-plus-one-FFT bound (issue 13).
 
-N = 400 runs of 512x512 RGB float32 ZIP-compressed EXR (synthetic, written once to
-benchmarks/data/). It prints, on the same files and with the same thread count:
+On N runs of S x S RGB float32 ZIP-compressed EXR (synthetic, from lterror.example, written once
+under --data), with the same files and thread count, each contender a fresh process timed from
+the outside, imports included:
 
-- the bound: decode every file once plus one rfft2 of its luminance (what any exact analysis
-  must at least do);
-- lterror's wall time, reference-less (two passes through the memory-mapped cache) and with a
-  reference (one pass);
-- their ratio to the bound and lterror's peak resident memory.
+- the bound: a Python process that imports numpy, OpenEXR and scipy.fft, decodes every file once
+  and takes one rfft2 of its luminance on ``--workers`` threads (what any exact analysis must at
+  least do; BLAS on one thread, so that OpenBLAS's idle threads do not slow it down);
+- ``lterror analyze RUNS --reference REF --workers W --out TMP`` (one pass) and the same without
+  ``--reference`` (two passes through the reference-less cache), as a user runs them.
 
-Every contender runs in a fresh interpreter (its imports not timed), alternating, ``--repeat``
-times; the minimum wall time of each counts, which damps the noise of a shared machine.
+The contenders alternate ``--repeat`` times; each one's minimum wall time counts (the machine is
+shared), and the CPU time (user + system) of the same runs is printed beside it. Peak RSS comes
+from the kernel's rusage of each process; reference-less, the cache is subtracted where it lives
+in memory (its size and place are printed).
 
-Target (issue 2): within 1.3x of the bound, peak RSS under 1.5 GB.
+    python benchmarks/analyze.py [--runs 400] [--size 512] [--workers 2] [--repeat 3]
+    python benchmarks/analyze.py --memory 100,400,1600        # peak RSS against N
+    python benchmarks/analyze.py --runs 4000 --size 256 --data /tmp/lterror-bench --remove-data
+    python benchmarks/analyze.py --report --runs 400 --size 128        # lterror report, 4 x 400 runs
 
-    .venv/bin/python benchmarks/analyze.py [--runs 400] [--size 512] [--workers 2]
+Targets (issue 13): with a reference <= 1.15 x the bound, reference-less <= 1.3 x; peak RSS
+without the cache < 1.5 GB and flat in N; the report of 4 algorithms x 400 runs at 128^2 < 10 s.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
-
 HERE = Path(__file__).resolve().parent
-
-
-def make_data(folder: Path, runs: int, size: int) -> tuple[list[Path], Path]:
-    from lterror.example import ExampleModel
-    from lterror.io.images import write_exr
-    from lterror.io.runsets import Run, write_runset_manifest
-
-    folder.mkdir(parents=True, exist_ok=True)
-    model = ExampleModel(width=size, height=size, outlier_rate=0.5)
-    paths = sorted(folder.glob("*.exr"))
-    if len(paths) != runs:
-        for p in paths:
-            p.unlink()
-        records = []
-        for i in range(runs):
-            p = folder / f"{i:05d}.exr"
-            write_exr(p, model.sample(i, 4))
-            records.append(Run(p, 4, model.run_seconds(i, 4), i))
-        write_runset_manifest(folder, records)
-        paths = sorted(folder.glob("*.exr"))
-    ref = folder.parent / f"reference-{size}.exr"
-    if not ref.exists():
-        write_exr(ref, model.mean_image())
-    return paths, ref
-
+SPP = 4
 
 BOUND = """
-import json, resource, sys, time
+import sys
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 import numpy as np, OpenEXR, scipy.fft
-paths, workers = sorted(str(p) for p in Path(sys.argv[1]).glob("*.exr")), int(sys.argv[2])
+paths = [line for line in open(sys.argv[1]).read().splitlines() if line]
+workers = int(sys.argv[2])
 w = np.array([0.212671, 0.715160, 0.072169])
-def one(p):
-    scipy.fft.rfft2(OpenEXR.File(p).channels()["RGB"].pixels @ w, workers=1)
-t = time.perf_counter()
+def chunk(part):
+    for p in part:
+        scipy.fft.rfft2(OpenEXR.File(p).channels()["RGB"].pixels @ w, workers=1)
 with ThreadPoolExecutor(workers) as pool:
-    list(pool.map(one, paths))
-t = time.perf_counter() - t
-print(json.dumps({"seconds": t, "rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
-"""
-
-LTERROR = """
-import json, resource, sys, time
-import lterror
-folder, workers, reference = sys.argv[1], int(sys.argv[2]), sys.argv[3] or None
-t = time.perf_counter()
-d = lterror.analyze(folder, reference=reference, workers=workers)
-t = time.perf_counter() - t
-print(json.dumps({"seconds": t, "rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
+    list(pool.map(chunk, [paths[k::workers] for k in range(workers)]))
 """
 
 
-def _child(code: str, *args: str) -> tuple[float, float]:
-    """Run ``code`` in a fresh interpreter (imports excluded from its timing); seconds and peak RSS in MB."""
-    out = subprocess.run([sys.executable, "-c", code, *args], check=True, capture_output=True, text=True).stdout
-    res = json.loads(out.strip().splitlines()[-1])
-    return res["seconds"], res["rss_kb"] / 1024
+def make_data(root: Path, runs: int, size: int) -> tuple[Path, Path]:
+    """``root/all-SIZE`` with at least ``runs`` runs (grown as needed) and the true mean image."""
+    from lterror.example import ExampleModel
+    from lterror.io.images import write_exr
+
+    folder = root / f"all-{size}"
+    folder.mkdir(parents=True, exist_ok=True)
+    model = ExampleModel(width=size, height=size, outlier_rate=0.5)
+    for i in range(runs):
+        p = folder / f"{i:05d}.exr"
+        if not p.exists():
+            write_exr(p, model.sample(i, SPP))
+    ref = root / f"reference-{size}.exr"
+    if not ref.exists():
+        write_exr(ref, model.mean_image())
+    return folder, ref
+
+
+def subset(root: Path, size: int, runs: int) -> Path:
+    """``root/runs-SIZE-N``: hard links to the first N runs of ``all-SIZE`` and their manifest."""
+    from lterror.example import ExampleModel
+    from lterror.io.runsets import Run, write_runset_manifest
+
+    source, folder = root / f"all-{size}", root / f"runs-{size}-{runs}"
+    folder.mkdir(exist_ok=True)
+    model = ExampleModel(width=size, height=size, outlier_rate=0.5)
+    records = []
+    for i in range(runs):
+        p = folder / f"{i:05d}.exr"
+        if not p.exists():
+            os.link(source / p.name, p)
+        records.append(Run(p, SPP, model.run_seconds(i, SPP), i))
+    if not (folder / "manifest.csv").exists():
+        write_runset_manifest(folder, records)
+    return folder
+
+
+def run(cmd: list[str], env: dict | None = None) -> dict:
+    """Wall time, CPU time and peak RSS (MB) of one process, from outside: the rusage of exactly
+    this child (os.wait4 on its pid)."""
+    t = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+    err = proc.stderr.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    wall = time.perf_counter() - t
+    if proc.returncode:
+        raise SystemExit(f"{' '.join(cmd[:3])} ... exited {proc.returncode}:\n{err.decode(errors='replace')[-2000:]}")
+    return {"wall": wall, "cpu": usage.ru_utime + usage.ru_stime, "rss": usage.ru_maxrss / 1024}
+
+
+def contenders(folder: Path, ref: Path, workers: int, out: Path) -> dict[str, list[str]]:
+    lterror = str(Path(sys.executable).with_name("lterror"))
+    paths = sorted(str(p) for p in folder.glob("*.exr"))
+    listing = out / "paths.txt"
+    listing.write_text("\n".join(paths) + "\n")
+    common = ["analyze", str(folder), "--workers", str(workers), "--name", "bench", "--out", str(out)]
+    return {"bound": [sys.executable, "-c", BOUND, str(listing), str(workers)],
+            "reference": [lterror, *common, "--reference", str(ref)],
+            "refless": [lterror, *common]}
+
+
+def cache_facts(n: int, size: int) -> tuple[int, str]:
+    """The reference-less cache's size and place, by the rule lterror uses (lterror.analysis.cache)."""
+    from lterror.analysis.cache import planned_place
+
+    nbytes = 8 * size * size * n
+    return nbytes, planned_place(nbytes)
+
+
+def _walls(results: list[dict]) -> str:
+    return ", ".join(f"{r['wall']:.2f}" for r in results)
+
+
+def compare(folder: Path, ref: Path, args, n: int) -> None:
+    env_bound = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    with tempfile.TemporaryDirectory(prefix="lterror-bench-out-") as tmp:
+        cmds = contenders(folder, ref, args.workers, Path(tmp))
+        results: dict[str, list[dict]] = {k: [] for k in cmds}
+        for _ in range(args.repeat):
+            for key, cmd in cmds.items():
+                results[key].append(run(cmd, env_bound if key == "bound" else None))
+    best = {k: min(v, key=lambda r: r["wall"]) for k, v in results.items()}
+    cpu = {k: min(r["cpu"] for r in v) for k, v in results.items()}
+    b = best["bound"]
+    nbytes, place = cache_facts(n, args.size)
+    print(f"workers {args.workers}; {args.repeat} alternating repeats, each contender a fresh process timed "
+          f"from outside (imports included); minimum wall time, minimum CPU time (user + system)")
+    print(f"  bound (decode + rfft2 of the luminance): {b['wall']:6.2f} s  ({1e3 * b['wall'] / n:.2f} ms/run)"
+          f"  cpu {cpu['bound']:6.2f} s  peak RSS {b['rss']:.0f} MB"
+          f"  (all: {_walls(results['bound'])})")
+    verdicts = []
+    for key, what, goal in (("reference", "lterror with a reference", 1.15), ("refless", "lterror reference-less", 1.3)):
+        r = best[key]
+        ratio, cpu_ratio = r["wall"] / b["wall"], cpu[key] / cpu["bound"]
+        rss = max(x["rss"] for x in results[key])
+        line = (f"  {what + ':':39s} {r['wall']:6.2f} s  ratio {ratio:.2f} (goal <= {goal})  cpu {cpu[key]:6.2f} s "
+                f"(ratio {cpu_ratio:.2f})  peak RSS {rss:.0f} MB")
+        if key == "refless":
+            in_memory = place.startswith("in memory")
+            line += (f", {rss - nbytes / 2**20 * in_memory:.0f} MB without the cache "
+                     f"(cache {nbytes / 1e9:.2f} GB, {place})")
+        print(line + f"  (all: {_walls(results[key])})")
+        verdicts.append(ratio <= goal)
+    print(f"  targets met: {'yes' if all(verdicts) else 'NO'}")
+
+
+def memory_series(root: Path, ref: Path, args, sizes: list[int]) -> None:
+    print(f"peak RSS against N ({args.size}x{args.size}, workers {args.workers}, one run each):")
+    for n in sizes:
+        folder = subset(root, args.size, n)
+        with tempfile.TemporaryDirectory(prefix="lterror-bench-out-") as tmp:
+            cmds = contenders(folder, ref, args.workers, Path(tmp))
+            with_ref = run(cmds["reference"])
+            refless = run(cmds["refless"])
+        nbytes, place = cache_facts(n, args.size)
+        in_memory = place.startswith("in memory")
+        print(f"  N = {n:5d}: with a reference {with_ref['rss']:6.0f} MB; reference-less {refless['rss']:6.0f} MB, "
+              f"{refless['rss'] - nbytes / 2**20 * in_memory:5.0f} MB without the cache "
+              f"(cache {nbytes / 1e9:.2f} GB, {place})")
+
+
+#: the report benchmark's four synthetic "algorithms": (white, lowfreq, outliers) of ExampleModel
+REPORT_MODELS = {"smooth": (0.5, 0.2, 0.0), "blotchy": (0.3, 0.4, 0.0), "fireflies": (0.5, 0.2, 3.0),
+                 "noisy": (0.9, 0.1, 0.5)}
+
+
+def report_benchmark(root: Path, runs: int, size: int, repeat: int) -> None:
+    """``lterror report`` of a folder of 4 descriptors of ``runs`` runs each (made once)."""
+    from lterror.example import ExampleModel, write_example
+
+    lterror = str(Path(sys.executable).with_name("lterror"))
+    base = root / f"report-{size}-{runs}"
+    descriptors = base / "descriptors"
+    t = time.perf_counter()
+    for k, (name, (white, lowfreq, outliers)) in enumerate(REPORT_MODELS.items()):
+        if not (descriptors / f"{name}.json").exists():
+            model = ExampleModel(width=size, height=size, white=white, lowfreq=lowfreq, outlier_rate=outliers)
+            folder = base / name
+            if not (folder / "runs" / "manifest.csv").exists():
+                write_example(folder, runs=runs, spp=SPP, seed=k + 1, model=model)
+            run([lterror, "analyze", str(folder / "runs"), "--reference", str(folder / "reference.exr"),
+                 "--name", name, "--out", str(descriptors)])
+    print(f"report data: {len(REPORT_MODELS)} algorithms x {runs} runs of {size}x{size} under {base} "
+          f"(ready in {time.perf_counter() - t:.0f} s)")
+    results = []
+    with tempfile.TemporaryDirectory(prefix="lterror-bench-report-") as tmp:
+        for _ in range(repeat):
+            shutil.rmtree(Path(tmp) / "report", ignore_errors=True)
+            results.append(run([lterror, "report", str(descriptors), "--out", str(Path(tmp) / "report")]))
+    best = min(results, key=lambda r: r["wall"])
+    print(f"  lterror report: {best['wall']:.2f} s (goal < 10 s), cpu {best['cpu']:.2f} s, "
+          f"peak RSS {best['rss']:.0f} MB  (all: {_walls(results)})")
 
 
 def main() -> None:
@@ -96,35 +215,33 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 2)
     ap.add_argument("--data", type=Path, default=HERE / "data")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--memory", default=None, help="comma-separated N: peak RSS at each instead of the timing")
+    ap.add_argument("--report", action="store_true",
+                    help="time `lterror report` of 4 algorithms x --runs runs at --size instead")
+    ap.add_argument("--remove-data", action="store_true", help="delete --data afterwards (the 4000-run set is 2.4 GB)")
     args = ap.parse_args()
 
-    folder = args.data / f"runs-{args.size}-{args.runs}"
+    if args.report:
+        report_benchmark(args.data, args.runs, args.size, args.repeat)
+        return
+    sizes = [int(s) for s in args.memory.split(",")] if args.memory else [args.runs]
     t = time.perf_counter()
-    paths, ref = make_data(folder, args.runs, args.size)
-    print(f"data: {len(paths)} runs of {args.size}x{args.size} RGB float32 ZIP EXR in {folder} "
-          f"({sum(p.stat().st_size for p in paths) / 1e6:.0f} MB, ready in {time.perf_counter() - t:.1f} s)")
-    for p in paths:  # warm the page cache so every contender reads from memory
-        p.read_bytes()
-
-    # every contender in a fresh process, alternating, repeated; the minimum of each counts
-    results = {"bound": [], "refless": [], "reference": []}
-    for _ in range(args.repeat):
-        results["bound"].append(_child(BOUND, str(folder), str(args.workers)))
-        results["refless"].append(_child(LTERROR, str(folder), str(args.workers), ""))
-        results["reference"].append(_child(LTERROR, str(folder), str(args.workers), str(ref)))
-    n = len(paths)
-    b = min(t for t, _ in results["bound"])
-    print(f"workers: {args.workers}; each contender {args.repeat}x in a fresh process, minimum wall time")
-    print(f"bound (decode once + one rfft2 of the luminance): {b:.2f} s ({1e3 * b / n:.1f} ms/run; "
-          f"all: {', '.join(f'{t:.2f}' for t, _ in results['bound'])})")
-    worst = 0.0
-    for key, what in (("refless", "reference-less (two passes, cache)"), ("reference", "with reference (one pass)")):
-        t = min(x for x, _ in results[key])
-        rss = max(r for _, r in results[key])
-        worst = max(worst, t / b)
-        print(f"lterror, {what}: {t:.2f} s ({1e3 * t / n:.1f} ms/run), ratio {t / b:.2f}, peak RSS {rss:.0f} MB "
-              f"(all: {', '.join(f'{x:.2f}' for x, _ in results[key])})")
-    print(f"target: ratio <= 1.3 and peak RSS < 1500 MB: {'met' if worst <= 1.3 else 'NOT met'} (worst ratio {worst:.2f})")
+    try:
+        _, ref = make_data(args.data, max(sizes), args.size)
+        folders = {n: subset(args.data, args.size, n) for n in sizes}
+        mb = sum(p.stat().st_size for p in folders[max(sizes)].glob("*.exr")) / 1e6
+        print(f"data: up to {max(sizes)} runs of {args.size}x{args.size} RGB float32 ZIP EXR under {args.data} "
+              f"({mb:.0f} MB, ready in {time.perf_counter() - t:.0f} s); free disk: "
+              f"{shutil.disk_usage(args.data).free / 1e9:.0f} GB")
+        for p in folders[max(sizes)].glob("*.exr"):  # the page cache holds every file for every contender
+            p.read_bytes()
+        if args.memory:
+            memory_series(args.data, ref, args, sizes)
+        else:
+            compare(folders[args.runs], ref, args, args.runs)
+    finally:
+        if args.remove_data:
+            shutil.rmtree(args.data, ignore_errors=True)
 
 
 if __name__ == "__main__":

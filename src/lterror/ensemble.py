@@ -175,6 +175,22 @@ class EnsembleResult:
     mse_vs_n_naive: np.ndarray | None = None
 
 
+#: runs per batch of :class:`ErrorAccumulator` (two stacks of this many region planes per plane)
+BATCH = 8
+
+
+class _Batch:
+    """The reused buffers of an :class:`ErrorAccumulator`'s pending batch."""
+
+    def __init__(self, shape: tuple[int, int]):
+        self.shifted = np.empty((BATCH, *shape))  # w (d - D); before that, d
+        self.squares = np.empty((BATCH, *shape))  # (w d)^2; before that, w d (relative)
+        self.sums = np.empty((2, *shape))
+        self.spectrum = np.empty((shape[0], shape[1] // 2 + 1), dtype=np.complex128)
+        self.power = np.empty(self.spectrum.shape)
+        self.runs: list[tuple[int, float, float]] = []  # (index, spp, mu)
+
+
 #: two-sided 95 % Student t quantiles for 1..9 degrees of freedom (the bias2 jackknife's groups - 1)
 _T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 
@@ -185,19 +201,22 @@ class ErrorAccumulator:
 
     Per pixel it holds ``sum_n e_n**2`` (for SDpp), ``sum_n e_n**2 (mu_n - K)`` with a shift ``K``
     (for the covariance image, shifted so the final subtraction does not cancel digits), and
-    ``sum_n (d_n - D)`` with ``d_n = Y_n - Y_ref`` and the first run's ``d`` as the per-pixel shift
-    ``D`` (for the proxy expected MSE of the combined render: shifted data keep
-    ``sum (d - dbar)**2`` exact to rounding even where a bias is 10**6 times the noise, where
-    ``sum d**2 - (sum d)**2 / N`` loses every digit; ``d_n - D`` is exact there, Sterbenz). The
-    squares enter that formula only through their mean over the pixels, so they are kept as one
-    number per run, ``q_n = sum_pixels (w (d_n - D))**2`` (``w = 1 / (Y_ref + 0.001)`` for relative
-    errors, else 1), summed per bias group and per curve bin: no per-pixel sum of squares at all.
-    Per run it holds ``mu_n = mean(e_n**2)`` and the radial average of ``|FFT(e_n)|**2``, keyed by
-    the run's index in the input order.
+    ``sum_n w (d_n - D)`` with ``d_n = Y_n - Y_ref``, ``w = 1 / (Y_ref + 0.001)`` for relative
+    errors (else 1) and the first run's ``d`` as the per-pixel shift ``D`` (for the proxy expected
+    MSE of the combined render: shifted data keep ``sum (d - dbar)**2`` exact to rounding even
+    where a bias is 10**6 times the noise, where ``sum d**2 - (sum d)**2 / N`` loses every digit;
+    ``d_n - D`` is exact there, Sterbenz). The squares enter that formula only through their mean
+    over the pixels, so they are kept as one number per run, ``q_n = sum_pixels (w (d_n - D))**2``,
+    summed per bias group and per curve bin: no per-pixel sum of squares at all. Per run it holds
+    ``mu_n = mean(e_n**2)`` and the radial average of ``|FFT(e_n)|**2``, keyed by the run's index
+    in the input order.
 
-    One run's update reads its plane once and makes about ten passes over region-sized arrays
-    in three reused buffers (no fresh temporaries, so no page faults): ``d``, ``x = w d`` (relative
-    only), ``x**2``, the two shifted sums, ``d - D`` and its group, bin and square.
+    Runs are taken in batches of :data:`BATCH`: per run, ``w d`` (its FFT, radial average and
+    mean square), its square and ``w (d - D)`` go into rows of two reused stacks; per batch, one
+    matrix product adds the squares into both shifted sums (weights ``spp_n`` and
+    ``spp_n (mu_n - K)``), and one more adds the shifted rows into their groups and bins (a 0/1
+    matrix of the batch's (group, bin) cells): the accumulators are read and written once per
+    batch instead of twice per run. The batch is folded in before any merge, pickle or result.
     """
 
     context: ErrorContext
@@ -210,7 +229,7 @@ class ErrorAccumulator:
     sum_e2: np.ndarray | None = None
     sum_e2_mu: np.ndarray | None = None
     shift_d: np.ndarray | None = None
-    #: sum_n (d_n - D), kept only without groups and curves (else the sum over a partition)
+    #: sum_n w (d_n - D), kept only without groups and curves (else the sum over a partition)
     sum_d: np.ndarray | None = None
     #: sum_n q_n over all runs
     sum_q: float = 0.0
@@ -236,19 +255,17 @@ class ErrorAccumulator:
             self.group_q = np.zeros(self.groups)
             self.group_count = np.zeros(self.groups, dtype=np.int64)
 
-    def _scratch(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _batch(self) -> "_Batch":
         # reused between runs: fresh 2 MB temporaries per run cost page faults, not arithmetic
-        scratch = self.__dict__.get("_scratch_buffers")
-        if scratch is None:
-            shape = self.context.reference.shape
-            scratch = self.__dict__["_scratch_buffers"] = (
-                np.empty(shape), np.empty(shape), np.empty(shape),
-                np.empty((shape[0], shape[1] // 2 + 1), dtype=np.complex128))
-        return scratch
+        batch = self.__dict__.get("_pending")
+        if batch is None:
+            batch = self.__dict__["_pending"] = _Batch(self.context.reference.shape)
+        return batch
 
     def __getstate__(self):
+        self.flush()
         state = dict(self.__dict__)
-        state.pop("_scratch_buffers", None)
+        state.pop("_pending", None)
         return state
 
     def add(self, index: int, region: np.ndarray, spp: float) -> None:
@@ -260,54 +277,85 @@ class ErrorAccumulator:
         ctx = self.context
         if self.sum_e2 is None:
             self._allocate()
-        d, x, sq, spectrum = self._scratch()
+        if index in self.run_mse:
+            raise ValueError(f"ErrorAccumulator.add: run {index} counted twice")
+        batch = self._batch()
+        row = len(batch.runs)
+        d, sq = batch.shifted[row], batch.squares[row]
         np.subtract(region, ctx.reference, out=d)
         if ctx.inverse is not None:
-            np.multiply(d, ctx.inverse, out=x)
+            x = np.multiply(d, ctx.inverse, out=sq)
         else:
             x = d
-        self.run_spectrum[index] = ctx.operator.radial_average(x, out=spectrum, scale=spp)
+        self.run_spectrum[index] = ctx.operator.radial_average(x, out=batch.spectrum, power=batch.power, scale=spp)
         np.multiply(x, x, out=sq)
         mu = spp * float(sq.sum()) / sq.size
         self.run_mse[index] = mu
         if self.shift is None:
             self.shift = mu
-        sq *= spp  # e**2
-        self.sum_e2 += sq
-        sq *= mu - self.shift
-        self.sum_e2_mu += sq
         if self.shift_d is None:
             self.shift_d = d.copy()
-        d -= self.shift_d  # d - D; x (relative) is done with
+        d -= self.shift_d
         if ctx.inverse is not None:
-            wd = np.multiply(d, ctx.inverse, out=sq).ravel()
-        else:
-            wd = d.ravel()
-        q = float(np.dot(wd, wd))
-        self.sum_q += q
-        if self.sum_d is not None:
-            self.sum_d += d
-        if self.groups:
-            g = index % self.groups
-            self.group_sum_d[g] += d
-            self.group_q[g] += q
-            self.group_count[g] += 1
-        if self.curves:
-            b = curve_bin(index)
-            if b not in self.bin_sum_d:
-                self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = np.zeros_like(d), 0.0, 0
-            self.bin_sum_d[b] += d
-            self.bin_q[b] += q
-            self.bin_count[b] += 1
+            d *= ctx.inverse
+        batch.runs.append((index, spp, mu))
+        if len(batch.runs) == BATCH:
+            self.flush()
 
-    def _weighted(self, a: np.ndarray, b: np.ndarray) -> float:
-        """``sum_pixels w**2 a b``, the inner product the q_n live in."""
-        inv = self.context.inverse
-        if inv is None:
-            return float(np.vdot(a, b))
-        return float(np.vdot(a * inv, b * inv))
+    def flush(self) -> None:
+        """Fold the pending batch into the sums (see the class docstring)."""
+        batch = self.__dict__.get("_pending")
+        if batch is None or not batch.runs:
+            return
+        k = len(batch.runs)
+        pixels = batch.squares[0].size
+        squares = batch.squares[:k].reshape(k, pixels)
+        shifted = batch.shifted[:k].reshape(k, pixels)
+        weights = np.array([[spp for _, spp, _ in batch.runs],
+                            [spp * (mu - self.shift) for _, spp, mu in batch.runs]])
+        both = batch.sums.reshape(2, pixels)
+        np.matmul(weights, squares, out=both)
+        self.sum_e2 += batch.sums[0]
+        self.sum_e2_mu += batch.sums[1]
+        q = np.einsum("ij,ij->i", shifted, shifted)
+        self.sum_q += float(q.sum())
+        cells: dict[tuple[int, int], list[int]] = {}
+        for row, (index, _, _) in enumerate(batch.runs):
+            cell = (index % self.groups if self.groups else -1, curve_bin(index) if self.curves else -1)
+            cells.setdefault(cell, []).append(row)
+        if len(cells) == 1 and k == 1:
+            cell_sums = shifted
+        else:
+            member = np.zeros((len(cells), k))
+            for c, rows in enumerate(cells.values()):
+                member[c, rows] = 1.0
+            # the squares are folded in: their stack holds the cells' sums now
+            cell_sums = np.matmul(member, shifted, out=squares[:len(cells)])
+        for (g, b), rows, total in zip(cells, cells.values(), cell_sums):
+            total = total.reshape(self.shift_d.shape)
+            q_cell = float(q[rows].sum())
+            if self.sum_d is not None:
+                self.sum_d += total
+            if g >= 0:
+                self.group_sum_d[g] += total
+                self.group_q[g] += q_cell
+                self.group_count[g] += len(rows)
+            if b >= 0:
+                if b not in self.bin_sum_d:
+                    self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = total.copy(), q_cell, len(rows)
+                else:
+                    self.bin_sum_d[b] += total
+                    self.bin_q[b] += q_cell
+                    self.bin_count[b] += len(rows)
+        batch.runs.clear()
+
+    def _shift_w(self, c: np.ndarray) -> np.ndarray:
+        """``w c`` for a difference of shifts ``c``."""
+        return c if self.context.inverse is None else c * self.context.inverse
 
     def merge(self, other: "ErrorAccumulator") -> "ErrorAccumulator":
+        self.flush()
+        other.flush()
         if other.sum_e2 is None:
             return self
         if self.sum_e2 is None:
@@ -320,16 +368,16 @@ class ErrorAccumulator:
         # re-express the other's shifted sum with this shift: x (mu - K1) = x (mu - K2) + (K2 - K1) x
         self.sum_e2_mu += other.sum_e2_mu + (other.shift - self.shift) * other.sum_e2
         self.sum_e2 += other.sum_e2
-        # the same for the shifted d: with c = D2 - D1, sum (d - D1) = sum (d - D2) + n c and
-        # sum w^2 (d - D1)^2 = sum w^2 (d - D2)^2 + 2 <c, sum (d - D2)> + n <c, c>
-        c = other.shift_d - self.shift_d
-        cc = self._weighted(c, c)
+        # the same for the shifted d: with c = w (D2 - D1), sum w (d - D1) = sum w (d - D2) + n c
+        # and sum (w (d - D1))^2 = sum (w (d - D2))^2 + 2 <c, sum w (d - D2)> + n <c, c>
+        c = self._shift_w(other.shift_d - self.shift_d)
+        cc = float(np.vdot(c, c))
 
         def moved(sum_d, q, count):
-            return sum_d + count * c, q + 2.0 * self._weighted(c, sum_d) + count * cc
+            return sum_d + count * c, q + 2.0 * float(np.vdot(c, sum_d)) + count * cc
 
         n_other = len(other.run_mse)
-        self.sum_q += other.sum_q + 2.0 * self._weighted(c, other._total_d()) + n_other * cc
+        self.sum_q += other.sum_q + 2.0 * float(np.vdot(c, other._total_d())) + n_other * cc
         if self.sum_d is not None:
             self.sum_d += other.sum_d + n_other * c
         if self.groups:
@@ -352,6 +400,7 @@ class ErrorAccumulator:
 
     def finalize(self, tau: float) -> "EnsembleResult":
         """The descriptor's arrays and scalars for the accumulated runs (:class:`EnsembleResult`)."""
+        self.flush()
         order = sorted(self.run_mse)
         n = len(order)
         if n < 2:
@@ -384,8 +433,8 @@ class ErrorAccumulator:
         """
         if not self.curves or not self.bin_sum_d:
             return {}
-        inv2 = None if self.context.inverse is None else self.context.inverse * self.context.inverse
         pixels = self.shift_d.size
+        shift = self._shift_w(self.shift_d)
         s1 = np.zeros_like(self.shift_d)
         q, k = 0.0, 0
         ks, proxy, naive = [], [], []
@@ -395,19 +444,17 @@ class ErrorAccumulator:
             k += self.bin_count[b]
             if k < 2:
                 continue
-            bias = self.shift_d + s1 / k
-            bias *= bias
-            if inv2 is not None:
-                bias *= inv2
+            bias = shift + s1 / k
             ks.append(k)
-            proxy.append((q - self._weighted(s1, s1) / k) / pixels / (k * (k - 1)))
-            naive.append(float(bias.mean()))
+            proxy.append((q - float(np.vdot(s1, s1)) / k) / pixels / (k * (k - 1)))
+            naive.append(float(np.vdot(bias, bias)) / pixels)
         return {"mse_vs_n_k": np.array(ks, dtype=np.float64), "mse_vs_n_proxy": np.array(proxy),
                 "mse_vs_n_naive": np.array(naive)}
 
     def _total_d(self) -> np.ndarray:
-        """``sum_n (d_n - D)`` over all runs: kept as such, or (so that a run costs one array
+        """``sum_n w (d_n - D)`` over all runs: kept as such, or (so that a run costs one array
         addition per partition, not two) the sum over the bias groups or the curve bins."""
+        self.flush()
         if self.sum_d is not None:
             return self.sum_d
         if self.groups:
@@ -415,16 +462,14 @@ class ErrorAccumulator:
         return sum(self.bin_sum_d.values())
 
     def _combined(self, sum_d: np.ndarray, sum_q: float, n: int) -> tuple[float, float]:
-        """(V_hat, bias2) of METHOD.md section 4 from the shifted sums of ``n`` runs' ``d``:
-        ``mean_pixels w^2 sum_n (d_n - dbar)^2 = (sum_n q_n - <sum_d, sum_d>_w / n) / pixels``."""
-        spread = (sum_q - self._weighted(sum_d, sum_d) / n) / sum_d.size
-        bias = self.shift_d + sum_d / n  # Ybar - Y_ref
-        bias *= bias
-        if self.context.inverse is not None:
-            bias *= self.context.inverse
-            bias *= self.context.inverse
+        """(V_hat, bias2) of METHOD.md section 4 from the shifted sums of ``n`` runs' ``w d``:
+        ``mean_pixels sum_n (w (d_n - dbar))^2 = (sum_n q_n - |sum_n w (d_n - D)|^2 / n) / pixels``
+        and ``w (Ybar - Y_ref) = w D + sum_n w (d_n - D) / n``."""
+        pixels = sum_d.size
+        spread = (sum_q - float(np.vdot(sum_d, sum_d)) / n) / pixels
+        bias = self._shift_w(self.shift_d) + sum_d / n
         var_combined = spread / (n * (n - 1))
-        return var_combined, float(bias.mean()) - var_combined
+        return var_combined, float(np.vdot(bias, bias)) / pixels - var_combined
 
     def _bias2_interval(self) -> tuple[float, float] | None:
         """95 % interval of bias2: delete-a-group jackknife over the non-empty groups (Student t

@@ -33,9 +33,6 @@ class SpectrumOperator:
     matrix : scipy.sparse.csr_matrix
         ``(bins, height * (width // 2 + 1))``: maps the flattened half power spectrum
         ``|rfft2(E)|**2`` to the radial average.
-    interleaved : scipy.sparse.csr_matrix
-        ``(bins, 2 * height * (width // 2 + 1))``: the same map acting on the squared real and
-        imaginary parts as they lie in memory, so that ``re**2 + im**2`` is never formed.
     frequency : numpy.ndarray
         Centre of each bin in cycles per pixel.
     mode : str
@@ -48,17 +45,6 @@ class SpectrumOperator:
     matrix: "scipy.sparse.csr_matrix"
     frequency: np.ndarray
     mode: str
-    interleaved: "scipy.sparse.csr_matrix" = None
-
-    def __post_init__(self):
-        import scipy.sparse
-
-        # each stored entry (bin, k) becomes (bin, 2k) and (bin, 2k + 1): same order, no sorting
-        m = self.matrix
-        indices = np.stack([2 * m.indices, 2 * m.indices + 1], axis=1).ravel()
-        inter = scipy.sparse.csr_matrix((np.repeat(m.data, 2), indices, 2 * m.indptr),
-                                        shape=(m.shape[0], 2 * m.shape[1]))
-        object.__setattr__(self, "interleaved", inter)
 
     @property
     def bins(self) -> int:
@@ -71,17 +57,20 @@ class SpectrumOperator:
         return (f.real * f.real + f.imag * f.imag).ravel()
 
     def radial_average(self, error: np.ndarray, *, workers: int = 1, out: np.ndarray | None = None,
-                       scale: float = 1.0) -> np.ndarray:
+                       power: np.ndarray | None = None, scale: float = 1.0) -> np.ndarray:
         """The radially averaged power spectrum ``a[r]`` of one error image, times ``scale``.
 
-        ``out`` is an optional complex128 buffer of shape ``(height, width // 2 + 1)`` for the
-        half spectrum (the analysis reuses one per thread: a fresh 2 MB array per run costs page
-        faults); it is overwritten with the squared real and imaginary parts.
+        ``out`` (complex128, ``(height, width // 2 + 1)``) and ``power`` (float64, as many
+        entries) are optional buffers for the half spectrum and its power (the analysis reuses
+        one of each per thread: fresh arrays per run cost page faults). The real and imaginary
+        parts are squared in place and added by two strided reads (cheaper than a product over
+        the interleaved values, with twice the matrix entries).
         """
         f = _rfft2(error, workers=workers, out=out)
         v = f.view(np.float64).ravel()
         np.square(v, out=v)
-        a = self.interleaved @ v
+        p = np.add(v[0::2], v[1::2], out=None if power is None else power.reshape(-1))
+        a = self.matrix @ p
         if scale != 1.0:
             a *= scale
         return a

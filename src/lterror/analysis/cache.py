@@ -189,6 +189,19 @@ class FileCache(Cache):
                 os.unlink(self.path)
 
 
+def in_memory(nbytes: int, directory: str | os.PathLike | None = None) -> bool:
+    """Whether :func:`open_cache` keeps a cache of ``nbytes`` in memory (no ``directory`` asked
+    for, and at most :data:`MEMORY_SHARE` of :func:`available_memory`)."""
+    return directory is None and nbytes <= MEMORY_SHARE * available_memory()
+
+
+def planned_place(nbytes: int, directory: str | os.PathLike | None = None) -> str:
+    """Where :func:`open_cache` would keep a cache of ``nbytes``, in words (for a benchmark)."""
+    if in_memory(nbytes, directory):
+        return "in memory" + (" (huge pages)" if hasattr(mmap, "MADV_HUGEPAGE") else "")
+    return f"in a file in {directory or tempfile.gettempdir()}"
+
+
 def open_cache(n: int, shape: tuple[int, ...], *, directory: str | os.PathLike | None = None,
                memory: bool | None = None) -> Cache:
     """The cache for ``n`` runs of region planes ``shape`` = (planes, height, width).
@@ -197,7 +210,6 @@ def open_cache(n: int, shape: tuple[int, ...], *, directory: str | os.PathLike |
     is at most :data:`MEMORY_SHARE` of :func:`available_memory`, else a file in ``directory`` (the
     system's temporary folder by default). ``True`` or ``False`` forces one.
     """
-    nbytes = int(n) * int(np.prod(shape)) * 8
     if memory is None:
-        memory = directory is None and nbytes <= MEMORY_SHARE * available_memory()
+        memory = in_memory(int(n) * int(np.prod(shape)) * 8, directory)
     return MemoryCache(n, shape) if memory else FileCache(n, shape, directory)

@@ -12,6 +12,7 @@ spectra.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 from typing import Sequence
 
@@ -42,15 +43,21 @@ def _progress(enabled: bool):
                     TimeRemainingColumn(), transient=True)
 
 
-def _single_threaded_blas():
-    """BLAS on one thread while the analysis' own threads run: OpenBLAS would otherwise start
-    its threads inside every luminance product and dot product of every worker, which spin
-    waiting for each other (measured: 2x the CPU time of the analysis on 2 cores)."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # the numbers are the same, only slower
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
+def _single_threaded_blas(function):
+    """Run ``function`` with BLAS on one thread: the analysis has its own threads, and OpenBLAS
+    would start its threads inside every luminance product and dot product of every worker,
+    which spin waiting for each other (measured: 2x the CPU time of the analysis on 2 cores)."""
+
+    @functools.wraps(function)
+    def wrapper(*args, **kwargs):
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:  # the numbers are the same, only slower
+            return function(*args, **kwargs)
+        with threadpool_limits(limits=1, user_api="blas"):
+            return function(*args, **kwargs)
+
+    return wrapper
 
 
 def _advancer(bar, description: str, total: int):
@@ -84,6 +91,7 @@ def _plan(runs: Sequence[Run], *, region: str, channels: str, relative: bool, wi
                 operator=operator, with_reference=with_reference, first=first)
 
 
+@_single_threaded_blas
 def analyze(
     runs: str | os.PathLike | Sequence[str | os.PathLike] | Sequence[Run],
     *,
@@ -199,7 +207,7 @@ def analyze(
     cache = None if ref_planes is not None else open_cache(n, (len(planes), reg.height, reg.width),
                                                              directory=cache_dir)
     try:
-        with _progress(progress) as bar, _single_threaded_blas():
+        with _progress(progress) as bar:
             advance = _advancer(bar, "decoding" if cache is None else f"decoding (cache: {cache.where})", n)
             contexts = None if ref_planes is None else plan.contexts(ref_planes)
             parts = driver.map(lambda chunk: decode_chunk(plan, chunk, contexts=contexts, cache=cache,

@@ -21,14 +21,14 @@ from typing import Callable, Sequence
 import numpy as np
 
 from lterror.analysis.cache import Cache, FileCache, MemoryCache, open_cache
-from lterror.ensemble import ErrorAccumulator, ErrorContext, MeanAccumulator, luminance
+from lterror.ensemble import ErrorAccumulator, ErrorContext, MeanAccumulator, curve_bin, luminance
 from lterror.errors import InputError
 from lterror.io.runsets import Run
 from lterror.region import Region
 from lterror.spectrum import SpectrumOperator
 
 __all__ = ["BIAS_GROUPS", "Cache", "FileCache", "MemoryCache", "Partial", "Plan", "ThreadDriver",
-           "decode_chunk", "error_chunk", "merge_errors", "open_cache"]
+           "batch_order", "decode_chunk", "error_chunk", "merge_errors", "open_cache"]
 
 #: groups of runs for the jackknife interval of bias2 (run index mod 10)
 BIAS_GROUPS = 10
@@ -98,10 +98,20 @@ def merge_errors(into: dict[str, ErrorAccumulator], other: dict[str, ErrorAccumu
     return into
 
 
+def batch_order(indices: Sequence[int], *, groups: int, curves: bool) -> list[int]:
+    """``indices`` in the order that fills the error accumulators' batches with runs of one bias
+    group and curve bin (so that a batch's shifted sums go to one cell, with one product):
+    by ``index mod groups``, then curve bin, then index. The order changes float rounding only."""
+    def key(i):
+        return (i % groups if groups else 0, curve_bin(i) if curves else 0, i)
+
+    return sorted(indices, key=key)
+
+
 def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext] | None = None,
                  cache: Cache | None = None, progress: Callable[[], None] = _nothing) -> Partial:
     """Pass 1 over the runs ``indices``: decode each once; with ``contexts`` (a reference) add its
-    errors, else write its region planes to ``cache``."""
+    errors (in :func:`batch_order`), else write its region planes to ``cache``."""
     height, width, n_channels = plan.shape
     rows, cols = plan.region.rows, plan.region.cols
     part = Partial(MeanAccumulator(plan.shape),
@@ -113,6 +123,8 @@ def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Erro
     direct = contexts is None and full and isinstance(cache, MemoryCache)
     buffer = None if direct else np.empty(plan.shape[:2])
     first = plan.runs[0]
+    if contexts is not None:
+        indices = batch_order(indices, groups=BIAS_GROUPS if plan.with_reference else 0, curves=True)
     for i in indices:
         run = plan.runs[i]
         img = plan.first if i == 0 and plan.first is not None else run.read()
@@ -146,7 +158,7 @@ def error_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Error
                 progress: Callable[[], None] = _nothing) -> Partial:
     """Pass 2 over the runs ``indices`` (reference-less): their errors from the cached planes."""
     part = Partial(errors=plan.accumulators(contexts))
-    for i in indices:
+    for i in batch_order(indices, groups=BIAS_GROUPS if plan.with_reference else 0, curves=True):
         slot = cache.read(i)
         for c, ch in enumerate(plan.planes):
             part.errors[ch].add(i, slot[c], plan.runs[i].spp)

@@ -106,9 +106,16 @@ def save_figure(fig, out: str | os.PathLike, *, close: bool = True) -> Path:
 
 
 def save_formats(fig, base: str | os.PathLike, suffixes: Iterable[str]) -> list[Path]:
-    """Write ``fig`` as ``base`` + each suffix (e.g. ``(".svg", ".pdf", ".png")``), then close it."""
+    """Write ``fig`` as ``base`` + each suffix (e.g. ``(".svg", ".pdf", ".png")``), then close it.
+
+    The layout is computed by the first save and kept for the others (each would otherwise run
+    the constrained layout again: a third of a report's time)."""
     try:
-        return [save_figure(fig, f"{base}{s}", close=False) for s in suffixes]
+        paths = []
+        for s in suffixes:
+            paths.append(save_figure(fig, f"{base}{s}", close=False))
+            fig.set_layout_engine("none")
+        return paths
     finally:
         plt.close(fig)
 

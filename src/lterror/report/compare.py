@@ -265,11 +265,13 @@ def mean_disagreement(a, b) -> float | None:
         var_run = np.asarray(d.sdpp, dtype=np.float64) ** 2 / (float(d.time_per_sample) * float(d.mean_spp))
         return y, var_run / int(d.n)
 
-    from scipy.stats import t as student_t
+    # scipy.special's inverse of Student's t CDF (what scipy.stats.t.ppf calls) without the
+    # second that importing scipy.stats costs
+    from scipy.special import stdtrit
 
     ya, sa = mean_and_se2(a)
     yb, sb = mean_and_se2(b)
-    threshold = float(student_t.ppf(1.0 - DISAGREEMENT_P / 2.0, max(1, min(int(a.n), int(b.n)) - 1)))
+    threshold = float(stdtrit(max(1, min(int(a.n), int(b.n)) - 1), 1.0 - DISAGREEMENT_P / 2.0))
     return float(np.mean(np.abs(ya - yb) > threshold * np.sqrt(sa + sb)))
 
 
