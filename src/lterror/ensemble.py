@@ -49,6 +49,16 @@ def luminance(image: np.ndarray, *, out: np.ndarray | None = None) -> np.ndarray
     return np.matmul(img[..., :3], LUMINANCE_WEIGHTS, out=out)
 
 
+def planar_luminance(planes: np.ndarray, *, out: np.ndarray) -> np.ndarray:
+    """:func:`luminance` of float64 channel planes ``(C, H, W)`` (C = 3, or 1: its own luminance)
+    into ``out`` (float64 ``(H, W)``, contiguous): one product of the weights with the planes."""
+    if planes.shape[0] == 1:
+        out[...] = planes[0]
+        return out
+    np.matmul(LUMINANCE_WEIGHTS, planes[:3].reshape(3, -1), out=out.reshape(-1))
+    return out
+
+
 def plane(image: np.ndarray, channel: str) -> np.ndarray:
     """The float64 analysis plane of ``image`` for ``channel`` ("Y", "R", "G" or "B")."""
     if channel == "Y":
@@ -68,30 +78,40 @@ def band_groups(n: int) -> list[tuple[int, int]]:
 
 @dataclass
 class MeanAccumulator:
-    """Pass-1 state: the float64 sum of the decoded runs, for the mean image."""
+    """Pass-1 state: the float64 sum of the decoded runs, for the mean image of ``shape``
+    ``(H, W, C)``. With ``planar=True`` the runs come as channel planes ``(C, H, W)`` (as the
+    analysis kernel decodes them) and the sum is kept so; :meth:`mean` is ``(H, W, C)`` either way."""
 
     shape: tuple[int, ...]
     count: int = 0
     total: np.ndarray | None = None
+    planar: bool = False
+
+    def _layout(self) -> tuple[int, ...]:
+        return (self.shape[-1], *self.shape[:-1]) if self.planar else tuple(self.shape)
 
     def add(self, image: np.ndarray) -> None:
         if self.total is None:
-            self.total = np.zeros(self.shape, dtype=np.float64)
+            self.total = np.zeros(self._layout(), dtype=np.float64)
         np.add(self.total, image, out=self.total)
         self.count += 1
 
     def merge(self, other: "MeanAccumulator") -> "MeanAccumulator":
         if other.total is not None:
             if self.total is None:
-                self.total = np.zeros(self.shape, dtype=np.float64)
-            self.total += other.total
+                self.total = np.zeros(self._layout(), dtype=np.float64)
+            theirs = other.total
+            if other.planar != self.planar:
+                theirs = np.moveaxis(theirs, 0, -1) if other.planar else np.moveaxis(theirs, -1, 0)
+            self.total += theirs
         self.count += other.count
         return self
 
     def mean(self) -> np.ndarray:
         if not self.count:
             raise ValueError("MeanAccumulator.mean: no runs were added")
-        return self.total / self.count
+        total = np.moveaxis(self.total, 0, -1) if self.planar else self.total
+        return np.ascontiguousarray(total / self.count)
 
 
 @dataclass
@@ -188,7 +208,7 @@ class _Batch:
         self.sums = np.empty((2, *shape))
         self.spectrum = np.empty((shape[0], shape[1] // 2 + 1), dtype=np.complex128)
         self.power = np.empty(self.spectrum.shape)
-        self.runs: list[tuple[int, float, float]] = []  # (index, spp, mu)
+        self.runs: list[tuple[int, float, float, float]] = []  # (index, spp, mu, q)
 
 
 #: two-sided 95 % Student t quantiles for 1..9 degrees of freedom (the bias2 jackknife's groups - 1)
@@ -298,7 +318,8 @@ class ErrorAccumulator:
         d -= self.shift_d
         if ctx.inverse is not None:
             d *= ctx.inverse
-        batch.runs.append((index, spp, mu))
+        flat = d.reshape(-1)
+        batch.runs.append((index, spp, mu, float(np.dot(flat, flat))))  # q_n, while d is in cache
         if len(batch.runs) == BATCH:
             self.flush()
 
@@ -311,16 +332,16 @@ class ErrorAccumulator:
         pixels = batch.squares[0].size
         squares = batch.squares[:k].reshape(k, pixels)
         shifted = batch.shifted[:k].reshape(k, pixels)
-        weights = np.array([[spp for _, spp, _ in batch.runs],
-                            [spp * (mu - self.shift) for _, spp, mu in batch.runs]])
+        weights = np.array([[spp for _, spp, _, _ in batch.runs],
+                            [spp * (mu - self.shift) for _, spp, mu, _ in batch.runs]])
         both = batch.sums.reshape(2, pixels)
         np.matmul(weights, squares, out=both)
         self.sum_e2 += batch.sums[0]
         self.sum_e2_mu += batch.sums[1]
-        q = np.einsum("ij,ij->i", shifted, shifted)
+        q = np.array([q for *_, q in batch.runs])
         self.sum_q += float(q.sum())
         cells: dict[tuple[int, int], list[int]] = {}
-        for row, (index, _, _) in enumerate(batch.runs):
+        for row, (index, *_) in enumerate(batch.runs):
             cell = (index % self.groups if self.groups else -1, curve_bin(index) if self.curves else -1)
             cells.setdefault(cell, []).append(row)
         if len(cells) == 1 and k == 1:

@@ -20,7 +20,7 @@ import numpy as np
 
 from lterror.analysis.inputs import (as_runs, check_folder, reference_name, reference_pixels,
                                      refuse_identical_runs, refuse_repeated_runs)
-from lterror.analysis.kernel import Plan, ThreadDriver, decode_chunk, error_chunk, open_cache
+from lterror.analysis.kernel import Plan, ThreadDriver, decode_chunk, error_chunk, open_cache, single_threaded_blas
 from lterror.analysis.statistics import extreme_runs, noise_share, reference_noise, run_errors, statistics
 from lterror.descriptor import Descriptor
 from lterror.ensemble import plane
@@ -50,11 +50,7 @@ def _single_threaded_blas(function):
 
     @functools.wraps(function)
     def wrapper(*args, **kwargs):
-        try:
-            from threadpoolctl import threadpool_limits
-        except ImportError:  # the numbers are the same, only slower
-            return function(*args, **kwargs)
-        with threadpool_limits(limits=1, user_api="blas"):
+        with single_threaded_blas():
             return function(*args, **kwargs)
 
     return wrapper

@@ -9,6 +9,11 @@ mean of all runs as the reference. Both return a :class:`Partial`; partial state
 order with the same numbers up to float rounding, so a chunk can run on a thread
 (:class:`ThreadDriver`, the default) or elsewhere (a :class:`Plan`, a :class:`Partial` and a
 :class:`~lterror.analysis.cache.FileCache` pickle).
+
+The chunk functions make BLAS calls per run (the luminance, dot products, the batches' matrix
+products): call them with BLAS on one thread (:func:`single_threaded_blas`, as ``analyze``
+does; Dask's workers set ``OPENBLAS_NUM_THREADS=1`` themselves), or OpenBLAS's own threads spin
+against the driver's.
 """
 
 from __future__ import annotations
@@ -21,17 +26,30 @@ from typing import Callable, Sequence
 import numpy as np
 
 from lterror.analysis.cache import Cache, FileCache, MemoryCache, open_cache
-from lterror.ensemble import ErrorAccumulator, ErrorContext, MeanAccumulator, curve_bin, luminance
+from lterror.ensemble import (ErrorAccumulator, ErrorContext, MeanAccumulator, curve_bin, luminance,
+                              planar_luminance)
 from lterror.errors import InputError
+from lterror.io.images import EXR_SUFFIXES
 from lterror.io.runsets import Run
 from lterror.region import Region
 from lterror.spectrum import SpectrumOperator
 
 __all__ = ["BIAS_GROUPS", "Cache", "FileCache", "MemoryCache", "Partial", "Plan", "ThreadDriver",
-           "batch_order", "decode_chunk", "error_chunk", "merge_errors", "open_cache"]
+           "batch_order", "decode_chunk", "read_planes", "single_threaded_blas", "error_chunk", "merge_errors", "open_cache"]
 
 #: groups of runs for the jackknife interval of bias2 (run index mod 10)
 BIAS_GROUPS = 10
+
+
+def single_threaded_blas():
+    """A context in which BLAS runs on one thread (threadpoolctl; a no-op without it)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # the numbers are the same, only slower
+        import contextlib
+
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _nothing() -> None:
@@ -108,43 +126,76 @@ def batch_order(indices: Sequence[int], *, groups: int, curves: bool) -> list[in
     return sorted(indices, key=key)
 
 
+def read_planes(run: Run) -> list[np.ndarray] | None:
+    """An OpenEXR run's R, G, B (or Y) channels of half or float pixels as ``(H, W)`` planes,
+    decoded channel by channel as the file stores them (3 % faster than decoding them into
+    interleaved RGB); None for any other run, or a file this fast path cannot read (then
+    :meth:`Run.read` decodes it, or says what is wrong with it)."""
+    if run.array is not None or run.path.suffix.lower() not in EXR_SUFFIXES:
+        return None
+    try:
+        import OpenEXR
+
+        channels = OpenEXR.File(str(run.path), separate_channels=True).channels()
+        names = "RGB" if all(c in channels for c in "RGB") else "Y"
+        planes = [channels[c].pixels for c in names]
+    except Exception:  # noqa: BLE001 - Run.read says what is wrong with the file
+        return None
+    if all(p.dtype in (np.float16, np.float32) and p.ndim == 2 for p in planes):
+        return planes
+    return None
+
+
 def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext] | None = None,
                  cache: Cache | None = None, progress: Callable[[], None] = _nothing) -> Partial:
     """Pass 1 over the runs ``indices``: decode each once; with ``contexts`` (a reference) add its
-    errors (in :func:`batch_order`), else write its region planes to ``cache``."""
+    errors (in :func:`batch_order`), else write its region planes to ``cache``.
+
+    The pixels become float64 once. OpenEXR runs are decoded as channel planes
+    (:func:`read_planes`), their luminance one product of the weights with the planes; other runs
+    (arrays, .npy, PFM, HDR) are taken as ``(H, W, C)`` with :func:`lterror.ensemble.luminance`.
+    The mean image is summed plane by plane either way."""
     height, width, n_channels = plan.shape
     rows, cols = plan.region.rows, plan.region.cols
-    part = Partial(MeanAccumulator(plan.shape),
+    part = Partial(MeanAccumulator(plan.shape, planar=True),
                    errors={} if contexts is None else plan.accumulators(contexts))
-    pixels = np.empty(plan.shape)  # float64 buffers, once per chunk
+    planar = np.empty((n_channels, height, width))  # float64 buffers, once per chunk
+    interleaved = None
     full = plan.region.height == height and plan.region.width == width
     # the luminance goes straight into the run's cache slot where the slot is memory and the
     # region is the whole frame (no copy); else into this buffer
     direct = contexts is None and full and isinstance(cache, MemoryCache)
-    buffer = None if direct else np.empty(plan.shape[:2])
-    first = plan.runs[0]
+    buffer = None if direct else np.empty((height, width))
     if contexts is not None:
         indices = batch_order(indices, groups=BIAS_GROUPS if plan.with_reference else 0, curves=True)
     for i in indices:
         run = plan.runs[i]
-        img = plan.first if i == 0 and plan.first is not None else run.read()
-        if img.shape != plan.shape:
-            raise InputError(f"{run.path}: image is {img.shape[1]}x{img.shape[0]}x{img.shape[2]} but "
-                             f"{first.path} is {width}x{height}x{n_channels}; all runs of an "
-                             "ensemble must have the same size and channels")
-        np.copyto(pixels, img)  # float64 once, for the mean and the luminance
         lum = cache.slot(i)[0] if direct else buffer
-        luminance(pixels, out=lum)
+        planes = None if i == 0 and plan.first is not None else read_planes(run)
+        if planes is not None:
+            _check_shape(plan, run, (*planes[0].shape, len(planes)), planes)
+            for c, p in enumerate(planes):
+                np.copyto(planar[c], p)
+            planar_luminance(planar, out=lum)
+            pixels = planar
+        else:
+            img = plan.first if i == 0 and plan.first is not None else run.read()
+            _check_shape(plan, run, img.shape)
+            if interleaved is None:
+                interleaved = np.empty(plan.shape)
+            np.copyto(interleaved, img)
+            luminance(interleaved, out=lum)
+            pixels = np.moveaxis(interleaved, -1, 0)
         # any NaN or Inf pixel in any channel makes the luminance sum non-finite (all weights are
         # positive)
         total_lum = float(lum.sum())
         if not math.isfinite(total_lum):
-            part.nonfinite[i] = int(np.count_nonzero(~np.isfinite(img).all(axis=2)))
+            part.nonfinite[i] = int(np.count_nonzero(~np.isfinite(pixels).all(axis=0)))
             progress()
             continue
         part.sums[i] = total_lum
         part.mean.add(pixels)
-        region_planes = [lum[rows, cols]] + [pixels[rows, cols, "RGB".index(ch)] for ch in plan.planes[1:]]
+        region_planes = [lum[rows, cols]] + [pixels["RGB".index(ch), rows, cols] for ch in plan.planes[1:]]
         if contexts is not None:
             for ch, p in zip(plan.planes, region_planes):
                 part.errors[ch].add(i, p, run.spp)
@@ -152,6 +203,14 @@ def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Erro
             cache.write(i, region_planes)
         progress()
     return part
+
+
+def _check_shape(plan: Plan, run: Run, shape: tuple[int, ...], planes: Sequence[np.ndarray] = ()) -> None:
+    height, width, n_channels = plan.shape
+    if tuple(shape) != tuple(plan.shape) or any(p.shape != planes[0].shape for p in planes):
+        raise InputError(f"{run.path}: image is {shape[1]}x{shape[0]}x{shape[2]} but "
+                         f"{plan.runs[0].path} is {width}x{height}x{n_channels}; all runs of an "
+                         "ensemble must have the same size and channels")
 
 
 def error_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext], cache: Cache,
