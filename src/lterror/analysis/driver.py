@@ -3,7 +3,8 @@
 Each run is decoded exactly once. With a reference the analysis is a single pass. Without one, the
 reference is the mean of the runs, which is only known after all runs have been seen: pass 1
 decodes every run, adds it to the mean and stores its float64 analysis-region planes (lossless) in
-a temporary cache; pass 2 computes the errors from the cache. The passes are the kernel's chunk
+a temporary cache (memory in huge pages, or a file: :mod:`lterror.analysis.cache`); pass 2
+computes the errors from the cache. The passes are the kernel's chunk
 functions (:mod:`lterror.analysis.kernel`), scheduled by a :class:`~lterror.analysis.kernel.ThreadDriver`
 and merged. Memory is independent of the number of runs except for the per-run MSEs and radial
 spectra.
@@ -153,7 +154,10 @@ def analyze(
     progress : bool
         Show a progress bar.
     cache_dir : path, optional
-        Folder for the temporary memory-mapped cache of reference-less mode.
+        Put the reference-less mode's cache (8 bytes per region pixel, plane and run) in a
+        temporary file in this folder. Without it the cache is kept in memory (huge pages) when it
+        takes at most a quarter of the available memory, else in a file in the system's
+        temporary folder (:func:`lterror.analysis.cache.open_cache`).
 
     Returns
     -------
@@ -234,6 +238,17 @@ def analyze(
                 # the single runs the descriptor shows are still in the cache: no decoding them again
                 run_mse = total.errors["Y"].run_mse
                 cached_y = {j: np.array(cache.read(kept[j])[0]) for j in extreme_runs([run_mse[i] for i in kept])}
+            else:  # with a reference: the three runs shown are decoded once more, on the threads
+                run_mse = total.errors["Y"].run_mse
+                picks = extreme_runs([run_mse[i] for i in kept])
+
+                def region_y(chunk):
+                    return {j: plane(np.asarray(run_list[kept[j]].read(), dtype=np.float64)[rows, cols], "Y")
+                            for j in chunk}
+
+                cached_y = {}
+                for part in driver.map(region_y, picks):
+                    cached_y.update(part)
     finally:
         if cache is not None:
             cache.close()

@@ -81,7 +81,8 @@ def _reliability_notes(d, label: str) -> list[str]:
 @click.option("--drop-nonfinite-runs", is_flag=True, help="Exclude runs with NaN/Inf pixels instead of failing.")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Threads (default: all cores).")
 @click.option("--cache-dir", type=click.Path(path_type=Path), default=None,
-              help="Folder for the temporary cache of reference-less mode (default: the system's temp folder).")
+              help="Folder for the temporary cache file of reference-less mode (default: memory when the cache "
+                   "takes at most a quarter of the available memory, else the system's temp folder).")
 def analyze(runs, reference, relative, region, channels, spp, seconds, name, out, drop_nonfinite_runs,
             workers, cache_dir):
     """Compute the error descriptor of an ensemble of short runs.
