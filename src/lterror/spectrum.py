@@ -204,3 +204,53 @@ def annular_operator(height: int, width: int) -> SpectrumOperator:
     m = scipy.sparse.coo_matrix((1.0 / counts[b], (b, idx)), shape=(n_bins, h * (w // 2 + 1))).tocsr()
     m.sum_duplicates()
     return SpectrumOperator(h, w, m, np.arange(n_bins) / big, "annular")
+
+
+def full_plane(half: np.ndarray, height: int, width: int) -> np.ndarray:
+    """The full power spectrum, fftshifted (DC at ``(height//2, width//2)``), from the ``rfft2`` half
+    plane (``height x (width//2 + 1)``, flattened or not) by the symmetry of a real image's spectrum,
+    ``P[-ky, -kx] = P[ky, kx]`` (indices modulo the size)."""
+    h, w = int(height), int(width)
+    half = np.asarray(half, dtype=np.float64).reshape(h, w // 2 + 1)
+    full = np.empty((h, w))
+    full[:, : w // 2 + 1] = half
+    cols = np.arange(w // 2 + 1, w)
+    full[:, cols] = half[(-np.arange(h)) % h][:, (-cols) % w]
+    return np.fft.fftshift(full)
+
+
+@dataclass(frozen=True)
+class TileSpectra:
+    """Radial averages of the power spectra of ``tiles x tiles`` tiles of an error image (local ESE).
+
+    The region is cut into tiles of ``tile_height = height // tiles`` by ``tile_width = width //
+    tiles`` pixels (rows and columns beyond whole tiles are left out); each tile's power spectrum
+    ``|rfft2|**2`` is averaged radially by :func:`radial_operator` of its size for square tiles of
+    even size, otherwise by :func:`annular_operator`. All tiles go through one batched FFT.
+    """
+
+    tiles: int
+    tile_height: int
+    tile_width: int
+    operator: SpectrumOperator
+
+    @classmethod
+    def of(cls, height: int, width: int, tiles: int) -> "TileSpectra":
+        k = int(tiles)
+        th, tw = int(height) // max(k, 1), int(width) // max(k, 1)
+        if k < 1 or th < 4 or tw < 4:
+            raise ValueError(f"{k} x {k} tiles of a {height}x{width} region are smaller than 4x4 pixels")
+        op = radial_operator(th) if th == tw and th % 2 == 0 else annular_operator(th, tw)
+        return cls(k, th, tw, op)
+
+    @property
+    def frequency(self) -> np.ndarray:
+        return self.operator.frequency
+
+    def radial_averages(self, error: np.ndarray) -> np.ndarray:
+        """``tiles x tiles x bins``: each tile's radially averaged power spectrum."""
+        k, th, tw = self.tiles, self.tile_height, self.tile_width
+        blocks = np.asarray(error)[: k * th, : k * tw].reshape(k, th, k, tw).transpose(0, 2, 1, 3)
+        v = scipy.fft.rfft2(blocks, axes=(-2, -1)).view(np.float64).reshape(k * k, -1)
+        np.square(v, out=v)
+        return (self.operator.interleaved @ v.T).T.reshape(k, k, -1)
