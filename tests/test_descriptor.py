@@ -77,6 +77,11 @@ def _assert_same_descriptor(back, d) -> None:
     assert len(names) > 40  # all of them, not a handful
     for key in names:
         a, b = getattr(back, key), getattr(d, key)
+        if key == "state" and a is not None and b is not None:  # the accumulators' arrays (issue 15)
+            assert sorted(a) == sorted(b), key
+            for name in a:
+                np.testing.assert_array_equal(a[name], b[name], err_msg=f"state {name}")
+            continue
         if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
             assert a is not None and b is not None, key
             a, b = np.asarray(a), np.asarray(b)

@@ -25,7 +25,11 @@ from lterror.io.atomic import atomic_write_bytes, atomic_write_text
 ARRAY_KEYS = ("frequency", "ese_mean", "ese_bands", "sdpp", "covariance", "mse_per_run", "mean_image")
 #: arrays lterror adds beside METHOD.md's (present when computed)
 OPTIONAL_ARRAY_KEYS = ("ese_mean_ci95", "mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_n_naive", "run_errors",
-                       "run_errors_index")
+                       "run_errors_index", "error_moment4", "spectrum_2d", "tile_ese", "tile_frequency",
+                       "bias_image", "bias_se")
+#: prefix of the NPZ names holding the accumulators' state, from which ``--add-to`` grows a
+#: descriptor (:mod:`lterror.analysis.grow`)
+STATE_PREFIX = "state_"
 #: scalars stored in both the NPZ and the JSON
 SCALAR_KEYS = ("n", "mse", "mse_variance", "rmse", "rmse_std", "time_per_sample", "mean_spp",
                "expected_mse_combined", "bias2")
@@ -121,6 +125,31 @@ class Descriptor:
     run_errors, run_errors_index : numpy.ndarray or None
         ``3 x region`` float32: the time-normalised error images E_n of the best, median and worst
         run by m_n, and those runs' indices (input order).
+    error_moment4 : numpy.ndarray or None
+        ``mean_n E_n^4`` per pixel of the region (with ``sdpp**2 = mean_n E_n^2``: the winner map's
+        test, :func:`lterror.maps.winner_map`).
+    spectrum_2d : numpy.ndarray or None
+        The mean over runs of ``|FFT2(E_n)|^2``, fftshifted like METHOD.md 3.9, region-sized; the
+        radial map of 3.10 applied to it gives ``ese_mean``. ``anisotropy`` (JSON): its power on the
+        frequency axes against the diagonals per band (:func:`lterror.maps.anisotropy`).
+    tile_ese, tile_frequency, tiles : numpy.ndarray, numpy.ndarray, int
+        Local ESE: the region in ``tiles x tiles`` tiles, each tile's ensemble-mean radial spectrum
+        (``tiles x tiles x bins``) at ``tile_frequency`` (:func:`lterror.maps.local_ese`); None and 0
+        without tiles.
+    bias_image, bias_se : numpy.ndarray or None
+        With a reference: ``mean_n (Y_n - Y_ref)`` per pixel (relative: divided by ``Y_ref + 0.001``)
+        and its standard error (:func:`lterror.maps.bias_map`).
+    reference_sha256 : str or None
+        The SHA-256 of the reference file's bytes (of the array's, for an array), which ``--add-to``
+        compares.
+    inputs : int or None
+        The number of runs given, dropped ones included (the next run's index).
+    run_errors_missing : list of str or None
+        Where a grown descriptor's best, median or worst run could not be read again (its image in
+        ``run_errors`` is then NaN), which ones.
+    state : dict or None
+        The accumulators' state (NPZ names ``state_*``), with a reference: what
+        ``lterror analyze --add-to`` folds new runs into.
     study_facts : dict or None
         For a study's descriptor: what its runs' manifest rows say (``renderers``,
         ``renderer_versions``, ``facts``: the distinct algorithm facts the backend recorded
@@ -181,6 +210,19 @@ class Descriptor:
     run_errors: np.ndarray | None = None
     run_errors_index: np.ndarray | None = None
     study_facts: dict | None = None
+    # -- where in the image, and growing descriptors (issue 15) ------------------------------------
+    error_moment4: np.ndarray | None = None
+    spectrum_2d: np.ndarray | None = None
+    tile_ese: np.ndarray | None = None
+    tile_frequency: np.ndarray | None = None
+    bias_image: np.ndarray | None = None
+    bias_se: np.ndarray | None = None
+    tiles: int = 0
+    anisotropy: list | None = None
+    reference_sha256: str | None = None
+    inputs: int | None = None
+    run_errors_missing: list | None = None
+    state: dict | None = field(default=None, repr=False)
     channels: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -262,6 +304,8 @@ class Descriptor:
             reference_noise_bias2=_json_scalar(self.reference_noise_bias2),
             bias2_corrected=_json_scalar(self.bias2_corrected),
             study_facts=self.study_facts,
+            tiles=int(self.tiles), anisotropy=self.anisotropy, reference_sha256=self.reference_sha256,
+            inputs=self.inputs, run_errors_missing=self.run_errors_missing,
         )
         return d
 
@@ -284,6 +328,7 @@ class Descriptor:
         arrays.update({k: np.asarray(getattr(self, k)) for k in OPTIONAL_ARRAY_KEYS if getattr(self, k) is not None})
         scalars = {k: np.float64(np.nan if getattr(self, k) is None else getattr(self, k))
                    for k in SCALAR_KEYS if k != "n"}
+        arrays.update({STATE_PREFIX + k: np.asarray(v) for k, v in (self.state or {}).items()})
         np.savez(buf, n=np.int64(self.n), **scalars, **arrays)
         data = buf.getvalue()
         record = self.to_json_dict()
@@ -485,6 +530,12 @@ def load(path: str | os.PathLike) -> Descriptor:
         reference_noise_mse=meta.get("reference_noise_mse"), reference_noise_bias2=meta.get("reference_noise_bias2"),
         bias2_corrected=meta.get("bias2_corrected"),
         study_facts=meta.get("study_facts"),
+        **{k: arrays.get(k) for k in ("error_moment4", "spectrum_2d", "tile_ese", "tile_frequency", "bias_image",
+                                      "bias_se")},
+        tiles=int(meta.get("tiles") or 0), anisotropy=meta.get("anisotropy"),
+        reference_sha256=meta.get("reference_sha256"), inputs=meta.get("inputs"),
+        run_errors_missing=meta.get("run_errors_missing"),
+        state={k[len(STATE_PREFIX):]: v for k, v in arrays.items() if k.startswith(STATE_PREFIX)} or None,
     )
 
 

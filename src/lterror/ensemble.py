@@ -193,6 +193,15 @@ class EnsembleResult:
     mse_vs_n_k: np.ndarray | None = None
     mse_vs_n_proxy: np.ndarray | None = None
     mse_vs_n_naive: np.ndarray | None = None
+    #: where-in-the-image sums (issue 15, :mod:`lterror.maps`): ``mean_n E_n^4`` per pixel, the mean
+    #: fftshifted 2D power spectrum, the tiles' mean radial spectra (None without tiles), and
+    #: ``mean_n (Y_n - Y_ref)`` (times ``w``) with its standard error per pixel (None without groups,
+    #: i.e. without a reference)
+    moment4: np.ndarray | None = None
+    spectrum_2d: np.ndarray | None = None
+    tile_ese: np.ndarray | None = None
+    bias_image: np.ndarray | None = None
+    bias_se: np.ndarray | None = None
 
 
 #: runs per batch of :class:`ErrorAccumulator` (two stacks of this many region planes per plane)
@@ -245,6 +254,8 @@ class ErrorAccumulator:
     groups: int = 0
     #: keep the per-bin shifted sums from which the MSE-versus-N curves follow (the Y channel)
     curves: bool = False
+    #: the local ESE's tiles (:class:`lterror.spectrum.TileSpectra`), or None
+    tiles: object = None
     shift: float | None = None
     sum_e2: np.ndarray | None = None
     sum_e2_mu: np.ndarray | None = None
@@ -261,10 +272,22 @@ class ErrorAccumulator:
     bin_count: dict[int, int] = field(default_factory=dict)
     run_mse: dict[int, float] = field(default_factory=dict)
     run_spectrum: dict[int, np.ndarray] = field(default_factory=dict)
+    #: issue 15: sum_n e_n^4 per pixel, sum_n |rfft2(e_n)|^2 (the half plane), the tiles' radial
+    #: spectra, and with groups (a reference) sum_n (w (d_n - D))^2 per pixel for the bias map
+    sum_e4: np.ndarray | None = None
+    sum_power: np.ndarray | None = None
+    sum_tiles: np.ndarray | None = None
+    sum_dd: np.ndarray | None = None
 
     def _allocate(self):
         shape = self.context.reference.shape
         self.sum_e2 = np.zeros(shape)
+        self.sum_e4 = np.zeros(shape)
+        self.sum_power = np.zeros((shape[0], shape[1] // 2 + 1))
+        if self.tiles is not None:
+            self.sum_tiles = np.zeros((self.tiles.tiles, self.tiles.tiles, self.tiles.operator.bins))
+        if self.groups:
+            self.sum_dd = np.zeros(shape)
         self.sum_e2_mu = np.zeros(shape)
         if not self.groups and not self.curves:  # else the total is the sum over a partition
             self.sum_d = np.zeros(shape)
@@ -308,6 +331,7 @@ class ErrorAccumulator:
         else:
             x = d
         self.run_spectrum[index] = ctx.operator.radial_average(x, out=batch.spectrum, power=batch.power, scale=spp)
+        self._add_where(x, batch.power, spp)
         np.multiply(x, x, out=sq)
         mu = spp * float(sq.sum()) / sq.size
         self.run_mse[index] = mu
@@ -338,6 +362,7 @@ class ErrorAccumulator:
         np.matmul(weights, squares, out=both)
         self.sum_e2 += batch.sums[0]
         self.sum_e2_mu += batch.sums[1]
+        self._flush_where(squares, shifted, weights[0])
         q = np.array([q for *_, q in batch.runs])
         self.sum_q += float(q.sum())
         cells: dict[tuple[int, int], list[int]] = {}
@@ -370,6 +395,21 @@ class ErrorAccumulator:
                     self.bin_count[b] += len(rows)
         batch.runs.clear()
 
+    def _add_where(self, x: np.ndarray, power: np.ndarray, spp: float) -> None:
+        """Issue 15's per-run sums: ``power`` holds ``|rfft2(x)|^2`` (``e = sqrt(spp) x``), and the
+        tiles' radial spectra of ``x``."""
+        power *= spp
+        self.sum_power += power
+        if self.tiles is not None:
+            self.sum_tiles += spp * self.tiles.radial_averages(x)
+
+    def _flush_where(self, squares: np.ndarray, shifted: np.ndarray, spp: np.ndarray) -> None:
+        """Issue 15's per-batch sums: ``sum_n spp_n^2 x_n^4`` (``e^4``) from the batch's squares, and
+        with groups ``sum_n (w (d_n - D))^2`` from its shifted rows (one pass over each stack)."""
+        self.sum_e4 += np.einsum("i,ij,ij->j", spp * spp, squares, squares).reshape(self.sum_e4.shape)
+        if self.sum_dd is not None:
+            self.sum_dd += np.einsum("ij,ij->j", shifted, shifted).reshape(self.sum_dd.shape)
+
     def _shift_w(self, c: np.ndarray) -> np.ndarray:
         """``w c`` for a difference of shifts ``c``."""
         return c if self.context.inverse is None else c * self.context.inverse
@@ -389,6 +429,10 @@ class ErrorAccumulator:
         # re-express the other's shifted sum with this shift: x (mu - K1) = x (mu - K2) + (K2 - K1) x
         self.sum_e2_mu += other.sum_e2_mu + (other.shift - self.shift) * other.sum_e2
         self.sum_e2 += other.sum_e2
+        self.sum_e4 += other.sum_e4
+        self.sum_power += other.sum_power
+        if self.sum_tiles is not None:
+            self.sum_tiles += other.sum_tiles
         # the same for the shifted d: with c = w (D2 - D1), sum w (d - D1) = sum w (d - D2) + n c
         # and sum (w (d - D1))^2 = sum (w (d - D2))^2 + 2 <c, sum w (d - D2)> + n <c, c>
         c = self._shift_w(other.shift_d - self.shift_d)
@@ -398,6 +442,8 @@ class ErrorAccumulator:
             return sum_d + count * c, q + 2.0 * float(np.vdot(c, sum_d)) + count * cc
 
         n_other = len(other.run_mse)
+        if self.sum_dd is not None:  # per pixel: sum (w (d - D1))^2 = sum (w (d - D2))^2 + 2 c sum w (d - D2) + n c^2
+            self.sum_dd += other.sum_dd + 2.0 * c * other._total_d() + n_other * c * c
         self.sum_q += other.sum_q + 2.0 * float(np.vdot(c, other._total_d())) + n_other * cc
         if self.sum_d is not None:
             self.sum_d += other.sum_d + n_other * c
@@ -443,7 +489,23 @@ class ErrorAccumulator:
             n=n, mse=mse, mse_variance=float(m.var(ddof=1)), rmse=math.sqrt(mse),
             rmse_std=float(np.sqrt(m).std(ddof=1)), mse_per_run=m, sdpp=np.sqrt(v), covariance=cov,
             ese_mean=spectra.mean(axis=0), ese_bands=bands, variance_combined=var_combined, bias2=bias2,
-            bias2_ci95=self._bias2_interval(), spectra=spectra, **self._curves())
+            bias2_ci95=self._bias2_interval(), spectra=spectra, **self._curves(), **self._where(tau, n))
+
+    def _where(self, tau: float, n: int) -> dict:
+        """The where-in-the-image results of :class:`EnsembleResult` (issue 15), ``tau`` applied:
+        ``w (Ybar - Y_ref) = w D + sum_n w (d_n - D) / n`` and its standard error
+        ``sqrt((sum_n (w (d_n - D))^2 - (sum_n w (d_n - D))^2 / n) / (n (n - 1)))`` per pixel."""
+        from lterror.spectrum import full_plane
+
+        self.flush()
+        h, w = self.sum_e2.shape
+        sum_d = self._total_d()
+        se = None
+        if self.sum_dd is not None:
+            se = np.sqrt(np.maximum(self.sum_dd - sum_d * sum_d / n, 0.0) / (n * (n - 1)))
+        return {"moment4": self.sum_e4 * (tau * tau / n), "spectrum_2d": full_plane(self.sum_power * (tau / n), h, w),
+                "tile_ese": None if self.sum_tiles is None else self.sum_tiles * (tau / n),
+                "bias_image": self._shift_w(self.shift_d) + sum_d / n, "bias_se": se}
 
     def _curves(self) -> dict:
         """The MSE-versus-N curves in input order, at the ends of the curve bins (and at N).

@@ -219,6 +219,10 @@ def full_plane(half: np.ndarray, height: int, width: int) -> np.ndarray:
     return np.fft.fftshift(full)
 
 
+#: the smallest tile of the local ESE: 4 frequency bins, one below and two above 1/4 cycle per pixel
+MIN_TILE = 8
+
+
 @dataclass(frozen=True)
 class TileSpectra:
     """Radial averages of the power spectra of ``tiles x tiles`` tiles of an error image (local ESE).
@@ -238,8 +242,9 @@ class TileSpectra:
     def of(cls, height: int, width: int, tiles: int) -> "TileSpectra":
         k = int(tiles)
         th, tw = int(height) // max(k, 1), int(width) // max(k, 1)
-        if k < 1 or th < 4 or tw < 4:
-            raise ValueError(f"{k} x {k} tiles of a {height}x{width} region are smaller than 4x4 pixels")
+        if k < 1 or th < MIN_TILE or tw < MIN_TILE:
+            raise ValueError(f"{k} x {k} tiles of a {height}x{width} region are smaller than "
+                             f"{MIN_TILE}x{MIN_TILE} pixels")
         op = radial_operator(th) if th == tw and th % 2 == 0 else annular_operator(th, tw)
         return cls(k, th, tw, op)
 
@@ -251,6 +256,6 @@ class TileSpectra:
         """``tiles x tiles x bins``: each tile's radially averaged power spectrum."""
         k, th, tw = self.tiles, self.tile_height, self.tile_width
         blocks = np.asarray(error)[: k * th, : k * tw].reshape(k, th, k, tw).transpose(0, 2, 1, 3)
-        v = scipy.fft.rfft2(blocks, axes=(-2, -1)).view(np.float64).reshape(k * k, -1)
-        np.square(v, out=v)
-        return (self.operator.interleaved @ v.T).T.reshape(k, k, -1)
+        f = np.fft.rfft2(blocks, axes=(-2, -1)).reshape(k * k, -1)
+        power = f.real * f.real + f.imag * f.imag
+        return (self.operator.matrix @ power.T).T.reshape(k, k, -1)

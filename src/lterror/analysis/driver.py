@@ -73,7 +73,29 @@ def _advancer(bar, description: str, total: int):
     return advance
 
 
-def _plan(runs: Sequence[Run], *, region: str, channels: str, relative: bool, with_reference: bool) -> Plan:
+#: the local ESE's tiles per side unless ``tiles=`` says otherwise (left out where a tile would be
+#: smaller than :data:`lterror.spectrum.MIN_TILE` pixels)
+DEFAULT_TILES = 4
+
+
+def _tiles(reg: Region, tiles: int | None):
+    """The local ESE's :class:`~lterror.spectrum.TileSpectra` of the region, or None."""
+    from lterror.spectrum import MIN_TILE, TileSpectra
+
+    if tiles == 0:
+        return None
+    try:
+        return TileSpectra.of(reg.height, reg.width, DEFAULT_TILES if tiles is None else tiles)
+    except ValueError:
+        if tiles is None:
+            return None
+        raise InputError(f"tiles = {tiles}: {tiles} x {tiles} tiles of the {reg.width}x{reg.height} analysis region "
+                         f"are smaller than {MIN_TILE}x{MIN_TILE} pixels; use fewer tiles (--tiles), or 0 for "
+                         "none") from None
+
+
+def _plan(runs: Sequence[Run], *, region: str, channels: str, relative: bool, with_reference: bool,
+          tiles: int | None = None) -> Plan:
     """The fixed part of an analysis, from run 0 (decoded here, and not again)."""
     first = runs[0].read()
     height, width, n_channels = first.shape
@@ -85,7 +107,7 @@ def _plan(runs: Sequence[Run], *, region: str, channels: str, relative: bool, wi
     operator = radial_operator(reg.height) if reg.mode == "center" else annular_operator(reg.height, reg.width)
     return Plan(runs=tuple(runs), shape=first.shape, region=reg,
                 planes=("Y", *(("R", "G", "B") if channels == "rgb" else ())), relative=relative,
-                operator=operator, with_reference=with_reference, first=first)
+                operator=operator, with_reference=with_reference, first=first, tiles=_tiles(reg, tiles))
 
 
 @_single_threaded_blas
@@ -104,6 +126,7 @@ def analyze(
     workers: int | None = None,
     progress: bool = False,
     cache_dir: str | os.PathLike | None = None,
+    tiles: int | None = None,
 ) -> Descriptor:
     """Compute the error descriptor of an ensemble of short, independent runs.
 
@@ -158,6 +181,9 @@ def analyze(
         temporary file in this folder. Without it the cache is kept in memory (huge pages) when it
         takes at most a quarter of the available memory, else in a file in the system's
         temporary folder (:func:`lterror.analysis.cache.open_cache`).
+    tiles : int, optional
+        The local ESE's tiles per side (``tile_ese``, :func:`lterror.maps.local_ese`); default 4
+        (none where a tile would be smaller than 8 x 8 pixels), 0 for none.
 
     Returns
     -------
@@ -186,7 +212,10 @@ def analyze(
                          "with different seeds (typically 50 or more)")
     if name is None:
         name = run_list[0].path.parent.name or "runs"
-    plan = _plan(run_list, region=region, channels=channels, relative=relative, with_reference=reference is not None)
+    if tiles is not None and (not isinstance(tiles, (int, np.integer)) or isinstance(tiles, bool) or tiles < 0):
+        raise InputError(f"tiles = {tiles!r}: give a whole number of tiles per side (4 for 4 x 4), or 0 for none")
+    plan = _plan(run_list, region=region, channels=channels, relative=relative, with_reference=reference is not None,
+                 tiles=tiles)
     reg, planes = plan.region, plan.planes
     rows, cols = reg.rows, reg.cols
     height, width = plan.shape[:2]
@@ -253,6 +282,27 @@ def analyze(
         if cache is not None:
             cache.close()
 
+    desc = finish(plan, total, run_list, kept, name=name, reference=reference, ref_planes=ref_planes,
+                  ref_noise=ref_noise, contexts=contexts, drop_nonfinite_runs=drop_nonfinite_runs,
+                  cached_y=cached_y)
+    if out is not None:
+        desc.save(out)
+    return desc
+
+
+def finish(plan: Plan, total, run_list: Sequence[Run], kept: Sequence[int], *, name: str, reference,
+           ref_planes, ref_noise, contexts, drop_nonfinite_runs: bool, cached_y=None,
+           extremes: dict | None = None) -> Descriptor:
+    """The descriptor (with its channel descriptors) from the merged state ``total`` of the runs
+    ``kept`` of ``run_list`` (also what ``--add-to`` finishes with, :mod:`lterror.analysis.grow`);
+    ``extremes`` replaces the best, median and worst runs' error images where given."""
+    from lterror.analysis.grow import reference_digest, state_arrays
+    from lterror.maps import anisotropy
+
+    relative, reg, planes = plan.relative, plan.region, plan.planes
+    rows, cols = reg.rows, reg.cols
+    dropped = sorted(total.nonfinite)
+    mean_image = total.mean.mean()
     kept_runs = [run_list[i] for i in kept]
     tau = float(np.mean([r.seconds / r.spp for r in kept_runs]))
     mean_spp = float(np.mean([r.spp for r in kept_runs]))
@@ -261,7 +311,8 @@ def analyze(
         reference=reference_name(reference), error="relative" if relative else "absolute",
         region=reg.as_dict(), runs=[r.as_dict() for r in kept_runs],
         dropped_runs=[{"path": str(run_list[i].path), "nonfinite_pixels": total.nonfinite[i]} for i in dropped],
-        drop_nonfinite_runs=bool(drop_nonfinite_runs),
+        drop_nonfinite_runs=bool(drop_nonfinite_runs), reference_sha256=reference_digest(reference),
+        inputs=len(run_list),
     )
     descs = {}
     for ch in planes[1:] + planes[:1]:  # the channels first: the Y descriptor holds them
@@ -273,13 +324,14 @@ def analyze(
             **statistics(res, with_reference=reference is not None, spp=[r.spp for r in kept_runs],
                           noise=None if ref_noise is None else noise_share(ref_noise[ch], ref_planes[ch], relative,
                                                                             tau, mean_spp)),
-            **(run_errors(kept_runs, res.mse_per_run, contexts[ch], (rows, cols), ch, tau, cached=cached_y)
+            **((extremes if extremes is not None else
+                run_errors(kept_runs, res.mse_per_run, contexts[ch], (rows, cols), ch, tau, cached=cached_y))
                if ch == "Y" else {}),
             **({"channels": {c: descs[c] for c in planes[1:]}} if ch == "Y" else {}),
+            error_moment4=res.moment4, spectrum_2d=res.spectrum_2d, anisotropy=anisotropy(res.spectrum_2d),
+            **({"tile_ese": res.tile_ese, "tile_frequency": plan.tiles.frequency.copy(), "tiles": plan.tiles.tiles}
+               if res.tile_ese is not None else {}),
+            **({"bias_image": res.bias_image, "bias_se": res.bias_se} if reference is not None else {}),
+            state=None if reference is None else state_arrays(total, ch),
         )
-    desc = descs["Y"]
-    if out is not None:
-        desc.save(out)
-    return desc
-
-
+    return descs["Y"]

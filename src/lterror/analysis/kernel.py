@@ -71,6 +71,8 @@ class Plan:
     operator: SpectrumOperator
     with_reference: bool
     first: np.ndarray = field(repr=False, default=None)
+    #: the local ESE's tiles of the Y plane (:class:`lterror.spectrum.TileSpectra`), or None
+    tiles: object = None
 
     def contexts(self, reference_planes: dict[str, np.ndarray]) -> dict[str, ErrorContext]:
         """The error contexts of the planes given the reference's region planes."""
@@ -80,7 +82,8 @@ class Plan:
         """Fresh error accumulators: with a reference, with the bias groups; the Y plane keeps
         the MSE-versus-N curves."""
         groups = BIAS_GROUPS if self.with_reference else 0
-        return {ch: ErrorAccumulator(contexts[ch], groups=groups, curves=ch == "Y") for ch in self.planes}
+        return {ch: ErrorAccumulator(contexts[ch], groups=groups, curves=ch == "Y",
+                                     tiles=self.tiles if ch == "Y" else None) for ch in self.planes}
 
 
 @dataclass
