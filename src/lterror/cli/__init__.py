@@ -26,6 +26,8 @@ _COMMANDS = [
     ("lterror.cli.generate", "generate"),
     ("lterror.cli.generate", "demo"),
 ]
+# (module, attribute) of each ``lterror plot`` sub-command defined outside cli/report.py
+_PLOT_COMMANDS = [("lterror.cli.maps", name) for name in ("winner", "bias", "spectrum_2d", "local_ese")]
 
 
 def _os_error_message(exc: OSError) -> str:
@@ -100,6 +102,8 @@ def main() -> None:
 
 for _module, _attr in _COMMANDS:
     main.add_command(getattr(importlib.import_module(_module), _attr))
+for _module, _attr in _PLOT_COMMANDS:
+    main.commands["plot"].add_command(getattr(importlib.import_module(_module), _attr))
 
 
 if __name__ == "__main__":  # pragma: no cover

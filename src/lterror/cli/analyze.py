@@ -83,8 +83,15 @@ def _reliability_notes(d, label: str) -> list[str]:
 @click.option("--cache-dir", type=click.Path(path_type=Path), default=None,
               help="Folder for the temporary cache file of reference-less mode (default: memory when the cache "
                    "takes at most a quarter of the available memory, else the system's temp folder).")
+@click.option("--tiles", type=click.IntRange(min=0), default=None,
+              help="Local ESE: the analysis region in K x K tiles, each tile's spectrum kept (default 4, none where "
+                   "a tile would be under 8x8 pixels; 0: none).")
+@click.option("--add-to", "add_to", type=click.Path(path_type=Path), default=None,
+              help="Fold RUNS into this saved descriptor (NAME.json) without reading its old runs: they follow its "
+                   "runs in order. Needs the same reference (by content), region, error kind, channels, size and "
+                   "algorithm, and no run or seed it already has; the options not given are the descriptor's.")
 def analyze(runs, reference, relative, region, channels, spp, seconds, name, out, drop_nonfinite_runs,
-            workers, cache_dir):
+            workers, cache_dir, tiles, add_to):
     """Compute the error descriptor of an ensemble of short runs.
 
     RUNS is a folder of runs, the run files, or a study directory made by `lterror generate`
@@ -100,6 +107,10 @@ def analyze(runs, reference, relative, region, channels, spp, seconds, name, out
                    spp=spp, seconds=seconds, drop_nonfinite_runs=drop_nonfinite_runs, workers=workers,
                    cache_dir=cache_dir)
     progress = sys.stderr.isatty()
+    if add_to is not None:
+        _add_to(add_to, list(runs), options, tiles=tiles, name=name, out=out, progress=progress)
+        return
+    options["tiles"] = tiles
     if len(runs) == 1 and StudyDir(runs[0]).is_study():
         if name is not None:
             raise InputError(f"{runs[0]}: --name cannot be used for a whole study (names come from the study file)")
@@ -108,6 +119,25 @@ def analyze(runs, reference, relative, region, channels, spp, seconds, name, out
         return
     desc = run_analysis(list(runs), name=name, out=out, progress=progress, **options)
     _print_summary([desc], out)
+
+
+def _add_to(descriptor, runs, options, *, tiles, name, out, progress) -> None:
+    """``--add-to``: only the options given on the command line are passed (the others are the
+    descriptor's), so that a default is never mistaken for a changed setting."""
+    from click.core import ParameterSource
+
+    from lterror.analysis.grow import add_runs
+
+    ctx = click.get_current_context()
+    given = {k: v for k, v in {**options, "tiles": tiles}.items()
+             if ctx.get_parameter_source(k) not in (ParameterSource.DEFAULT, None)}
+    for flag in ("relative", "drop_nonfinite_runs"):
+        if flag in given and not given[flag]:
+            given.pop(flag)  # a flag left off is not a setting
+    desc = add_runs(descriptor, runs, name=name, out=out, progress=progress,
+                    **{k: given.get(k) for k in ("reference", "relative", "region", "channels", "tiles", "spp",
+                                                 "seconds", "drop_nonfinite_runs", "workers", "cache_dir")})
+    _print_summary([desc], out or Path(descriptor).parent)
 
 
 @click.command()

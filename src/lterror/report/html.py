@@ -45,6 +45,7 @@ from lterror.io.atomic import atomic_write_text
 from lterror.studydir import StudyDir
 from lterror.naming import slugify
 from lterror.report import images as _images
+from lterror.report import maps as _maps
 from lterror.report._descriptors import load_for_figures
 from lterror.report._output import ReportFolder
 from lterror.report._style import palette, save_formats
@@ -641,6 +642,7 @@ def _section_figures(sec: _Section, idx: int) -> dict[str, tuple[str, tuple[str,
     for i, d in enumerate(sec.descriptors):
         figs[f"mse-vs-n-{i}"] = (f"{folder}/mse-vs-n-{i:02d}-{slugify(d.name)}", (".png", ".svg"))
         figs[f"runs-{i}"] = (f"{folder}/runs-{i:02d}-{slugify(d.name)}", (".png",))
+    figs.update(_maps.section_figures(folder, sec.descriptors))  # where in the image (issue 15)
     return figs
 
 
@@ -717,6 +719,7 @@ def _section_context(sec: _Section, folder: ReportFolder, colors: dict, idx: int
             continue
         ctx["runs"].append({"not_shown": None, "name": d.name,
                             "figure": _figure(paths[0], out, f"error images of single runs of {d.name}")})
+    ctx["maps"] = _maps.section_context(ds, rows, save, lambda p, alt, extra=(): _figure(p, out, alt, extra))
     return ctx
 
 
