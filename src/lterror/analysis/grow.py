@@ -131,8 +131,17 @@ def _old_path(d, record: dict) -> Path:
     return p
 
 
-def _study_rows(runs: Sequence[Run]) -> list[dict] | None:
-    """The manifest rows of runs that lie in a study (None if they do not, or not all of them)."""
+#: keys of an [[algorithm]] table that set its budget, not the algorithm
+_BUDGET_KEYS = ("name", "spp", "target_seconds", "timeout")
+
+
+def _study_record(runs: Sequence[Run]) -> dict | None:
+    """What a study says of runs that lie in it (None if they do not, or not all of them): the
+    algorithms their manifest rows name, those algorithms' [[algorithm]] tables without the budget
+    keys, and the renderers and backend facts of the rows (:func:`lterror.analysis.study.study_facts`)."""
+    import tomllib
+
+    from lterror.analysis.study import study_facts
     from lterror.manifest import Manifest
     from lterror.studydir import StudyDir
 
@@ -143,27 +152,37 @@ def _study_rows(runs: Sequence[Run]) -> list[dict] | None:
         return None
     with Manifest(study.manifest_path) as manifest:
         by_path = {(study.root / r["path"]).resolve(): r for r in manifest.runs(status="done")}
+        text = manifest.study_text()
     rows = [by_path.get(Path(r.path).resolve()) for r in runs]
-    return None if any(r is None for r in rows) else rows
+    if any(r is None for r in rows):
+        return None
+    try:
+        tables = {t.get("name"): t for t in tomllib.loads(text or "").get("algorithm", [])}
+    except tomllib.TOMLDecodeError:
+        tables = {}
+    names = sorted({r["algorithm"] for r in rows})
+    facts = study_facts(rows)
+    return {"algorithms": names, "renderers": facts["renderers"], "facts": facts["facts"],
+            "settings": {n: {k: v for k, v in tables.get(n, {}).items() if k not in _BUDGET_KEYS} for n in names}}
 
 
-def _check_settings(path, d, runs: Sequence[Run], name: str | None) -> None:
-    """The same algorithm: its name, and for a study's runs the renderers and backend facts."""
-    from lterror.analysis.study import study_facts
-
+def _check_settings(path, d, old_runs: Sequence[Run], runs: Sequence[Run], name: str | None) -> None:
+    """The same algorithm: its name, and for a study's runs the algorithm they were rendered by, its
+    settings in the study file, the renderers and the backend's recorded facts (compared with the
+    old runs' study where it can still be read, else with what the descriptor recorded)."""
     if name is not None and name != d.name:
         _refuse(path, f"they are named {name!r}, the descriptor describes {d.name!r} (the algorithm must be the same)")
-    rows = _study_rows(runs)
-    if rows is None:
+    new = _study_record(runs)
+    if new is None:
         return
-    new = study_facts(rows)
-    old = d.study_facts or {}
-    if d.algorithm is not None and any(r.get("algorithm") != d.algorithm for r in rows):
-        other = sorted({r.get("algorithm") for r in rows} - {d.algorithm})
-        _refuse(path, f"they are runs of algorithm {', '.join(map(repr, other))} of their study, not {d.algorithm!r}")
-    for key in ("renderers", "facts"):
-        if old.get(key) is not None and new[key] and new[key] != old[key]:
-            _refuse(path, f"their algorithm settings differ: {key} {new[key]} against the descriptor's {old[key]}")
+    old = _study_record(old_runs) or {"algorithms": [d.algorithm] if d.algorithm else None,
+                                      **{k: (d.study_facts or {}).get(k) for k in ("renderers", "facts")}}
+    if old.get("algorithms") and new["algorithms"] != old["algorithms"]:
+        _refuse(path, f"they are runs of {', '.join(map(repr, new['algorithms']))} of their study, its runs of "
+                      f"{', '.join(map(repr, old['algorithms']))} (the algorithm must be the same)")
+    for key in ("settings", "renderers", "facts"):
+        if old.get(key) and new[key] and new[key] != old[key]:
+            _refuse(path, f"their algorithm settings differ: {key} {new[key]} against {old[key]} for its runs")
 
 
 def _check_runs(path, d, runs: Sequence[Run]) -> None:
@@ -246,12 +265,12 @@ def add_runs(descriptor: str | os.PathLike, runs, *, reference=None, relative: b
     if not new_runs:
         _refuse(path, "no new runs were given")
     _check_runs(path, d, new_runs)
-    _check_settings(path, d, new_runs, name)
+    old_runs = [Run(Path(r["path"]), float(r["spp"]), float(r["seconds"]), r.get("seed")) for r in d.runs]
+    _check_settings(path, d, [dataclasses.replace(r, path=_old_path(d, r.as_dict())) for r in old_runs], new_runs, name)
 
     options = dict(relative=d.error == "relative", region=(d.region or {}).get("mode", "center"),
                    channels=recorded_channels, tiles=int(d.tiles), drop_nonfinite_runs=bool(d.drop_nonfinite_runs),
                    workers=workers, progress=progress, cache_dir=cache_dir)
-    old_runs = [Run(Path(r["path"]), float(r["spp"]), float(r["seconds"]), r.get("seed")) for r in d.runs]
     if str(d.reference) == "mean":
         gone = [str(_old_path(d, r.as_dict())) for r in old_runs if not _old_path(d, r.as_dict()).is_file()]
         if gone:
