@@ -362,7 +362,7 @@ class ErrorAccumulator:
         np.matmul(weights, squares, out=both)
         self.sum_e2 += batch.sums[0]
         self.sum_e2_mu += batch.sums[1]
-        self._flush_where(squares, shifted, weights[0])
+        self._flush_where(squares, shifted, weights[0], both[0])
         q = np.array([q for *_, q in batch.runs])
         self.sum_q += float(q.sum())
         cells: dict[tuple[int, int], list[int]] = {}
@@ -403,12 +403,17 @@ class ErrorAccumulator:
         if self.tiles is not None:
             self.sum_tiles += spp * self.tiles.radial_averages(x)
 
-    def _flush_where(self, squares: np.ndarray, shifted: np.ndarray, spp: np.ndarray) -> None:
-        """Issue 15's per-batch sums: ``sum_n spp_n^2 x_n^4`` (``e^4``) from the batch's squares, and
-        with groups ``sum_n (w (d_n - D))^2`` from its shifted rows (one pass over each stack)."""
-        self.sum_e4 += np.einsum("i,ij,ij->j", spp * spp, squares, squares).reshape(self.sum_e4.shape)
+    def _flush_where(self, squares: np.ndarray, shifted: np.ndarray, spp: np.ndarray, row: np.ndarray) -> None:
+        """Issue 15's per-batch sums, after the squares ``x_n^2`` are folded in (their stack and the
+        sums' ``row`` are free then): ``sum_n spp_n^2 x_n^4`` (``e^4``) and, with groups,
+        ``sum_n (w (d_n - D))^2`` of the shifted rows, each one matrix product over the stack."""
+        np.square(squares, out=squares)
+        np.matmul(spp * spp, squares, out=row)
+        self.sum_e4 += row.reshape(self.sum_e4.shape)
         if self.sum_dd is not None:
-            self.sum_dd += np.einsum("ij,ij->j", shifted, shifted).reshape(self.sum_dd.shape)
+            np.square(shifted, out=squares)
+            np.matmul(np.ones(len(spp)), squares, out=row)
+            self.sum_dd += row.reshape(self.sum_dd.shape)
 
     def _shift_w(self, c: np.ndarray) -> np.ndarray:
         """``w c`` for a difference of shifts ``c``."""

@@ -255,7 +255,9 @@ class TileSpectra:
     def radial_averages(self, error: np.ndarray) -> np.ndarray:
         """``tiles x tiles x bins``: each tile's radially averaged power spectrum."""
         k, th, tw = self.tiles, self.tile_height, self.tile_width
-        blocks = np.asarray(error)[: k * th, : k * tw].reshape(k, th, k, tw).transpose(0, 2, 1, 3)
-        f = np.fft.rfft2(blocks, axes=(-2, -1)).reshape(k * k, -1)
-        power = f.real * f.real + f.imag * f.imag
+        # the tiles as axes 1 and 3 of a 4-d view: one FFT call over them, no copy by hand
+        f = np.fft.rfftn(np.asarray(error)[: k * th, : k * tw].reshape(k, th, k, tw), axes=(1, 3))
+        v = f.view(np.float64)
+        np.square(v, out=v)
+        power = (v[..., 0::2] + v[..., 1::2]).transpose(0, 2, 1, 3).reshape(k * k, -1)
         return (self.operator.matrix @ power.T).T.reshape(k, k, -1)

@@ -58,10 +58,10 @@ def test_report_in_chromium(written, browser, artifacts_dir, report_data):
     widths = page.evaluate("Array.from(document.images).map(i => i.complete ? i.naturalWidth : 0)")
     # per scene: ESE, the ESE means with their intervals, SDpp, covariance, mean image, per algorithm
     # MSE versus N and an outlier figure; then where in the image (issue 15): mlt's winner map against
-    # pt, the 2D spectra, the local ESE (and the bias maps, with a reference)
+    # pt and the 2D spectra (and the bias maps with a reference, the local ESE with tiles)
     maps = page.evaluate("document.querySelectorAll('img[alt^=\"winner map\"], img[alt=\"bias maps\"], "
                          "img[alt=\"2D error spectra\"], img[alt=\"local ESE\"]').length")
-    assert maps >= 3 and len(widths) == 9 + maps and all(w > 0 for w in widths), widths
+    assert maps >= 2 and len(widths) == 9 + maps and all(w > 0 for w in widths), widths
     rows = page.evaluate("Array.from(document.querySelectorAll('table.comparison tbody tr'))"
                          ".map(r => r.cells[0].innerText.trim())")
     assert sorted(rows) == sorted(["pt", report_data["mlt"].name])

@@ -73,8 +73,8 @@ def _advancer(bar, description: str, total: int):
     return advance
 
 
-#: the local ESE's tiles per side unless ``tiles=`` says otherwise (left out where a tile would be
-#: smaller than :data:`lterror.spectrum.MIN_TILE` pixels)
+#: the local ESE's tiles per side, the usual choice where ``tiles=`` asks for them (it is off by
+#: default: one more FFT of the region per run, measured +11 % CPU of a whole analysis, docs/analysis.md)
 DEFAULT_TILES = 4
 
 
@@ -82,13 +82,11 @@ def _tiles(reg: Region, tiles: int | None):
     """The local ESE's :class:`~lterror.spectrum.TileSpectra` of the region, or None."""
     from lterror.spectrum import MIN_TILE, TileSpectra
 
-    if tiles == 0:
+    if not tiles:
         return None
     try:
-        return TileSpectra.of(reg.height, reg.width, DEFAULT_TILES if tiles is None else tiles)
+        return TileSpectra.of(reg.height, reg.width, tiles)
     except ValueError:
-        if tiles is None:
-            return None
         raise InputError(f"tiles = {tiles}: {tiles} x {tiles} tiles of the {reg.width}x{reg.height} analysis region "
                          f"are smaller than {MIN_TILE}x{MIN_TILE} pixels; use fewer tiles (--tiles), or 0 for "
                          "none") from None
@@ -182,8 +180,8 @@ def analyze(
         takes at most a quarter of the available memory, else in a file in the system's
         temporary folder (:func:`lterror.analysis.cache.open_cache`).
     tiles : int, optional
-        The local ESE's tiles per side (``tile_ese``, :func:`lterror.maps.local_ese`); default 4
-        (none where a tile would be smaller than 8 x 8 pixels), 0 for none.
+        The local ESE's tiles per side (``tile_ese``, :func:`lterror.maps.local_ese`), e.g. 4 for
+        4 x 4 (:data:`DEFAULT_TILES`); default none (it costs one more FFT of the region per run).
 
     Returns
     -------

@@ -84,8 +84,8 @@ def _reliability_notes(d, label: str) -> list[str]:
               help="Folder for the temporary cache file of reference-less mode (default: memory when the cache "
                    "takes at most a quarter of the available memory, else the system's temp folder).")
 @click.option("--tiles", type=click.IntRange(min=0), default=None,
-              help="Local ESE: the analysis region in K x K tiles, each tile's spectrum kept (default 4, none where "
-                   "a tile would be under 8x8 pixels; 0: none).")
+              help="Local ESE: the analysis region in K x K tiles (4 is the usual choice), each tile's spectrum "
+                   "kept; off by default (one more FFT per run, about 11 % more CPU). Tiles are at least 8x8 pixels.")
 @click.option("--add-to", "add_to", type=click.Path(path_type=Path), default=None,
               help="Fold RUNS into this saved descriptor (NAME.json) without reading its old runs: they follow its "
                    "runs in order. Needs the same reference (by content), region, error kind, channels, size and "
