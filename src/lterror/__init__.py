@@ -12,7 +12,9 @@ the per-pixel standard deviation image and the error spectrum ensemble.
 from lterror.analysis import analyze
 from lterror.descriptor import Descriptor, load
 from lterror.errors import InputError, LterrorError, LterrorWarning, RenderError, StudyError
+from lterror.maps import bias_map, winner_map
 
 __version__ = "0.1.0"
 
-__all__ = ["Descriptor", "InputError", "LterrorError", "LterrorWarning", "RenderError", "StudyError", "analyze", "load"]
+__all__ = ["Descriptor", "InputError", "LterrorError", "LterrorWarning", "RenderError", "StudyError", "analyze",
+           "bias_map", "load", "winner_map"]
