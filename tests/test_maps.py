@@ -12,8 +12,13 @@ import scipy.fft
 import scipy.ndimage
 
 from lterror.errors import InputError
-from lterror.maps import (anisotropy, benjamini_hochberg, bias_from_moments, local_from_tiles,
-                          winner_from_moments)
+from lterror.maps import (
+    anisotropy,
+    benjamini_hochberg,
+    bias_from_moments,
+    local_from_tiles,
+    winner_from_moments,
+)
 from lterror.spectrum import TileSpectra, full_plane
 
 BUDGET_SECONDS = 20

@@ -273,15 +273,13 @@ def anisotropy(spectrum_2d: np.ndarray, *, bands=ANISOTROPY_BANDS) -> list[dict]
     x_axis, y_axis = angle < _SECTOR, angle > math.pi / 2 - _SECTOR
     diagonal = ~x_axis & ~y_axis
     out = []
+    def mean(sel):
+        return float(s[sel].mean()) if sel.any() else None
+
     for lo, hi in bands:
         ring = (rho > lo) & (rho <= hi)
-
-        def mean(mask):
-            sel = ring & mask
-            return float(s[sel].mean()) if sel.any() else None
-
-        px, py, pd = mean(x_axis), mean(y_axis), mean(diagonal)
-        axes = None if px is None or py is None else mean(x_axis | y_axis)
+        px, py, pd = mean(ring & x_axis), mean(ring & y_axis), mean(ring & diagonal)
+        axes = None if px is None or py is None else mean(ring & (x_axis | y_axis))
         out.append({"band": [lo, hi],
                     "axes_over_diagonals": None if axes is None or not pd else axes / pd,
                     "x_over_y": None if px is None or not py else px / py})

@@ -241,10 +241,16 @@ def add_runs(descriptor: str | os.PathLike, runs, *, reference=None, relative: b
         file or seed already counted), a descriptor without state, or one without a reference whose
         old runs cannot all be read again.
     """
-    from lterror.analysis.driver import ThreadDriver, _advancer, _progress, analyze, finish
+    from lterror.analysis.driver import (
+        ThreadDriver,
+        _advancer,
+        _progress,
+        analyze,
+        finish,
+    )
     from lterror.analysis.inputs import as_runs, reference_pixels, refuse_identical_runs
     from lterror.analysis.kernel import Partial, Plan, decode_chunk
-    from lterror.analysis.statistics import extreme_runs, reference_noise
+    from lterror.analysis.statistics import reference_noise
     from lterror.descriptor import load
     from lterror.ensemble import MeanAccumulator, plane
     from lterror.region import Region
