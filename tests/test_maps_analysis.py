@@ -198,3 +198,19 @@ def test_cli_add_to_and_plot_winner(example, tmp_path):
                                "--out", str(tmp_path / "w.png")])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "w.png").stat().st_size > 1000 and "better in" in res.output
+
+
+def test_add_to_refuses_another_algorithm_of_a_study(tiny_study, tmp_path):
+    # the suite's real Mitsuba study: "pt" (independent sampler) and "pt <i>ld</i>" (ldsampler)
+    from lterror.studydir import StudyDir
+
+    runs = StudyDir(tiny_study).runs
+    pt = sorted(p for p in runs.rglob("*.exr") if p.parent.name == "pt")
+    ld = sorted(p for p in runs.rglob("*.exr") if p.parent.name != "pt")
+    assert len(pt) == len(ld) == 8
+    ref = tmp_path / "ref.exr"
+    write_exr(ref, np.mean([read_image(p) for p in pt], axis=0).astype(np.float32))
+    lterror.analyze(pt[:5], reference=ref, name="pt", out=tmp_path)
+    with pytest.raises(InputError, match="the algorithm must be the same"):
+        add_runs(tmp_path / "pt.json", ld[:2])
+    assert add_runs(tmp_path / "pt.json", pt[5:]).n == 8
