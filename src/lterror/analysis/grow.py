@@ -74,6 +74,7 @@ def state_arrays(total, channel: str) -> dict[str, np.ndarray]:
         sums = sorted(total.sums)
         bad = sorted(total.nonfinite)
         st.update(mean_total=total.mean.total, mean_count=np.int64(total.mean.count),
+                  mean_planar=np.int64(bool(getattr(total.mean, "planar", False))),
                   luminance_index=np.array(sums, dtype=np.int64), luminance_sum=np.array([total.sums[i] for i in sums]),
                   nonfinite_index=np.array(bad, dtype=np.int64),
                   nonfinite_count=np.array([total.nonfinite[i] for i in bad], dtype=np.int64))
@@ -104,7 +105,8 @@ def _restore(d, plan, contexts):
     from lterror.ensemble import MeanAccumulator
 
     st = d.state
-    mean = MeanAccumulator(plan.shape, count=int(st["mean_count"]), total=np.array(st["mean_total"]))
+    mean = MeanAccumulator(plan.shape, count=int(st["mean_count"]), total=np.array(st["mean_total"]),
+                           planar=bool(int(st.get("mean_planar", 0))))
     part = Partial(mean, sums={int(i): float(v) for i, v in zip(st["luminance_index"], st["luminance_sum"])},
                    nonfinite={int(i): int(c) for i, c in zip(st["nonfinite_index"], st["nonfinite_count"])})
     subs = {"Y": d, **d.channels}
@@ -332,7 +334,7 @@ def add_runs(descriptor: str | os.PathLike, runs, *, reference=None, relative: b
         advance = _advancer(bar, "decoding", len(indices))
         parts = driver.map(lambda chunk: decode_chunk(plan, chunk, contexts=contexts, cache=None, progress=advance),
                            indices)
-    fresh = Partial(MeanAccumulator(shape), errors=plan.accumulators(contexts))
+    fresh = Partial(MeanAccumulator(shape, planar=total.mean.planar), errors=plan.accumulators(contexts))
     for part in parts:
         fresh.merge(part)
     total.merge(fresh)
