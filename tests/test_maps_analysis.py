@@ -214,3 +214,30 @@ def test_add_to_refuses_another_algorithm_of_a_study(tiny_study, tmp_path):
     with pytest.raises(InputError, match="the algorithm must be the same"):
         add_runs(tmp_path / "pt.json", ld[:2])
     assert add_runs(tmp_path / "pt.json", pt[5:]).n == 8
+
+
+def test_add_to_when_old_runs_are_gone(example, tmp_path):
+    _, files, ref = example
+    old, new = tmp_path / "old", tmp_path / "new"
+    old.mkdir()
+    new.mkdir()
+    for f in files[:8]:
+        shutil.copy(f, old / f.name)
+    truth = read_image(ref)
+    for f in files[8:14]:  # runs with three times the error: all worse than every old run
+        write_exr(new / f.name, (truth + 3.0 * (read_image(f) - truth)).astype(np.float32))
+    copies = sorted(old.glob("*.exr"))
+    first = lterror.analyze(copies, reference=ref, spp=4, seconds=0.2, name="ex", out=tmp_path)
+    for f in copies:
+        f.unlink()
+    grown = add_runs(tmp_path / "ex.json", sorted(new.glob("*.exr")), spp=4, seconds=0.2)
+    assert grown.n == 14
+    stored = {int(j) for j in first.run_errors_index}
+    # best: the old best (kept); median: the old run ranked 7th of 8 (not kept, gone); worst: new
+    ranks = np.argsort(grown.mse_per_run, kind="stable")
+    assert int(ranks[0]) in stored and int(ranks[6]) < 8 and int(ranks[6]) not in stored and ranks[-1] >= 8
+    for j, image in zip(grown.run_errors_index, grown.run_errors):
+        assert np.isfinite(image).all() == (j >= 8 or j in stored)
+        assert np.isnan(image).all() == (j < 8 and j not in stored)
+    assert len(grown.run_errors_missing) == 1 and copies[int(ranks[6])].name in grown.run_errors_missing[0]
+    assert lterror.load(tmp_path / "ex.json").run_errors_missing == grown.run_errors_missing
