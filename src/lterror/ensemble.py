@@ -49,6 +49,16 @@ def luminance(image: np.ndarray, *, out: np.ndarray | None = None) -> np.ndarray
     return np.matmul(img[..., :3], LUMINANCE_WEIGHTS, out=out)
 
 
+def planar_luminance(planes: np.ndarray, *, out: np.ndarray) -> np.ndarray:
+    """:func:`luminance` of float64 channel planes ``(C, H, W)`` (C = 3, or 1: its own luminance)
+    into ``out`` (float64 ``(H, W)``, contiguous): one product of the weights with the planes."""
+    if planes.shape[0] == 1:
+        out[...] = planes[0]
+        return out
+    np.matmul(LUMINANCE_WEIGHTS, planes[:3].reshape(3, -1), out=out.reshape(-1))
+    return out
+
+
 def plane(image: np.ndarray, channel: str) -> np.ndarray:
     """The float64 analysis plane of ``image`` for ``channel`` ("Y", "R", "G" or "B")."""
     if channel == "Y":
@@ -68,30 +78,40 @@ def band_groups(n: int) -> list[tuple[int, int]]:
 
 @dataclass
 class MeanAccumulator:
-    """Pass-1 state: the float64 sum of the decoded runs, for the mean image."""
+    """Pass-1 state: the float64 sum of the decoded runs, for the mean image of ``shape``
+    ``(H, W, C)``. With ``planar=True`` the runs come as channel planes ``(C, H, W)`` (as the
+    analysis kernel decodes them) and the sum is kept so; :meth:`mean` is ``(H, W, C)`` either way."""
 
     shape: tuple[int, ...]
     count: int = 0
     total: np.ndarray | None = None
+    planar: bool = False
+
+    def _layout(self) -> tuple[int, ...]:
+        return (self.shape[-1], *self.shape[:-1]) if self.planar else tuple(self.shape)
 
     def add(self, image: np.ndarray) -> None:
         if self.total is None:
-            self.total = np.zeros(self.shape, dtype=np.float64)
+            self.total = np.zeros(self._layout(), dtype=np.float64)
         np.add(self.total, image, out=self.total)
         self.count += 1
 
     def merge(self, other: "MeanAccumulator") -> "MeanAccumulator":
         if other.total is not None:
             if self.total is None:
-                self.total = np.zeros(self.shape, dtype=np.float64)
-            self.total += other.total
+                self.total = np.zeros(self._layout(), dtype=np.float64)
+            theirs = other.total
+            if other.planar != self.planar:
+                theirs = np.moveaxis(theirs, 0, -1) if other.planar else np.moveaxis(theirs, -1, 0)
+            self.total += theirs
         self.count += other.count
         return self
 
     def mean(self) -> np.ndarray:
         if not self.count:
             raise ValueError("MeanAccumulator.mean: no runs were added")
-        return self.total / self.count
+        total = np.moveaxis(self.total, 0, -1) if self.planar else self.total
+        return np.ascontiguousarray(total / self.count)
 
 
 @dataclass
@@ -173,6 +193,31 @@ class EnsembleResult:
     mse_vs_n_k: np.ndarray | None = None
     mse_vs_n_proxy: np.ndarray | None = None
     mse_vs_n_naive: np.ndarray | None = None
+    #: where-in-the-image sums (issue 15, :mod:`lterror.maps`): ``mean_n E_n^4`` per pixel, the mean
+    #: fftshifted 2D power spectrum, the tiles' mean radial spectra (None without tiles), and
+    #: ``mean_n (Y_n - Y_ref)`` (times ``w``) with its standard error per pixel (None without groups,
+    #: i.e. without a reference)
+    moment4: np.ndarray | None = None
+    spectrum_2d: np.ndarray | None = None
+    tile_ese: np.ndarray | None = None
+    bias_image: np.ndarray | None = None
+    bias_se: np.ndarray | None = None
+
+
+#: runs per batch of :class:`ErrorAccumulator` (two stacks of this many region planes per plane)
+BATCH = 8
+
+
+class _Batch:
+    """The reused buffers of an :class:`ErrorAccumulator`'s pending batch."""
+
+    def __init__(self, shape: tuple[int, int]):
+        self.shifted = np.empty((BATCH, *shape))  # w (d - D); before that, d
+        self.squares = np.empty((BATCH, *shape))  # (w d)^2; before that, w d (relative)
+        self.sums = np.empty((2, *shape))
+        self.spectrum = np.empty((shape[0], shape[1] // 2 + 1), dtype=np.complex128)
+        self.power = np.empty(self.spectrum.shape)
+        self.runs: list[tuple[int, float, float, float]] = []  # (index, spp, mu, q)
 
 
 #: two-sided 95 % Student t quantiles for 1..9 degrees of freedom (the bias2 jackknife's groups - 1)
@@ -185,12 +230,22 @@ class ErrorAccumulator:
 
     Per pixel it holds ``sum_n e_n**2`` (for SDpp), ``sum_n e_n**2 (mu_n - K)`` with a shift ``K``
     (for the covariance image, shifted so the final subtraction does not cancel digits), and
-    ``sum_n (d_n - D)``, ``sum_n (d_n - D)**2`` with ``d_n = Y_n - Y_ref`` and the first run's
-    ``d`` as the per-pixel shift ``D`` (for the proxy expected MSE of the combined render: shifted
-    data keep ``sum (d - dbar)**2`` exact to rounding even where a bias is 10**6 times the noise,
-    where ``sum d**2 - (sum d)**2 / N`` loses every digit; ``d_n - D`` is exact there, Sterbenz).
-    Per run it holds ``mu_n = mean(e_n**2)`` and the radial average of ``|FFT(e_n)|**2``, keyed by
-    the run's index in the input order.
+    ``sum_n w (d_n - D)`` with ``d_n = Y_n - Y_ref``, ``w = 1 / (Y_ref + 0.001)`` for relative
+    errors (else 1) and the first run's ``d`` as the per-pixel shift ``D`` (for the proxy expected
+    MSE of the combined render: shifted data keep ``sum (d - dbar)**2`` exact to rounding even
+    where a bias is 10**6 times the noise, where ``sum d**2 - (sum d)**2 / N`` loses every digit;
+    ``d_n - D`` is exact there, Sterbenz). The squares enter that formula only through their mean
+    over the pixels, so they are kept as one number per run, ``q_n = sum_pixels (w (d_n - D))**2``,
+    summed per bias group and per curve bin: no per-pixel sum of squares at all. Per run it holds
+    ``mu_n = mean(e_n**2)`` and the radial average of ``|FFT(e_n)|**2``, keyed by the run's index
+    in the input order.
+
+    Runs are taken in batches of :data:`BATCH`: per run, ``w d`` (its FFT, radial average and
+    mean square), its square and ``w (d - D)`` go into rows of two reused stacks; per batch, one
+    matrix product adds the squares into both shifted sums (weights ``spp_n`` and
+    ``spp_n (mu_n - K)``), and one more adds the shifted rows into their groups and bins (a 0/1
+    matrix of the batch's (group, bin) cells): the accumulators are read and written once per
+    batch instead of twice per run. The batch is folded in before any merge, pickle or result.
     """
 
     context: ErrorContext
@@ -199,84 +254,174 @@ class ErrorAccumulator:
     groups: int = 0
     #: keep the per-bin shifted sums from which the MSE-versus-N curves follow (the Y channel)
     curves: bool = False
+    #: the local ESE's tiles (:class:`lterror.spectrum.TileSpectra`), or None
+    tiles: object = None
     shift: float | None = None
     sum_e2: np.ndarray | None = None
     sum_e2_mu: np.ndarray | None = None
     shift_d: np.ndarray | None = None
+    #: sum_n w (d_n - D), kept only without groups and curves (else the sum over a partition)
     sum_d: np.ndarray | None = None
-    sum_d2: np.ndarray | None = None
+    #: sum_n q_n over all runs
+    sum_q: float = 0.0
     group_sum_d: np.ndarray | None = None
-    group_sum_d2: np.ndarray | None = None
+    group_q: np.ndarray | None = None
     group_count: np.ndarray | None = None
     bin_sum_d: dict[int, np.ndarray] = field(default_factory=dict)
-    bin_sum_d2: dict[int, np.ndarray] = field(default_factory=dict)
+    bin_q: dict[int, float] = field(default_factory=dict)
+    bin_count: dict[int, int] = field(default_factory=dict)
     run_mse: dict[int, float] = field(default_factory=dict)
     run_spectrum: dict[int, np.ndarray] = field(default_factory=dict)
+    #: issue 15: sum_n e_n^4 per pixel, sum_n |rfft2(e_n)|^2 (the half plane), the tiles' radial
+    #: spectra, and with groups (a reference) sum_n (w (d_n - D))^2 per pixel for the bias map
+    sum_e4: np.ndarray | None = None
+    sum_power: np.ndarray | None = None
+    sum_tiles: np.ndarray | None = None
+    sum_dd: np.ndarray | None = None
 
     def _allocate(self):
         shape = self.context.reference.shape
         self.sum_e2 = np.zeros(shape)
-        self.sum_e2_mu = np.zeros(shape)
-        if not self.groups and not self.curves:  # else the totals are the sums over a partition
-            self.sum_d = np.zeros(shape)
-            self.sum_d2 = np.zeros(shape)
+        self.sum_e4 = np.zeros(shape)
+        self.sum_power = np.zeros((shape[0], shape[1] // 2 + 1))
+        if self.tiles is not None:
+            self.sum_tiles = np.zeros((self.tiles.tiles, self.tiles.tiles, self.tiles.operator.bins))
         if self.groups:
+            self.sum_dd = np.zeros(shape)
+        self.sum_e2_mu = np.zeros(shape)
+        if not self.groups and not self.curves:  # else the total is the sum over a partition
+            self.sum_d = np.zeros(shape)
+        if self.groups:
+            # untouched groups cost no memory (zeros are mapped lazily): a thread that sees only
+            # even indices touches only the even groups
             self.group_sum_d = np.zeros((self.groups, *shape))
-            self.group_sum_d2 = np.zeros((self.groups, *shape))
+            self.group_q = np.zeros(self.groups)
             self.group_count = np.zeros(self.groups, dtype=np.int64)
 
-    def _scratch(self) -> tuple[np.ndarray, np.ndarray]:
+    def _batch(self) -> "_Batch":
         # reused between runs: fresh 2 MB temporaries per run cost page faults, not arithmetic
-        scratch = self.__dict__.get("_scratch_buffers")
-        if scratch is None:
-            shape = self.context.reference.shape
-            scratch = self.__dict__["_scratch_buffers"] = (np.empty(shape), np.empty(shape))
-        return scratch
+        batch = self.__dict__.get("_pending")
+        if batch is None:
+            batch = self.__dict__["_pending"] = _Batch(self.context.reference.shape)
+        return batch
 
     def __getstate__(self):
+        self.flush()
         state = dict(self.__dict__)
-        state.pop("_scratch_buffers", None)
+        state.pop("_pending", None)
         return state
 
     def add(self, index: int, region: np.ndarray, spp: float) -> None:
-        """Accumulate run ``index`` given its float64 region plane and its sample budget."""
+        """Accumulate run ``index`` given its float64 region plane and its sample budget.
+
+        With ``x = w (Y_n - Y_ref)`` the error is ``e = sqrt(spp) x``, so ``e**2 = spp x**2`` and
+        ``|FFT(e)|**2 = spp |FFT(x)|**2``: the scale enters as one factor where it is needed.
+        """
         ctx = self.context
         if self.sum_e2 is None:
             self._allocate()
-        d, e = self._scratch()
-        ctx.error(region, spp, out=e, difference=d)
-        if self.shift_d is None:
-            self.shift_d = d.copy()
-        d -= self.shift_d
-        if self.sum_d is not None:
-            self.sum_d += d
-        if self.groups:
-            g = index % self.groups
-            self.group_sum_d[g] += d
-            self.group_count[g] += 1
-        if self.curves:
-            b = curve_bin(index)
-            if b not in self.bin_sum_d:
-                self.bin_sum_d[b], self.bin_sum_d2[b] = np.zeros_like(d), np.zeros_like(d)
-            self.bin_sum_d[b] += d
-        self.run_spectrum[index] = ctx.operator.radial_average(e)
-        np.multiply(d, d, out=d)
-        if self.sum_d2 is not None:
-            self.sum_d2 += d
-        if self.groups:
-            self.group_sum_d2[g] += d
-        if self.curves:
-            self.bin_sum_d2[b] += d
-        np.multiply(e, e, out=e)
-        mu = float(e.mean())
+        if index in self.run_mse:
+            raise ValueError(f"ErrorAccumulator.add: run {index} counted twice")
+        batch = self._batch()
+        row = len(batch.runs)
+        d, sq = batch.shifted[row], batch.squares[row]
+        np.subtract(region, ctx.reference, out=d)
+        if ctx.inverse is not None:
+            x = np.multiply(d, ctx.inverse, out=sq)
+        else:
+            x = d
+        self.run_spectrum[index] = ctx.operator.radial_average(x, out=batch.spectrum, power=batch.power, scale=spp)
+        self._add_where(x, batch.power, spp)
+        np.multiply(x, x, out=sq)
+        mu = spp * float(sq.sum()) / sq.size
         self.run_mse[index] = mu
         if self.shift is None:
             self.shift = mu
-        self.sum_e2 += e
-        e *= mu - self.shift
-        self.sum_e2_mu += e
+        if self.shift_d is None:
+            self.shift_d = d.copy()
+        d -= self.shift_d
+        if ctx.inverse is not None:
+            d *= ctx.inverse
+        flat = d.reshape(-1)
+        batch.runs.append((index, spp, mu, float(np.dot(flat, flat))))  # q_n, while d is in cache
+        if len(batch.runs) == BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        """Fold the pending batch into the sums (see the class docstring)."""
+        batch = self.__dict__.get("_pending")
+        if batch is None or not batch.runs:
+            return
+        k = len(batch.runs)
+        pixels = batch.squares[0].size
+        squares = batch.squares[:k].reshape(k, pixels)
+        shifted = batch.shifted[:k].reshape(k, pixels)
+        weights = np.array([[spp for _, spp, _, _ in batch.runs],
+                            [spp * (mu - self.shift) for _, spp, mu, _ in batch.runs]])
+        both = batch.sums.reshape(2, pixels)
+        np.matmul(weights, squares, out=both)
+        self.sum_e2 += batch.sums[0]
+        self.sum_e2_mu += batch.sums[1]
+        self._flush_where(squares, shifted, weights[0], both[0])
+        q = np.array([q for *_, q in batch.runs])
+        self.sum_q += float(q.sum())
+        cells: dict[tuple[int, int], list[int]] = {}
+        for row, (index, *_) in enumerate(batch.runs):
+            cell = (index % self.groups if self.groups else -1, curve_bin(index) if self.curves else -1)
+            cells.setdefault(cell, []).append(row)
+        if len(cells) == 1 and k == 1:
+            cell_sums = shifted
+        else:
+            member = np.zeros((len(cells), k))
+            for c, rows in enumerate(cells.values()):
+                member[c, rows] = 1.0
+            # the squares are folded in: their stack holds the cells' sums now
+            cell_sums = np.matmul(member, shifted, out=squares[:len(cells)])
+        for (g, b), rows, total in zip(cells, cells.values(), cell_sums):
+            total = total.reshape(self.shift_d.shape)
+            q_cell = float(q[rows].sum())
+            if self.sum_d is not None:
+                self.sum_d += total
+            if g >= 0:
+                self.group_sum_d[g] += total
+                self.group_q[g] += q_cell
+                self.group_count[g] += len(rows)
+            if b >= 0:
+                if b not in self.bin_sum_d:
+                    self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = total.copy(), q_cell, len(rows)
+                else:
+                    self.bin_sum_d[b] += total
+                    self.bin_q[b] += q_cell
+                    self.bin_count[b] += len(rows)
+        batch.runs.clear()
+
+    def _add_where(self, x: np.ndarray, power: np.ndarray, spp: float) -> None:
+        """Issue 15's per-run sums: ``power`` holds ``|rfft2(x)|^2`` (``e = sqrt(spp) x``), and the
+        tiles' radial spectra of ``x``."""
+        power *= spp
+        self.sum_power += power
+        if self.tiles is not None:
+            self.sum_tiles += spp * self.tiles.radial_averages(x)
+
+    def _flush_where(self, squares: np.ndarray, shifted: np.ndarray, spp: np.ndarray, row: np.ndarray) -> None:
+        """Issue 15's per-batch sums, after the squares ``x_n^2`` are folded in (their stack and the
+        sums' ``row`` are free then): ``sum_n spp_n^2 x_n^4`` (``e^4``) and, with groups,
+        ``sum_n (w (d_n - D))^2`` of the shifted rows, each one matrix product over the stack."""
+        np.square(squares, out=squares)
+        np.matmul(spp * spp, squares, out=row)
+        self.sum_e4 += row.reshape(self.sum_e4.shape)
+        if self.sum_dd is not None:
+            np.square(shifted, out=squares)
+            np.matmul(np.ones(len(spp)), squares, out=row)
+            self.sum_dd += row.reshape(self.sum_dd.shape)
+
+    def _shift_w(self, c: np.ndarray) -> np.ndarray:
+        """``w c`` for a difference of shifts ``c``."""
+        return c if self.context.inverse is None else c * self.context.inverse
 
     def merge(self, other: "ErrorAccumulator") -> "ErrorAccumulator":
+        self.flush()
+        other.flush()
         if other.sum_e2 is None:
             return self
         if self.sum_e2 is None:
@@ -289,33 +434,45 @@ class ErrorAccumulator:
         # re-express the other's shifted sum with this shift: x (mu - K1) = x (mu - K2) + (K2 - K1) x
         self.sum_e2_mu += other.sum_e2_mu + (other.shift - self.shift) * other.sum_e2
         self.sum_e2 += other.sum_e2
-        # the same for the shifted d: with c = D2 - D1, sum (d - D1) = sum (d - D2) + n c and
-        # sum (d - D1)^2 = sum (d - D2)^2 + 2 c sum (d - D2) + n c^2
-        c = other.shift_d - self.shift_d
+        self.sum_e4 += other.sum_e4
+        self.sum_power += other.sum_power
+        if self.sum_tiles is not None:
+            self.sum_tiles += other.sum_tiles
+        # the same for the shifted d: with c = w (D2 - D1), sum w (d - D1) = sum w (d - D2) + n c
+        # and sum (w (d - D1))^2 = sum (w (d - D2))^2 + 2 <c, sum w (d - D2)> + n <c, c>
+        c = self._shift_w(other.shift_d - self.shift_d)
+        cc = float(np.vdot(c, c))
+
+        def moved(sum_d, q, count):
+            return sum_d + count * c, q + 2.0 * float(np.vdot(c, sum_d)) + count * cc
+
         n_other = len(other.run_mse)
+        if self.sum_dd is not None:  # per pixel: sum (w (d - D1))^2 = sum (w (d - D2))^2 + 2 c sum w (d - D2) + n c^2
+            self.sum_dd += other.sum_dd + 2.0 * c * other._total_d() + n_other * c * c
+        self.sum_q += other.sum_q + 2.0 * float(np.vdot(c, other._total_d())) + n_other * cc
         if self.sum_d is not None:
-            self.sum_d2 += other.sum_d2 + 2.0 * c * other.sum_d + n_other * c * c
             self.sum_d += other.sum_d + n_other * c
         if self.groups:
-            counts = other.group_count.reshape(-1, *([1] * c.ndim))
-            self.group_sum_d2 += other.group_sum_d2 + 2.0 * c * other.group_sum_d + counts * c * c
-            self.group_sum_d += other.group_sum_d + counts * c
+            for g in np.flatnonzero(other.group_count):
+                moved_d, moved_q = moved(other.group_sum_d[g], other.group_q[g], int(other.group_count[g]))
+                self.group_sum_d[g] += moved_d
+                self.group_q[g] += moved_q
             self.group_count += other.group_count
         for b, other_d in other.bin_sum_d.items():
-            n_b = sum(1 for i in other.run_mse if curve_bin(i) == b)
-            moved_d2 = other.bin_sum_d2[b] + 2.0 * c * other_d + n_b * c * c
-            moved_d = other_d + n_b * c
+            moved_d, moved_q = moved(other_d, other.bin_q[b], other.bin_count[b])
             if b in self.bin_sum_d:
                 self.bin_sum_d[b] += moved_d
-                self.bin_sum_d2[b] += moved_d2
+                self.bin_q[b] += moved_q
+                self.bin_count[b] += other.bin_count[b]
             else:
-                self.bin_sum_d[b], self.bin_sum_d2[b] = moved_d, moved_d2
+                self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = moved_d, moved_q, other.bin_count[b]
         self.run_mse.update(other.run_mse)
         self.run_spectrum.update(other.run_spectrum)
         return self
 
     def finalize(self, tau: float) -> "EnsembleResult":
         """The descriptor's arrays and scalars for the accumulated runs (:class:`EnsembleResult`)."""
+        self.flush()
         order = sorted(self.run_mse)
         n = len(order)
         if n < 2:
@@ -332,12 +489,28 @@ class ErrorAccumulator:
             if hi > lo:
                 bands[g] = spectra[ranks[lo:hi]].mean(axis=0)
         # proxy E(MSE) of the combined render (METHOD.md 4), in image units
-        var_combined, bias2 = self._combined(*self._totals(), n)
+        var_combined, bias2 = self._combined(self._total_d(), self.sum_q, n)
         return EnsembleResult(
             n=n, mse=mse, mse_variance=float(m.var(ddof=1)), rmse=math.sqrt(mse),
             rmse_std=float(np.sqrt(m).std(ddof=1)), mse_per_run=m, sdpp=np.sqrt(v), covariance=cov,
             ese_mean=spectra.mean(axis=0), ese_bands=bands, variance_combined=var_combined, bias2=bias2,
-            bias2_ci95=self._bias2_interval(), spectra=spectra, **self._curves())
+            bias2_ci95=self._bias2_interval(), spectra=spectra, **self._curves(), **self._where(tau, n))
+
+    def _where(self, tau: float, n: int) -> dict:
+        """The where-in-the-image results of :class:`EnsembleResult` (issue 15), ``tau`` applied:
+        ``w (Ybar - Y_ref) = w D + sum_n w (d_n - D) / n`` and its standard error
+        ``sqrt((sum_n (w (d_n - D))^2 - (sum_n w (d_n - D))^2 / n) / (n (n - 1)))`` per pixel."""
+        from lterror.spectrum import full_plane
+
+        self.flush()
+        h, w = self.sum_e2.shape
+        sum_d = self._total_d()
+        se = None
+        if self.sum_dd is not None:
+            se = np.sqrt(np.maximum(self.sum_dd - sum_d * sum_d / n, 0.0) / (n * (n - 1)))
+        return {"moment4": self.sum_e4 * (tau * tau / n), "spectrum_2d": full_plane(self.sum_power * (tau / n), h, w),
+                "tile_ese": None if self.sum_tiles is None else self.sum_tiles * (tau / n),
+                "bias_image": self._shift_w(self.shift_d) + sum_d / n, "bias_se": se}
 
     def _curves(self) -> dict:
         """The MSE-versus-N curves in input order, at the ends of the curve bins (and at N).
@@ -348,50 +521,43 @@ class ErrorAccumulator:
         """
         if not self.curves or not self.bin_sum_d:
             return {}
-        inv2 = None if self.context.inverse is None else self.context.inverse * self.context.inverse
-        kept = sorted(self.run_mse)
+        pixels = self.shift_d.size
+        shift = self._shift_w(self.shift_d)
         s1 = np.zeros_like(self.shift_d)
-        s2 = np.zeros_like(self.shift_d)
+        q, k = 0.0, 0
         ks, proxy, naive = [], [], []
         for b in sorted(self.bin_sum_d):
             s1 += self.bin_sum_d[b]
-            s2 += self.bin_sum_d2[b]
-            k = sum(1 for i in kept if curve_bin(i) <= b)
+            q += self.bin_q[b]
+            k += self.bin_count[b]
             if k < 2:
                 continue
-            spread = s2 - s1 * s1 / k
-            bias = self.shift_d + s1 / k
-            if inv2 is not None:
-                spread, bias2 = spread * inv2, bias * bias * inv2
-            else:
-                bias2 = bias * bias
+            bias = shift + s1 / k
             ks.append(k)
-            proxy.append(float(spread.mean()) / (k * (k - 1)))
-            naive.append(float(bias2.mean()))
+            proxy.append((q - float(np.vdot(s1, s1)) / k) / pixels / (k * (k - 1)))
+            naive.append(float(np.vdot(bias, bias)) / pixels)
         return {"mse_vs_n_k": np.array(ks, dtype=np.float64), "mse_vs_n_proxy": np.array(proxy),
                 "mse_vs_n_naive": np.array(naive)}
 
-    def _totals(self) -> tuple[np.ndarray, np.ndarray]:
-        """``sum_n (d_n - D)`` and ``sum_n (d_n - D)^2`` over all runs: kept as such, or (so that a
-        run costs two array additions, not four) the sums over the bias groups or the curve bins."""
+    def _total_d(self) -> np.ndarray:
+        """``sum_n w (d_n - D)`` over all runs: kept as such, or (so that a run costs one array
+        addition per partition, not two) the sum over the bias groups or the curve bins."""
+        self.flush()
         if self.sum_d is not None:
-            return self.sum_d, self.sum_d2
+            return self.sum_d
         if self.groups:
-            return self.group_sum_d.sum(axis=0), self.group_sum_d2.sum(axis=0)
-        return sum(self.bin_sum_d.values()), sum(self.bin_sum_d2.values())
+            return self.group_sum_d.sum(axis=0)
+        return sum(self.bin_sum_d.values())
 
-    def _combined(self, sum_d: np.ndarray, sum_d2: np.ndarray, n: int) -> tuple[float, float]:
-        """(V_hat, bias2) of METHOD.md section 4 from shifted sums of ``n`` runs' ``d``."""
-        spread = sum_d2 - sum_d * sum_d / n  # sum_n (Y_n - Ybar)^2 per pixel
-        bias = self.shift_d + sum_d / n  # Ybar - Y_ref
-        if self.context.inverse is not None:
-            inv2 = self.context.inverse * self.context.inverse
-            spread = spread * inv2
-            bias2_pixels = bias * bias * inv2
-        else:
-            bias2_pixels = bias * bias
-        var_combined = float(spread.mean()) / (n * (n - 1))
-        return var_combined, float(bias2_pixels.mean()) - var_combined
+    def _combined(self, sum_d: np.ndarray, sum_q: float, n: int) -> tuple[float, float]:
+        """(V_hat, bias2) of METHOD.md section 4 from the shifted sums of ``n`` runs' ``w d``:
+        ``mean_pixels sum_n (w (d_n - dbar))^2 = (sum_n q_n - |sum_n w (d_n - D)|^2 / n) / pixels``
+        and ``w (Ybar - Y_ref) = w D + sum_n w (d_n - D) / n``."""
+        pixels = sum_d.size
+        spread = (sum_q - float(np.vdot(sum_d, sum_d)) / n) / pixels
+        bias = self._shift_w(self.shift_d) + sum_d / n
+        var_combined = spread / (n * (n - 1))
+        return var_combined, float(np.vdot(bias, bias)) / pixels - var_combined
 
     def _bias2_interval(self) -> tuple[float, float] | None:
         """95 % interval of bias2: delete-a-group jackknife over the non-empty groups (Student t
@@ -403,12 +569,11 @@ class ErrorAccumulator:
         used = [g for g in range(self.groups) if self.group_count[g] > 0]
         if len(used) < 2 or any(n - self.group_count[g] < 2 for g in used):
             return None
-        sum_d, sum_d2 = self._totals()
-        theta = np.array([self._combined(sum_d - self.group_sum_d[g], sum_d2 - self.group_sum_d2[g],
+        sum_d = self._total_d()
+        theta = np.array([self._combined(sum_d - self.group_sum_d[g], self.sum_q - float(self.group_q[g]),
                                          n - int(self.group_count[g]))[1] for g in used])
         k = len(used)
         se = math.sqrt((k - 1) / k * float(np.sum((theta - theta.mean()) ** 2)))
-        estimate = self._combined(sum_d, sum_d2, n)[1]
+        estimate = self._combined(sum_d, self.sum_q, n)[1]
         half = _T975[k - 1] * se
         return estimate - half, estimate + half
-

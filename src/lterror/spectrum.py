@@ -2,7 +2,8 @@
 
 The radial average of a power spectrum is a fixed linear map of it, so it is precomputed once per
 image size as a sparse matrix and applied to every run's spectrum with one sparse product. The map
-acts directly on the half spectrum that :func:`scipy.fft.rfft2` returns: the spectrum of a real
+acts directly on the half spectrum that :func:`numpy.fft.rfft2` returns (the same pocketfft as
+:func:`scipy.fft.rfft2`, bit for bit, but it writes into a given buffer and costs no import): the spectrum of a real
 image is symmetric, ``P[-ky, -kx] = P[ky, kx]``, so every sample of the full (shifted) spectrum is
 folded onto the half-spectrum entry that holds the same value. No ``fftshift`` and no per-image
 interpolation is needed.
@@ -17,8 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import scipy.fft
-import scipy.sparse
+
+# scipy.sparse is imported where an operator is built: `lterror --help` and the report need none
 
 
 @dataclass(frozen=True)
@@ -32,9 +33,6 @@ class SpectrumOperator:
     matrix : scipy.sparse.csr_matrix
         ``(bins, height * (width // 2 + 1))``: maps the flattened half power spectrum
         ``|rfft2(E)|**2`` to the radial average.
-    interleaved : scipy.sparse.csr_matrix
-        ``(bins, 2 * height * (width // 2 + 1))``: the same map acting on the squared real and
-        imaginary parts as they lie in memory, so that ``re**2 + im**2`` is never formed.
     frequency : numpy.ndarray
         Centre of each bin in cycles per pixel.
     mode : str
@@ -44,33 +42,51 @@ class SpectrumOperator:
 
     height: int
     width: int
-    matrix: scipy.sparse.csr_matrix
+    matrix: "scipy.sparse.csr_matrix"
     frequency: np.ndarray
     mode: str
-    interleaved: scipy.sparse.csr_matrix = None
-
-    def __post_init__(self):
-        # each stored entry (bin, k) becomes (bin, 2k) and (bin, 2k + 1): same order, no sorting
-        m = self.matrix
-        indices = np.stack([2 * m.indices, 2 * m.indices + 1], axis=1).ravel()
-        inter = scipy.sparse.csr_matrix((np.repeat(m.data, 2), indices, 2 * m.indptr),
-                                        shape=(m.shape[0], 2 * m.shape[1]))
-        object.__setattr__(self, "interleaved", inter)
 
     @property
     def bins(self) -> int:
         return self.matrix.shape[0]
 
     def power_spectrum(self, error: np.ndarray, *, workers: int = 1) -> np.ndarray:
-        """Half power spectrum ``|rfft2(error)|**2`` (unnormalised), float64, flattened."""
-        f = scipy.fft.rfft2(error, workers=workers)
+        """Half power spectrum ``|rfft2(error)|**2`` (unnormalised), float64, flattened
+        (``workers > 1``: scipy's threaded FFT, the same numbers)."""
+        f = _rfft2(error, workers=workers)
         return (f.real * f.real + f.imag * f.imag).ravel()
 
-    def radial_average(self, error: np.ndarray, *, workers: int = 1) -> np.ndarray:
-        """The radially averaged power spectrum ``a[r]`` of one error image."""
-        v = scipy.fft.rfft2(error, workers=workers).view(np.float64).ravel()
+    def radial_average(self, error: np.ndarray, *, workers: int = 1, out: np.ndarray | None = None,
+                       power: np.ndarray | None = None, scale: float = 1.0) -> np.ndarray:
+        """The radially averaged power spectrum ``a[r]`` of one error image, times ``scale``.
+
+        ``out`` (complex128, ``(height, width // 2 + 1)``) and ``power`` (float64, as many
+        entries) are optional buffers for the half spectrum and its power (the analysis reuses
+        one of each per thread: fresh arrays per run cost page faults). The real and imaginary
+        parts are squared in place and added by two strided reads (cheaper than a product over
+        the interleaved values, with twice the matrix entries).
+        """
+        f = _rfft2(error, workers=workers, out=out)
+        v = f.view(np.float64).ravel()
         np.square(v, out=v)
-        return self.interleaved @ v
+        p = np.add(v[0::2], v[1::2], out=None if power is None else power.reshape(-1))
+        a = self.matrix @ p
+        if scale != 1.0:
+            a *= scale
+        return a
+
+
+def _rfft2(x: np.ndarray, *, workers: int = 1, out: np.ndarray | None = None) -> np.ndarray:
+    """``rfft2`` of a real float64 image: numpy's (into ``out``), or scipy's with ``workers > 1``."""
+    if workers > 1:
+        import scipy.fft
+
+        f = scipy.fft.rfft2(x, workers=workers)
+        if out is None:
+            return f
+        out[...] = f
+        return out
+    return np.fft.rfft2(x, out=out)
 
 
 def _fold_to_half(rows: np.ndarray, cols: np.ndarray, height: int, width: int) -> np.ndarray:
@@ -91,8 +107,10 @@ def _cache_dir() -> Path:
     return Path(base) / "lterror"
 
 
-def _cached_matrix(key: str, build) -> scipy.sparse.csr_matrix:
+def _cached_matrix(key: str, build) -> "scipy.sparse.csr_matrix":
     """A fixed operator matrix from the disk cache, built and stored (atomically) on first use."""
+    import scipy.sparse
+
     path = _cache_dir() / f"{key}-v{_CACHE_VERSION}.npz"
     with contextlib.suppress(OSError, ValueError, KeyError):
         with np.load(path, allow_pickle=False) as z:
@@ -125,7 +143,9 @@ def radial_operator(size: int) -> SpectrumOperator:
     return SpectrumOperator(s, s, m, np.arange(s // 2) / s, "radial")
 
 
-def _build_radial(s: int) -> scipy.sparse.csr_matrix:
+def _build_radial(s: int) -> "scipy.sparse.csr_matrix":
+    import scipy.sparse
+
     n_angles = 4 * s
     r = np.arange(s // 2, dtype=np.float64)[:, None]
     phi = 2.0 * np.pi * np.arange(n_angles, dtype=np.float64)[None, :] / n_angles
@@ -163,6 +183,8 @@ def annular_operator(height: int, width: int) -> SpectrumOperator:
     ``r / s`` as the authors' radial average, whose bilinear samples they replace by exact grid
     averages. Entries beyond ``(L//2 - 1/2) / L`` (the corners) are not used.
     """
+    import scipy.sparse
+
     h, w = int(height), int(width)
     if h < 2 or w < 2:
         raise ValueError(f"annular_operator: region must be at least 2x2, got {h}x{w}")
@@ -182,3 +204,60 @@ def annular_operator(height: int, width: int) -> SpectrumOperator:
     m = scipy.sparse.coo_matrix((1.0 / counts[b], (b, idx)), shape=(n_bins, h * (w // 2 + 1))).tocsr()
     m.sum_duplicates()
     return SpectrumOperator(h, w, m, np.arange(n_bins) / big, "annular")
+
+
+def full_plane(half: np.ndarray, height: int, width: int) -> np.ndarray:
+    """The full power spectrum, fftshifted (DC at ``(height//2, width//2)``), from the ``rfft2`` half
+    plane (``height x (width//2 + 1)``, flattened or not) by the symmetry of a real image's spectrum,
+    ``P[-ky, -kx] = P[ky, kx]`` (indices modulo the size)."""
+    h, w = int(height), int(width)
+    half = np.asarray(half, dtype=np.float64).reshape(h, w // 2 + 1)
+    full = np.empty((h, w))
+    full[:, : w // 2 + 1] = half
+    cols = np.arange(w // 2 + 1, w)
+    full[:, cols] = half[(-np.arange(h)) % h][:, (-cols) % w]
+    return np.fft.fftshift(full)
+
+
+#: the smallest tile of the local ESE: 4 frequency bins, one below and two above 1/4 cycle per pixel
+MIN_TILE = 8
+
+
+@dataclass(frozen=True)
+class TileSpectra:
+    """Radial averages of the power spectra of ``tiles x tiles`` tiles of an error image (local ESE).
+
+    The region is cut into tiles of ``tile_height = height // tiles`` by ``tile_width = width //
+    tiles`` pixels (rows and columns beyond whole tiles are left out); each tile's power spectrum
+    ``|rfft2|**2`` is averaged radially by :func:`radial_operator` of its size for square tiles of
+    even size, otherwise by :func:`annular_operator`. All tiles go through one batched FFT.
+    """
+
+    tiles: int
+    tile_height: int
+    tile_width: int
+    operator: SpectrumOperator
+
+    @classmethod
+    def of(cls, height: int, width: int, tiles: int) -> "TileSpectra":
+        k = int(tiles)
+        th, tw = int(height) // max(k, 1), int(width) // max(k, 1)
+        if k < 1 or th < MIN_TILE or tw < MIN_TILE:
+            raise ValueError(f"{k} x {k} tiles of a {height}x{width} region are smaller than "
+                             f"{MIN_TILE}x{MIN_TILE} pixels")
+        op = radial_operator(th) if th == tw and th % 2 == 0 else annular_operator(th, tw)
+        return cls(k, th, tw, op)
+
+    @property
+    def frequency(self) -> np.ndarray:
+        return self.operator.frequency
+
+    def radial_averages(self, error: np.ndarray) -> np.ndarray:
+        """``tiles x tiles x bins``: each tile's radially averaged power spectrum."""
+        k, th, tw = self.tiles, self.tile_height, self.tile_width
+        # the tiles as axes 1 and 3 of a 4-d view: one FFT call over them, no copy by hand
+        f = np.fft.rfftn(np.asarray(error)[: k * th, : k * tw].reshape(k, th, k, tw), axes=(1, 3))
+        v = f.view(np.float64)
+        np.square(v, out=v)
+        power = (v[..., 0::2] + v[..., 1::2]).transpose(0, 2, 1, 3).reshape(k * k, -1)
+        return (self.operator.matrix @ power.T).T.reshape(k, k, -1)

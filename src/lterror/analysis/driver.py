@@ -3,7 +3,8 @@
 Each run is decoded exactly once. With a reference the analysis is a single pass. Without one, the
 reference is the mean of the runs, which is only known after all runs have been seen: pass 1
 decodes every run, adds it to the mean and stores its float64 analysis-region planes (lossless) in
-a temporary cache; pass 2 computes the errors from the cache. The passes are the kernel's chunk
+a temporary cache (memory in huge pages, or a file: :mod:`lterror.analysis.cache`); pass 2
+computes the errors from the cache. The passes are the kernel's chunk
 functions (:mod:`lterror.analysis.kernel`), scheduled by a :class:`~lterror.analysis.kernel.ThreadDriver`
 and merged. Memory is independent of the number of runs except for the per-run MSEs and radial
 spectra.
@@ -12,6 +13,7 @@ spectra.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 from typing import Sequence
 
@@ -19,7 +21,7 @@ import numpy as np
 
 from lterror.analysis.inputs import (as_runs, check_folder, reference_name, reference_pixels,
                                      refuse_identical_runs, refuse_repeated_runs)
-from lterror.analysis.kernel import Cache, Plan, ThreadDriver, decode_chunk, error_chunk, merge_errors
+from lterror.analysis.kernel import Plan, ThreadDriver, decode_chunk, error_chunk, open_cache, single_threaded_blas
 from lterror.analysis.statistics import extreme_runs, noise_share, reference_noise, run_errors, statistics
 from lterror.descriptor import Descriptor
 from lterror.ensemble import plane
@@ -42,6 +44,19 @@ def _progress(enabled: bool):
                     TimeRemainingColumn(), transient=True)
 
 
+def _single_threaded_blas(function):
+    """Run ``function`` with BLAS on one thread: the analysis has its own threads, and OpenBLAS
+    would start its threads inside every luminance product and dot product of every worker,
+    which spin waiting for each other (measured: 2x the CPU time of the analysis on 2 cores)."""
+
+    @functools.wraps(function)
+    def wrapper(*args, **kwargs):
+        with single_threaded_blas():
+            return function(*args, **kwargs)
+
+    return wrapper
+
+
 def _advancer(bar, description: str, total: int):
     """A thread-safe progress callback for one pass (or a no-op without a bar)."""
     if bar is None:
@@ -58,7 +73,27 @@ def _advancer(bar, description: str, total: int):
     return advance
 
 
-def _plan(runs: Sequence[Run], *, region: str, channels: str, relative: bool, with_reference: bool) -> Plan:
+#: the local ESE's tiles per side, the usual choice where ``tiles=`` asks for them (it is off by
+#: default: one more FFT of the region per run, measured +11 % CPU of a whole analysis, docs/analysis.md)
+DEFAULT_TILES = 4
+
+
+def _tiles(reg: Region, tiles: int | None):
+    """The local ESE's :class:`~lterror.spectrum.TileSpectra` of the region, or None."""
+    from lterror.spectrum import MIN_TILE, TileSpectra
+
+    if not tiles:
+        return None
+    try:
+        return TileSpectra.of(reg.height, reg.width, tiles)
+    except ValueError:
+        raise InputError(f"tiles = {tiles}: {tiles} x {tiles} tiles of the {reg.width}x{reg.height} analysis region "
+                         f"are smaller than {MIN_TILE}x{MIN_TILE} pixels; use fewer tiles (--tiles), or 0 for "
+                         "none") from None
+
+
+def _plan(runs: Sequence[Run], *, region: str, channels: str, relative: bool, with_reference: bool,
+          tiles: int | None = None) -> Plan:
     """The fixed part of an analysis, from run 0 (decoded here, and not again)."""
     first = runs[0].read()
     height, width, n_channels = first.shape
@@ -70,9 +105,10 @@ def _plan(runs: Sequence[Run], *, region: str, channels: str, relative: bool, wi
     operator = radial_operator(reg.height) if reg.mode == "center" else annular_operator(reg.height, reg.width)
     return Plan(runs=tuple(runs), shape=first.shape, region=reg,
                 planes=("Y", *(("R", "G", "B") if channels == "rgb" else ())), relative=relative,
-                operator=operator, with_reference=with_reference, first=first)
+                operator=operator, with_reference=with_reference, first=first, tiles=_tiles(reg, tiles))
 
 
+@_single_threaded_blas
 def analyze(
     runs: str | os.PathLike | Sequence[str | os.PathLike] | Sequence[Run],
     *,
@@ -88,6 +124,7 @@ def analyze(
     workers: int | None = None,
     progress: bool = False,
     cache_dir: str | os.PathLike | None = None,
+    tiles: int | None = None,
 ) -> Descriptor:
     """Compute the error descriptor of an ensemble of short, independent runs.
 
@@ -138,7 +175,13 @@ def analyze(
     progress : bool
         Show a progress bar.
     cache_dir : path, optional
-        Folder for the temporary memory-mapped cache of reference-less mode.
+        Put the reference-less mode's cache (8 bytes per region pixel, plane and run) in a
+        temporary file in this folder. Without it the cache is kept in memory (huge pages) when it
+        takes at most a quarter of the available memory, else in a file in the system's
+        temporary folder (:func:`lterror.analysis.cache.open_cache`).
+    tiles : int, optional
+        The local ESE's tiles per side (``tile_ese``, :func:`lterror.maps.local_ese`), e.g. 4 for
+        4 x 4 (:data:`DEFAULT_TILES`); default none (it costs one more FFT of the region per run).
 
     Returns
     -------
@@ -167,7 +210,10 @@ def analyze(
                          "with different seeds (typically 50 or more)")
     if name is None:
         name = run_list[0].path.parent.name or "runs"
-    plan = _plan(run_list, region=region, channels=channels, relative=relative, with_reference=reference is not None)
+    if tiles is not None and (not isinstance(tiles, (int, np.integer)) or isinstance(tiles, bool) or tiles < 0):
+        raise InputError(f"tiles = {tiles!r}: give a whole number of tiles per side (4 for 4 x 4), or 0 for none")
+    plan = _plan(run_list, region=region, channels=channels, relative=relative, with_reference=reference is not None,
+                 tiles=tiles)
     reg, planes = plan.region, plan.planes
     rows, cols = reg.rows, reg.cols
     height, width = plan.shape[:2]
@@ -185,11 +231,11 @@ def analyze(
 
     n = len(run_list)
     cached_y = None  # reference-less: the shown single runs' Y planes, taken from the cache
-    cache = None if ref_planes is not None else Cache(n, (len(planes), reg.height, reg.width),
-                                                        None if cache_dir is None else str(cache_dir))
+    cache = None if ref_planes is not None else open_cache(n, (len(planes), reg.height, reg.width),
+                                                             directory=cache_dir)
     try:
         with _progress(progress) as bar:
-            advance = _advancer(bar, "decoding", n)
+            advance = _advancer(bar, "decoding" if cache is None else f"decoding (cache: {cache.where})", n)
             contexts = None if ref_planes is None else plan.contexts(ref_planes)
             parts = driver.map(lambda chunk: decode_chunk(plan, chunk, contexts=contexts, cache=cache,
                                                           progress=advance), range(n))
@@ -213,16 +259,48 @@ def analyze(
             if contexts is None:  # reference-less: pass 2 against the mean of the runs
                 contexts = plan.contexts({ch: plane(reg.crop(mean_image), ch) for ch in planes})
                 advance = _advancer(bar, "errors", len(kept))
-                for errors in driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts, cache=cache,
-                                                                   progress=advance), kept):
-                    merge_errors(total.errors, errors)
+                for part in driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts, cache=cache,
+                                                                 progress=advance), kept):
+                    total.merge(part)
                 # the single runs the descriptor shows are still in the cache: no decoding them again
                 run_mse = total.errors["Y"].run_mse
                 cached_y = {j: np.array(cache.read(kept[j])[0]) for j in extreme_runs([run_mse[i] for i in kept])}
+            else:  # with a reference: the three runs shown are decoded once more, on the threads
+                run_mse = total.errors["Y"].run_mse
+                picks = extreme_runs([run_mse[i] for i in kept])
+
+                def region_y(chunk):
+                    return {j: plane(np.asarray(run_list[kept[j]].read(), dtype=np.float64)[rows, cols], "Y")
+                            for j in chunk}
+
+                cached_y = {}
+                for part in driver.map(region_y, picks):
+                    cached_y.update(part)
     finally:
         if cache is not None:
             cache.close()
 
+    desc = finish(plan, total, run_list, kept, name=name, reference=reference, ref_planes=ref_planes,
+                  ref_noise=ref_noise, contexts=contexts, drop_nonfinite_runs=drop_nonfinite_runs,
+                  cached_y=cached_y)
+    if out is not None:
+        desc.save(out)
+    return desc
+
+
+def finish(plan: Plan, total, run_list: Sequence[Run], kept: Sequence[int], *, name: str, reference,
+           ref_planes, ref_noise, contexts, drop_nonfinite_runs: bool, cached_y=None,
+           extremes: dict | None = None) -> Descriptor:
+    """The descriptor (with its channel descriptors) from the merged state ``total`` of the runs
+    ``kept`` of ``run_list`` (also what ``--add-to`` finishes with, :mod:`lterror.analysis.grow`);
+    ``extremes`` replaces the best, median and worst runs' error images where given."""
+    from lterror.analysis.grow import reference_digest, state_arrays
+    from lterror.maps import anisotropy
+
+    relative, reg, planes = plan.relative, plan.region, plan.planes
+    rows, cols = reg.rows, reg.cols
+    dropped = sorted(total.nonfinite)
+    mean_image = total.mean.mean()
     kept_runs = [run_list[i] for i in kept]
     tau = float(np.mean([r.seconds / r.spp for r in kept_runs]))
     mean_spp = float(np.mean([r.spp for r in kept_runs]))
@@ -231,7 +309,8 @@ def analyze(
         reference=reference_name(reference), error="relative" if relative else "absolute",
         region=reg.as_dict(), runs=[r.as_dict() for r in kept_runs],
         dropped_runs=[{"path": str(run_list[i].path), "nonfinite_pixels": total.nonfinite[i]} for i in dropped],
-        drop_nonfinite_runs=bool(drop_nonfinite_runs),
+        drop_nonfinite_runs=bool(drop_nonfinite_runs), reference_sha256=reference_digest(reference),
+        inputs=len(run_list),
     )
     descs = {}
     for ch in planes[1:] + planes[:1]:  # the channels first: the Y descriptor holds them
@@ -243,13 +322,14 @@ def analyze(
             **statistics(res, with_reference=reference is not None, spp=[r.spp for r in kept_runs],
                           noise=None if ref_noise is None else noise_share(ref_noise[ch], ref_planes[ch], relative,
                                                                             tau, mean_spp)),
-            **(run_errors(kept_runs, res.mse_per_run, contexts[ch], (rows, cols), ch, tau, cached=cached_y)
+            **((extremes if extremes is not None else
+                run_errors(kept_runs, res.mse_per_run, contexts[ch], (rows, cols), ch, tau, cached=cached_y))
                if ch == "Y" else {}),
             **({"channels": {c: descs[c] for c in planes[1:]}} if ch == "Y" else {}),
+            error_moment4=res.moment4, spectrum_2d=res.spectrum_2d, anisotropy=anisotropy(res.spectrum_2d),
+            **({"tile_ese": res.tile_ese, "tile_frequency": plan.tiles.frequency.copy(), "tiles": plan.tiles.tiles}
+               if res.tile_ese is not None else {}),
+            **({"bias_image": res.bias_image, "bias_se": res.bias_se} if reference is not None else {}),
+            state=None if reference is None else state_arrays(total, ch),
         )
-    desc = descs["Y"]
-    if out is not None:
-        desc.save(out)
-    return desc
-
-
+    return descs["Y"]

@@ -4,31 +4,52 @@ partial state, and a driver that only schedules chunks and merges them.
 Pass 1 (:func:`decode_chunk`) decodes each run of its chunk once: the float64 pixels go into the
 mean image, their luminance sum into the finite check (and the identical-run check); with a
 reference, their errors go into the error accumulators at once; without one, their region planes
-go to a :class:`Cache` for pass 2 (:func:`error_chunk`), which needs the mean of all runs as the
-reference. Every partial state merges in any order with the same numbers up to float rounding,
-so a chunk can run on a thread (:class:`ThreadDriver`, the default) or elsewhere.
+go to a :class:`~lterror.analysis.cache.Cache` for pass 2 (:func:`error_chunk`), which needs the
+mean of all runs as the reference. Both return a :class:`Partial`; partial states merge in any
+order with the same numbers up to float rounding, so a chunk can run on a thread
+(:class:`ThreadDriver`, the default) or elsewhere (a :class:`Plan`, a :class:`Partial` and a
+:class:`~lterror.analysis.cache.FileCache` pickle).
+
+The chunk functions make BLAS calls per run (the luminance, dot products, the batches' matrix
+products): call them with BLAS on one thread (:func:`single_threaded_blas`, as ``analyze``
+does; Dask's workers set ``OPENBLAS_NUM_THREADS=1`` themselves), or OpenBLAS's own threads spin
+against the driver's.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
 
-from lterror.ensemble import ErrorAccumulator, ErrorContext, MeanAccumulator, luminance
+from lterror.analysis.cache import Cache, FileCache, MemoryCache, open_cache
+from lterror.ensemble import (ErrorAccumulator, ErrorContext, MeanAccumulator, curve_bin, luminance,
+                              planar_luminance)
 from lterror.errors import InputError
+from lterror.io.images import EXR_SUFFIXES
 from lterror.io.runsets import Run
 from lterror.region import Region
 from lterror.spectrum import SpectrumOperator
 
+__all__ = ["BIAS_GROUPS", "Cache", "FileCache", "MemoryCache", "Partial", "Plan", "ThreadDriver",
+           "batch_order", "decode_chunk", "read_planes", "single_threaded_blas", "error_chunk", "merge_errors", "open_cache"]
+
 #: groups of runs for the jackknife interval of bias2 (run index mod 10)
 BIAS_GROUPS = 10
+
+
+def single_threaded_blas():
+    """A context in which BLAS runs on one thread (threadpoolctl; a no-op without it)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # the numbers are the same, only slower
+        import contextlib
+
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _nothing() -> None:
@@ -50,6 +71,8 @@ class Plan:
     operator: SpectrumOperator
     with_reference: bool
     first: np.ndarray = field(repr=False, default=None)
+    #: the local ESE's tiles of the Y plane (:class:`lterror.spectrum.TileSpectra`), or None
+    tiles: object = None
 
     def contexts(self, reference_planes: dict[str, np.ndarray]) -> dict[str, ErrorContext]:
         """The error contexts of the planes given the reference's region planes."""
@@ -59,22 +82,27 @@ class Plan:
         """Fresh error accumulators: with a reference, with the bias groups; the Y plane keeps
         the MSE-versus-N curves."""
         groups = BIAS_GROUPS if self.with_reference else 0
-        return {ch: ErrorAccumulator(contexts[ch], groups=groups, curves=ch == "Y") for ch in self.planes}
+        return {ch: ErrorAccumulator(contexts[ch], groups=groups, curves=ch == "Y",
+                                     tiles=self.tiles if ch == "Y" else None) for ch in self.planes}
 
 
 @dataclass
 class Partial:
-    """The mergeable state of a chunk of runs: the mean image, the error accumulators (after pass
-    1 with a reference, after pass 2 without), the runs with non-finite pixels (index: count) and
-    every finite run's luminance sum."""
+    """The mergeable state of a chunk of runs: the mean image (pass 1; None after pass 2), the
+    error accumulators (after pass 1 with a reference, after pass 2 without), the runs with
+    non-finite pixels (index: count) and every finite run's luminance sum."""
 
-    mean: MeanAccumulator
+    mean: MeanAccumulator | None = None
     errors: dict[str, ErrorAccumulator] = field(default_factory=dict)
     nonfinite: dict[int, int] = field(default_factory=dict)
     sums: dict[int, float] = field(default_factory=dict)
 
     def merge(self, other: "Partial") -> "Partial":
-        self.mean.merge(other.mean)
+        if other.mean is not None:
+            if self.mean is None:
+                self.mean = other.mean
+            else:
+                self.mean.merge(other.mean)
         self.nonfinite.update(other.nonfinite)
         self.sums.update(other.sums)
         merge_errors(self.errors, other.errors)
@@ -82,6 +110,7 @@ class Partial:
 
 
 def merge_errors(into: dict[str, ErrorAccumulator], other: dict[str, ErrorAccumulator]) -> dict:
+    """Merge the accumulators of ``other`` into those of ``into``, plane by plane."""
     for ch, acc in other.items():
         if ch in into:
             into[ch].merge(acc)
@@ -90,78 +119,86 @@ def merge_errors(into: dict[str, ErrorAccumulator], other: dict[str, ErrorAccumu
     return into
 
 
-class Cache:
-    """Temporary file with one slot of float64 region planes per run.
+def batch_order(indices: Sequence[int], *, groups: int, curves: bool) -> list[int]:
+    """``indices`` in the order that fills the error accumulators' batches with runs of one bias
+    group and curve bin (so that a batch's shifted sums go to one cell, with one product):
+    by ``index mod groups``, then curve bin, then index. The order changes float rounding only."""
+    def key(i):
+        return (i % groups if groups else 0, curve_bin(i) if curves else 0, i)
 
-    The file's blocks are allocated up front; slots are written with ``pwrite`` (no mapping, so no
-    page faults in this process) and read back memory-mapped one slot at a time, so resident memory
-    does not grow with N.
-    """
-
-    def __init__(self, n: int, shape: tuple[int, ...], directory: str | None):
-        self.shape = shape
-        self.slot_bytes = int(np.prod(shape)) * 8
-        self.fd, self.path = tempfile.mkstemp(prefix="lterror-cache-", suffix=".f64", dir=directory)
-        try:
-            # allocate the file's blocks up front: ext4 then writes 10x faster than into a sparse
-            # file (measured), and a full disk is reported now rather than half-way through
-            os.posix_fallocate(self.fd, 0, self.slot_bytes * n)
-        except OSError as exc:
-            self.close()
-            raise InputError(f"cannot create the analysis cache in {directory or tempfile.gettempdir()} "
-                             f"({exc}); free disk space or pass cache_dir= / --cache-dir") from None
-
-    def write(self, index: int, planes: Sequence[np.ndarray]) -> None:
-        offset = index * self.slot_bytes
-        for p in planes:
-            data = np.ascontiguousarray(p, dtype=np.float64)
-            written = os.pwrite(self.fd, data, offset)
-            if written != data.nbytes:
-                raise InputError(f"{self.path}: short write to the analysis cache (disk full?); "
-                                 "free disk space or pass --cache-dir")
-            offset += data.nbytes
-
-    def read(self, index: int) -> np.memmap:
-        return np.memmap(self.path, dtype=np.float64, mode="r", offset=index * self.slot_bytes,
-                         shape=self.shape)
-
-    def close(self):
-        with contextlib.suppress(OSError):
-            os.close(self.fd)
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(self.path)
+    return sorted(indices, key=key)
 
 
+def read_planes(run: Run) -> list[np.ndarray] | None:
+    """An OpenEXR run's R, G, B (or Y) channels of half or float pixels as ``(H, W)`` planes,
+    decoded channel by channel as the file stores them (3 % faster than decoding them into
+    interleaved RGB); None for any other run, or a file this fast path cannot read (then
+    :meth:`Run.read` decodes it, or says what is wrong with it)."""
+    if run.array is not None or run.path.suffix.lower() not in EXR_SUFFIXES:
+        return None
+    try:
+        import OpenEXR
 
-def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext] | None,
-                 cache: Cache | None, progress: Callable[[], None] = _nothing) -> Partial:
+        channels = OpenEXR.File(str(run.path), separate_channels=True).channels()
+        names = "RGB" if all(c in channels for c in "RGB") else "Y"
+        planes = [channels[c].pixels for c in names]
+    except Exception:  # noqa: BLE001 - Run.read says what is wrong with the file
+        return None
+    if all(p.dtype in (np.float16, np.float32) and p.ndim == 2 for p in planes):
+        return planes
+    return None
+
+
+def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext] | None = None,
+                 cache: Cache | None = None, progress: Callable[[], None] = _nothing) -> Partial:
     """Pass 1 over the runs ``indices``: decode each once; with ``contexts`` (a reference) add its
-    errors, else write its region planes to ``cache``."""
+    errors (in :func:`batch_order`), else write its region planes to ``cache``.
+
+    The pixels become float64 once. OpenEXR runs are decoded as channel planes
+    (:func:`read_planes`), their luminance one product of the weights with the planes; other runs
+    (arrays, .npy, PFM, HDR) are taken as ``(H, W, C)`` with :func:`lterror.ensemble.luminance`.
+    The mean image is summed plane by plane either way."""
     height, width, n_channels = plan.shape
     rows, cols = plan.region.rows, plan.region.cols
-    part = Partial(MeanAccumulator(plan.shape),
+    part = Partial(MeanAccumulator(plan.shape, planar=True),
                    errors={} if contexts is None else plan.accumulators(contexts))
-    pixels, lum = np.empty(plan.shape), np.empty(plan.shape[:2])  # float64 buffers, once per chunk
-    first = plan.runs[0]
+    planar = np.empty((n_channels, height, width))  # float64 buffers, once per chunk
+    interleaved = None
+    full = plan.region.height == height and plan.region.width == width
+    # the luminance goes straight into the run's cache slot where the slot is memory and the
+    # region is the whole frame (no copy); else into this buffer
+    direct = contexts is None and full and isinstance(cache, MemoryCache)
+    buffer = None if direct else np.empty((height, width))
+    if contexts is not None:
+        indices = batch_order(indices, groups=BIAS_GROUPS if plan.with_reference else 0, curves=True)
     for i in indices:
         run = plan.runs[i]
-        img = plan.first if i == 0 and plan.first is not None else run.read()
-        if img.shape != plan.shape:
-            raise InputError(f"{run.path}: image is {img.shape[1]}x{img.shape[0]}x{img.shape[2]} but "
-                             f"{first.path} is {width}x{height}x{n_channels}; all runs of an "
-                             "ensemble must have the same size and channels")
-        np.copyto(pixels, img)  # float64 once, for the mean and the luminance
-        luminance(pixels, out=lum)
+        lum = cache.slot(i)[0] if direct else buffer
+        planes = None if i == 0 and plan.first is not None else read_planes(run)
+        if planes is not None:
+            _check_shape(plan, run, (*planes[0].shape, len(planes)), planes)
+            for c, p in enumerate(planes):
+                np.copyto(planar[c], p)
+            planar_luminance(planar, out=lum)
+            pixels = planar
+        else:
+            img = plan.first if i == 0 and plan.first is not None else run.read()
+            _check_shape(plan, run, img.shape)
+            if interleaved is None:
+                interleaved = np.empty(plan.shape)
+            np.copyto(interleaved, img)
+            luminance(interleaved, out=lum)
+            pixels = np.moveaxis(interleaved, -1, 0)
         # any NaN or Inf pixel in any channel makes the luminance sum non-finite (all weights are
         # positive)
         total_lum = float(lum.sum())
         if not math.isfinite(total_lum):
-            part.nonfinite[i] = int(np.count_nonzero(~np.isfinite(img).all(axis=2)))
+            part.nonfinite[i] = int(np.count_nonzero(~np.isfinite(pixels).all(axis=0)))
             progress()
             continue
         part.sums[i] = total_lum
         part.mean.add(pixels)
-        region_planes = [lum[rows, cols]] + [pixels[rows, cols, "RGB".index(ch)] for ch in plan.planes[1:]]
+        region_planes = [lum[rows, cols]] + [pixels["RGB".index(ch), rows, cols] for ch in plan.planes[1:]]
         if contexts is not None:
             for ch, p in zip(plan.planes, region_planes):
                 part.errors[ch].add(i, p, run.spp)
@@ -171,17 +208,25 @@ def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Erro
     return part
 
 
+def _check_shape(plan: Plan, run: Run, shape: tuple[int, ...], planes: Sequence[np.ndarray] = ()) -> None:
+    height, width, n_channels = plan.shape
+    if tuple(shape) != tuple(plan.shape) or any(p.shape != planes[0].shape for p in planes):
+        raise InputError(f"{run.path}: image is {shape[1]}x{shape[0]}x{shape[2]} but "
+                         f"{plan.runs[0].path} is {width}x{height}x{n_channels}; all runs of an "
+                         "ensemble must have the same size and channels")
+
+
 def error_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext], cache: Cache,
-                progress: Callable[[], None] = _nothing) -> dict[str, ErrorAccumulator]:
+                progress: Callable[[], None] = _nothing) -> Partial:
     """Pass 2 over the runs ``indices`` (reference-less): their errors from the cached planes."""
-    errors = plan.accumulators(contexts)
-    for i in indices:
+    part = Partial(errors=plan.accumulators(contexts))
+    for i in batch_order(indices, groups=BIAS_GROUPS if plan.with_reference else 0, curves=True):
         slot = cache.read(i)
         for c, ch in enumerate(plan.planes):
-            errors[ch].add(i, slot[c], plan.runs[i].spp)
+            part.errors[ch].add(i, slot[c], plan.runs[i].spp)
         del slot
         progress()
-    return errors
+    return part
 
 
 class ThreadDriver:
