@@ -55,7 +55,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from lterror.errors import StudyError, warn
-from lterror.naming import slugify
+from lterror.naming import algorithm_stem, slugify
 
 __all__ = ["MANIFEST_NAME", "Manifest", "find_study_manifest"]
 
@@ -333,7 +333,7 @@ class Manifest:
                 self._db.execute(
                     "INSERT INTO pairs (position, scene, algorithm, scene_slug, algorithm_slug, folder, "
                     "renderer, spp, target_seconds, reference) VALUES (?,?,?,?,?,?,?,?,?,?)",
-                    (pos, p["scene"], p["algorithm"], slugify(p["scene"]), slugify(p["algorithm"]),
+                    (pos, p["scene"], p["algorithm"], slugify(p["scene"]), algorithm_stem(p["algorithm"]),
                      p["folder"], p.get("renderer"), p.get("spp"), p.get("target_seconds"),
                      p.get("reference")))
 
@@ -397,7 +397,7 @@ class Manifest:
                        host=host or socket.gethostname(), timestamp=now_utc(), threads=threads,
                        cpu_seconds=cpu_seconds, error=error if status == "failed" else None,
                        attempts=attempts, extra=json.dumps(extra or {}, sort_keys=True, default=str),
-                       scene_slug=slugify(scene), algorithm_slug=slugify(algorithm),
+                       scene_slug=slugify(scene), algorithm_slug=algorithm_stem(algorithm),
                        bytes=bytes if status == "done" else None)
             # an upsert on the key, not INSERT OR REPLACE, which would silently delete another run
             # holding the same seed instead of refusing it

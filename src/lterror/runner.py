@@ -15,7 +15,11 @@ Feistel permutation of 32-bit integers whose round keys are BLAKE2b hashes of th
 cycle-walked into ``[0, 2**31)``. A permutation is injective, so no two runs of a study share a
 seed (not merely "unlikely to"); a run's seed does not depend on N, so a study extended with a
 larger ``runs`` keeps its seeds; and every seed fits a signed 32-bit integer, which every
-renderer's ``--seed`` accepts. Limits: 2**20 runs per pair, 2**11 pairs.
+renderer's ``--seed`` accepts. Limits: 2**20 runs per pair, 2**11 pairs. A budget ladder's rung
+``m`` (``budgets = [...]``) is a pair of its own (its own folder ``runs/<scene>/<algorithm>@<m>x``,
+:func:`lterror.naming.algorithm_stem`) whose run ``idx`` takes the key ``(m - 1) * 2**15 + idx``
+of its algorithm's block (:func:`run_seed`): rung 1 is the algorithm's own runs, and a rung added
+on resume is the only one rendered.
 
 Nothing lost, nothing doubled
 -----------------------------
@@ -85,11 +89,11 @@ from typing import Any, Iterator
 from lterror.errors import RenderError, StudyError
 from lterror.executors import Executor, Job, LocalExecutor, Outcome, Task, default_workers
 from lterror.manifest import Manifest, now_utc
-from lterror.study import (MAX_PAIRS, MAX_RUNS, MAX_WORKERS, Study, load_study, reference_files,
+from lterror.study import (MAX_LADDER_RUNS, MAX_MULTIPLE, MAX_PAIRS, MAX_RUNS, MAX_WORKERS, Study, load_study, reference_files,
                            reference_options)
 from lterror.studydir import StudyDir
 
-__all__ = ["GenerateSummary", "derive_seed", "reference_seed", "generate", "run_filename", "calibrate"]
+__all__ = ["GenerateSummary", "derive_seed", "run_seed", "reference_seed", "generate", "run_filename", "calibrate"]
 
 _RUN_BITS = 20
 _SEED_BITS = 31
@@ -123,6 +127,18 @@ def derive_seed(study_seed: int, pair: int, idx: int) -> int:
         x = _feistel32(x, keys)
         if x < (1 << _SEED_BITS):
             return x
+
+
+def run_seed(study_seed: int, pair: int, idx: int, *, multiple: int = 1) -> int:
+    """The seed of run ``idx`` of rung ``multiple`` of the ``pair``-th (scene, algorithm)'s budget
+    ladder: the key ``(multiple - 1) * 2**15 + idx`` of the pair's seed block. Rung 1 is the
+    algorithm's own runs (``derive_seed(study_seed, pair, idx)``); the study allows at most 2**15
+    runs and multiples up to 32 with a ladder (lterror.study), so no two runs share a key, and a
+    rung added later keeps every other rung's seeds. A progressive renderer's rung is therefore
+    a fresh run with its own seed, not a continuation of a shorter one."""
+    if multiple != 1 and not (1 <= multiple <= MAX_MULTIPLE and 0 <= idx < MAX_LADDER_RUNS):
+        raise ValueError(f"run {idx} of rung {multiple} is outside the ladders' seed layout")
+    return derive_seed(study_seed, pair, (multiple - 1) * MAX_LADDER_RUNS + idx)
 
 
 def run_filename(idx: int, seed: int) -> str:
@@ -474,9 +490,9 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
     from lterror.io.atomic import sweep_partials
 
     _check_resume(man, study)
-    pairs = study.pairs()
+    pairs = study.rendered_pairs()  # (seed block, scene, algorithm or a ladder's rung)
     refs = _rendered_references(study)
-    _refuse_links(out, [man.relative_folder(s.name, a.name) for s, a in pairs]
+    _refuse_links(out, [man.relative_folder(s.name, a.name) for _, s, a in pairs]
                   + [f"{REFERENCES_FOLDER}/{r.scene.slug}" for r in refs])
     resolutions = {s.name: study.resolution_for(s) for s in study.scenes}
     # a rendered reference is the scene's reference once its files are written (and stay usable)
@@ -487,7 +503,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
                   source=str(study.path) if study.path else None,
                   pairs=[{"scene": s.name, "algorithm": a.name, "folder": man.relative_folder(s.name, a.name),
                           "renderer": a.renderer, "spp": a.spp, "target_seconds": a.target_seconds,
-                          "reference": scene_reference[s.name]} for s, a in pairs])
+                          "reference": scene_reference[s.name]} for _, s, a in pairs])
     if refs:
         man.set_references(study.references())
     swept = [p for folder in ("runs", REFERENCES_FOLDER) if (out / folder).is_dir()
@@ -497,11 +513,11 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
     todo: dict[int, list[tuple[int, int]]] = {}
     skipped = 0
     damaged = []
-    for pos, (s, a) in enumerate(pairs):
+    for pos, (block, s, a) in enumerate(pairs):
         rows = {r["idx"]: r for r in man.runs(scene=s.name, algorithm=a.name, status=None)}
         left = []
         for idx in range(study.runs):
-            seed = derive_seed(study.seed, pos, idx)
+            seed = run_seed(study.seed, block, idx, multiple=a.multiple)
             r = rows.get(idx)
             sound, problem = _previous(r, seed, f"run {s.name}/{a.name} #{idx}", man, out, resolutions[s.name], verify)
             if sound:
@@ -538,7 +554,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
             _write_reference(out, man, study, r, summary)
     summary.references = [r.report() for r in refs]
     if not n_todo:
-        summary.calibrations = [_cached_calibration(man, s, a) for s, a in pairs if a.target_seconds]
+        summary.calibrations = [_cached_calibration(man, s, a) for _, s, a in pairs if a.target_seconds]
         summary.seconds = time.perf_counter() - t_start
         return summary
 
@@ -553,7 +569,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
     for r in refs:
         bar.note(f"{r.spec.describe(r.scene.name)}: {r.skipped} done, {len(r.todo)} to render")
     try:
-        for pos, (s, a) in enumerate(pairs):
+        for pos, (_, s, a) in enumerate(pairs):
             ex.register(Job(key=_pair_key(pos), renderer=a.renderer, scene=s, algorithm=a.options,
                             resolution=resolutions[s.name], threads=a.threads))
         for r in refs:
@@ -562,7 +578,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
                             threads=r.algorithm.threads, timed=False))
         # budgets: fixed, cached, or calibrated now (before any run, under the runs' concurrency)
         budgets: dict[int, int] = {}
-        for pos, (s, a) in enumerate(pairs):
+        for pos, (_, s, a) in enumerate(pairs):
             if a.spp is not None:
                 budgets[pos] = a.spp
                 continue
@@ -591,7 +607,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
                 ex.submit(Task(job=r.job, seed=seed, spp=r.spec.spp, out=str(folder / run_filename(idx, seed)),
                                tag=("reference", i, idx)))
         for pos, left in todo.items():
-            s, a = pairs[pos]
+            _, s, a = pairs[pos]
             folder = out / man.relative_folder(s.name, a.name)
             folder.mkdir(parents=True, exist_ok=True)
             for idx, seed in left:
@@ -617,7 +633,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
                                            renderer_version=o.version)
             else:
                 pos, idx = o.task.tag
-                s, a = pairs[pos]
+                _, s, a = pairs[pos]
                 record = functools.partial(man.record_run, scene=s.name, algorithm=a.name, idx=idx,
                                            seed=o.task.seed, path=rel, renderer=a.renderer,
                                            renderer_version=o.version)
@@ -718,7 +734,7 @@ class _Reference:
 
 
 def _rendered_references(study: Study) -> list[_Reference]:
-    n_pairs = len(study.pairs())
+    n_pairs = len(study.pairs())  # the seed blocks of the pairs (a ladder's rungs share their pair's)
     return [_Reference(index=i, scene=s, algorithm=study.algorithm(s.rendered_reference.algorithm),
                        spec=s.rendered_reference,
                        seeds=[reference_seed(study.seed, n_pairs, i, idx) for idx in range(s.rendered_reference.runs)])

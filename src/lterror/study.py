@@ -27,6 +27,14 @@ A study is a TOML file (the contract; it may grow but not change)::
     # timeout = 60               # optional: seconds a render may take before it is stopped (failed)
     # threads = 2                # optional: this algorithm's threads per run (default: the study's
                                  # threads if set, else what the renderer prefers: cycles 2, others 1)
+    # budgets = [1, 2, 4, 8]     # optional: a budget ladder, N runs at each multiple of the budget
+
+A budget ladder (``budgets``, integer multiples from 1 to 32 that include 1) renders ``runs`` fresh
+runs at every multiple of the algorithm's ``spp`` (or of its ``target_seconds``): rung 1 is the
+algorithm itself, rung ``m`` an algorithm of its own labelled ``"<name> @<m>x"``
+(:func:`lterror.naming.rung_label`), with its own seeds, run folder and descriptor; ``lterror
+convergence`` fits the rate of its error over the ladder. The rungs may grow on resume (only a
+new rung is rendered).
 
 Names are labels; where they become paths they go through :func:`lterror.naming.slugify`, and two
 labels with the same slug are refused. Every problem raises :class:`lterror.errors.StudyError`
@@ -45,7 +53,7 @@ from pathlib import Path
 from typing import Any
 
 from lterror.errors import LterrorError, StudyError
-from lterror.naming import slugify
+from lterror.naming import algorithm_stem, rung_label, rung_of, slugify
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -54,7 +62,7 @@ else:  # pragma: no cover - Python 3.10
 
 __all__ = ["AlgorithmSpec", "ReferenceSpec", "SceneSpec", "Study", "load_study", "parse_study", "MAX_RUNS",
            "MAX_PAIRS", "MAX_THREADS", "MAX_WORKERS", "MAX_SIDE", "MAX_COUNT", "MAX_SECONDS",
-           "MAX_REFERENCE_RUNS"]
+           "MAX_REFERENCE_RUNS", "MAX_MULTIPLE", "MAX_LADDER_RUNS"]
 
 #: limits of the seed layout (see :func:`lterror.runner.derive_seed`)
 MAX_RUNS = 1 << 20
@@ -70,6 +78,10 @@ MAX_SIDE = 16384
 MAX_COUNT = 2**31 - 1
 #: target_seconds and timeout (about 11.6 days)
 MAX_SECONDS = 1e6
+#: the largest multiple of a budget ladder, and the runs per rung a study with a ladder may have:
+#: rung m's run idx is the key (m - 1) * 2**15 + idx of its pair's seed block (lterror.runner)
+MAX_MULTIPLE = 32
+MAX_LADDER_RUNS = 1 << 15
 #: runs of a reference lterror renders itself (``[[scene]] reference = { ..., runs = M }``)
 MAX_REFERENCE_RUNS = 4096
 
@@ -79,7 +91,7 @@ SCENE_KEYS = {"name", "builtin", "file", "reference"}
 REFERENCE_KEYS = {"algorithm", "spp", "runs", "timeout"}
 #: keys every [[algorithm]] table may have; a backend adds its own (RenderBackend.option_keys)
 ALGORITHM_KEYS = {"name", "renderer", "integrator", "sampler", "max_depth", "spp", "target_seconds",
-                  "timeout", "threads", "description"}
+                  "timeout", "threads", "description", "budgets"}
 
 
 @dataclass(frozen=True)
@@ -146,10 +158,14 @@ class SceneSpec:
 
 @dataclass(frozen=True)
 class AlgorithmSpec:
-    """One ``[[algorithm]]`` table; ``options`` is the whole table as written (what a backend gets).
+    """One ``[[algorithm]]`` table; ``options`` is the table as written without ``budgets`` (what a
+    backend gets).
 
     ``threads`` is its threads per run: the table's ``threads``, else the study's, else the
-    renderer's :attr:`~lterror.render.base.RenderBackend.preferred_threads`.
+    renderer's :attr:`~lterror.render.base.RenderBackend.preferred_threads`. ``budgets`` is its
+    ladder (sorted multiples, ``(1,)`` without one). A rung of a ladder (:meth:`rung`) is an
+    AlgorithmSpec too, with ``ladder`` (the algorithm's label) and ``multiple`` set and the budget
+    multiplied.
     """
 
     name: str
@@ -159,6 +175,25 @@ class AlgorithmSpec:
     spp: int | None = None
     target_seconds: float | None = None
     threads: int = 1
+    budgets: tuple[int, ...] = (1,)
+    ladder: str | None = None
+    multiple: int = 1
+
+    def rung(self, multiple: int) -> "AlgorithmSpec":
+        """Rung ``multiple`` of this algorithm's ladder: itself for 1, else the algorithm labelled
+        :func:`lterror.naming.rung_label` with ``multiple`` times its spp or target_seconds."""
+        if multiple == 1:
+            return self
+        options = dict(self.options)
+        spp = target = None
+        if self.spp is not None:
+            spp = options["spp"] = self.spp * multiple
+        else:
+            target = options["target_seconds"] = self.target_seconds * multiple
+        name = rung_label(self.name, multiple)
+        return AlgorithmSpec(name=name, slug=algorithm_stem(name), renderer=self.renderer, options=options,
+                             spp=spp, target_seconds=target, threads=self.threads, budgets=(multiple,),
+                             ladder=self.name, multiple=multiple)
 
 
 @dataclass(frozen=True)
@@ -193,6 +228,11 @@ class Study:
         """Every (scene, algorithm) in study order: scenes outer, algorithms inner."""
         return [(s, a) for s in self.scenes for a in self.algorithms]
 
+    def rendered_pairs(self) -> list[tuple[int, SceneSpec, AlgorithmSpec]]:
+        """Every (scene, algorithm) that gets runs, ladders' rungs included, as ``(position of its
+        pair in pairs(), scene, algorithm or rung)``: each pair followed by its other rungs, ascending."""
+        return [(pos, s, a.rung(m)) for pos, (s, a) in enumerate(self.pairs()) for m in a.budgets]
+
     def resolution_for(self, scene: SceneSpec) -> tuple[int, int] | None:
         """(width, height) the scene is rendered at: the study's override or the scene's own."""
         return self.resolution if self.resolution is not None else scene.default_resolution()
@@ -213,14 +253,16 @@ class Study:
         return {s.name: s.rendered_reference.as_dict() for s in self.scenes if s.rendered_reference is not None}
 
     def identity(self) -> dict[str, Any]:
-        """What must not change on resume: the parsed study without ``runs``, ``retries`` and
-        references (which do not affect the runs; a rendered reference's table is checked on its
+        """What must not change on resume: the parsed study without ``runs``, ``retries``, ladders'
+        ``budgets`` and references (which do not affect the runs; a rendered reference's table is checked on its
         own, see :meth:`references`), plus a hash of every scene file's content."""
         data = json.loads(json.dumps(self.data, default=str))
         for key in ("runs", "retries", "description"):
             data.pop(key, None)
         for table in data.get("scene", []):
             table.pop("reference", None)
+        for table in data.get("algorithm", []):  # rungs may be added (each has its own seeds)
+            table.pop("budgets", None)
         data["scene_files"] = {s.name: _sha256(s.file) for s in self.scenes if s.file is not None}
         return data
 
@@ -288,6 +330,11 @@ def parse_study(text: str, *, source: str | Path | None = None) -> Study:
     algorithms = tuple(_parse_algorithm(v, t, i, study_threads) for i, t in enumerate(algo_tables))
     v.unique_slugs("scene", [s.name for s in scenes])
     v.unique_slugs("algorithm", [a.name for a in algorithms])
+    if runs > MAX_LADDER_RUNS and any(a.budgets != (1,) for a in algorithms):
+        i = next(i for i, a in enumerate(algorithms) if a.budgets != (1,))
+        raise StudyError(f"{where}: runs = {runs} with algorithm[{i}].budgets: a study with a budget ladder has "
+                         f"at most {MAX_LADDER_RUNS} runs per rung (each rung has its own block of seeds); lower "
+                         "runs or split the study")
     if len(scenes) * len(algorithms) > MAX_PAIRS:
         raise StudyError(f"{where}: {len(scenes)} scenes x {len(algorithms)} algorithms is more than "
                          f"{MAX_PAIRS} pairs; split the study")
@@ -468,6 +515,9 @@ def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int, study_threads: 
 
     at = f"algorithm[{i}]"
     name = v.string(t, "name", at, required=True)
+    if rung_of(name) is not None:
+        raise StudyError(f"{v.where}: {at}.name = {name!r} has the form of a budget ladder's rung label "
+                         f"(\"<name> @<multiple>x\"), which lterror gives the rungs; choose another name")
     renderer = v.string(t, "renderer", at, required=True)
     if renderer not in BACKENDS:
         raise StudyError(f"{v.where}: {at}.renderer = {renderer!r} is not known; allowed values: "
@@ -497,14 +547,52 @@ def _parse_algorithm(v: "_Validator", t: dict[str, Any], i: int, study_threads: 
     for key in ("integrator", "sampler"):
         if key in t:
             v.string(t, key, at)
+    budgets = _parse_budgets(v, t, at, spp, target)
+    table = {k: val for k, val in t.items() if k != "budgets"}
     try:
-        backend.validate(dict(t), threads=threads)
+        backend.validate(dict(table), threads=threads)
     except StudyError as exc:
         key = getattr(exc, "key", None)  # an OptionError names its key; its message starts with it
         msg = f"{at}.{exc}" if key is not None and key in t else f"{at}: {exc}"
         raise StudyError(f"{v.where}: {msg} (algorithm {name!r})") from None
-    return AlgorithmSpec(name=name, slug=slugify(name), renderer=renderer, options=dict(t), spp=spp,
-                         target_seconds=target, threads=threads)
+    spec = AlgorithmSpec(name=name, slug=slugify(name), renderer=renderer, options=table, spp=spp,
+                         target_seconds=target, threads=threads, budgets=budgets)
+    for m in budgets[1:]:  # each rung's budget must be one the backend renders
+        try:
+            backend.validate(dict(spec.rung(m).options), threads=threads)
+        except StudyError as exc:
+            raise StudyError(f"{v.where}: {at}.budgets: rung {m} ({'spp' if spp else 'target_seconds'} = "
+                             f"{spec.rung(m).spp or spec.rung(m).target_seconds:g}) cannot be rendered: {exc} "
+                             f"(algorithm {name!r})") from None
+    return spec
+
+
+def _parse_budgets(v: "_Validator", t: dict[str, Any], at: str, spp: int | None,
+                   target: float | None) -> tuple[int, ...]:
+    """``budgets = [1, 2, 4, 8]``: distinct integer multiples from 1 to MAX_MULTIPLE including 1,
+    whose budgets fit (spp * m <= MAX_COUNT, target_seconds * m <= MAX_SECONDS); sorted."""
+    if "budgets" not in t:
+        return (1,)
+    val = t["budgets"]
+    why = (f"a list of distinct integers from 1 to {MAX_MULTIPLE} that includes 1 (multiples of the algorithm's "
+           f"{'spp' if spp is not None else 'target_seconds'}; rung 1 is the algorithm itself), e.g. [1, 2, 4, 8]")
+    if (not isinstance(val, list) or len(val) < 2
+            or not all(isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= MAX_MULTIPLE for x in val)):
+        raise StudyError(f"{v.where}: {at}.budgets = {val!r} must be {why}" +
+                         ("; a ladder needs at least two rungs" if isinstance(val, list) and len(val) < 2 else ""))
+    if len(set(val)) != len(val):
+        dup = next(x for x in val if val.count(x) > 1)
+        raise StudyError(f"{v.where}: {at}.budgets = {val!r} lists {dup} twice; it must be {why}")
+    if 1 not in val:
+        raise StudyError(f"{v.where}: {at}.budgets = {val!r} lacks 1; it must be {why}")
+    top = max(val)
+    if spp is not None and spp * top > MAX_COUNT:
+        raise StudyError(f"{v.where}: {at}.budgets: rung {top} needs spp = {spp * top}, more than {MAX_COUNT}; "
+                         "use smaller multiples or a smaller spp")
+    if target is not None and target * top > MAX_SECONDS:
+        raise StudyError(f"{v.where}: {at}.budgets: rung {top} needs target_seconds = {target * top:g}, more than "
+                         f"{MAX_SECONDS:g}; use smaller multiples")
+    return tuple(sorted(int(x) for x in val))
 
 
 def _path(v: "_Validator", t: dict[str, Any], key: str, at: str, base: Path) -> Path:

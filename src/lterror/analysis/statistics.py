@@ -50,6 +50,19 @@ def run_errors(runs: Sequence[Run], m: np.ndarray, context: ErrorContext, crop, 
     return {"run_errors": np.stack(images).astype(np.float32), "run_errors_index": np.array(picks)}
 
 
+def mean_error_spectrum(plan, context: ErrorContext, mean_image: np.ndarray, ch: str, tau: float,
+                        mean_spp: float) -> np.ndarray:
+    """The radial power spectrum of the mean of the runs' errors, time-normalised like the runs':
+    ``E = (Ybar - Y_ref) sqrt(tau mean_spp)`` (relative: over ``Y_ref + 0.001``), METHOD.md 3.9-10.
+
+    Its expectation is the squared bias's spectrum plus the runs' variance spectrum over N, so
+    with the runs' mean spectrum it splits the error power into its two parts
+    (:func:`lterror.convergence`). Zero without a reference (the mean is the reference).
+    """
+    e = context.error(plane(plan.region.crop(mean_image), ch), mean_spp) * math.sqrt(tau)
+    return plan.operator.radial_average(e)
+
+
 def statistics(res: EnsembleResult, *, with_reference: bool, spp: Sequence[float],
                 noise: tuple[float, float] | None = None) -> dict:
     """The descriptor's intervals, tail diagnosis and corrections from an accumulator's result.

@@ -12,6 +12,7 @@ from lterror.descriptor import Descriptor
 from lterror.errors import InputError
 from lterror.io.runsets import Run
 from lterror.render.base import FACT_KEYS
+from lterror.naming import rung_of
 from lterror.studydir import StudyDir
 
 
@@ -25,6 +26,8 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
     the study is analysed against it unless ``reference=`` is given. A pair with fewer than two
     finished runs is left out with a warning naming it, and a pair with fewer finished runs than
     the study asks for (a study still being generated) is analysed with a warning saying so.
+    Every rung of a budget ladder is a pair of its own, so gets its own descriptor, with its
+    ``rung`` recorded (:func:`rung_record`).
     """
     from lterror.errors import warn
     from lterror.manifest import Manifest
@@ -49,7 +52,11 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
         references = {scene: _study_reference(manifest, root, scene) for scene, _ in pairs}
         study = {"text": manifest.study_text(), "created": manifest.study_value("created"),
                  "updated": manifest.study_value("updated")}
+        info = {(p["scene"], p["algorithm"]): p for p in manifest.pair_info()}
     tables = _algorithm_tables(study["text"])
+    # the algorithms with a budget ladder, per scene: those whose rungs are pairs of the study
+    ladders = {scene: {rung_of(a)[0] for sc, a in pairs if sc == scene and rung_of(a) is not None}
+               for scene, _ in pairs}
     results, left_out = [], []
     for scene, algorithm in pairs:
         rows = rows_of[(scene, algorithm)]
@@ -67,10 +74,11 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
         desc = analyze(runs, name=algorithm, progress=progress, **opts)
         desc = dataclasses.replace(desc.labelled(scene=scene, algorithm=algorithm, source=str(root.resolve())),
                                    study_facts=study_facts(
-                                       rows, table=tables.get(algorithm), order=pairs.index((scene, algorithm)),
+                                       rows, table=tables.get((rung_of(algorithm) or (algorithm,))[0]), order=pairs.index((scene, algorithm)),
                                        failed=failed_of[(scene, algorithm)], study=study),
                                    runs=_relative(desc.runs, root),
-                                   dropped_runs=_relative(desc.dropped_runs, root))
+                                   dropped_runs=_relative(desc.dropped_runs, root),
+                                   rung=rung_record(algorithm, rows, ladders[scene], info.get((scene, algorithm))))
         desc.save(out)
         _remove_superseded(out, desc)
         results.append(desc)
@@ -178,6 +186,20 @@ def _algorithm_tables(text: str | None) -> dict[str, dict]:
         return {}
     return {t["name"]: t for t in (tables if isinstance(tables, list) else [])
             if isinstance(t, dict) and isinstance(t.get("name"), str)}
+
+
+def rung_record(algorithm: str, rows: list[dict], ladders: set[str], info: dict | None) -> dict | None:
+    """The descriptor's ``rung`` of a ladder's rung (None for an algorithm without a ladder):
+    ``ladder``, ``multiple``, ``spp`` (mean rendered), ``target_seconds`` and ``seconds``, the
+    measured mean seconds per run of these runs (the T of the convergence fit)."""
+    rung = rung_of(algorithm)
+    if rung is None and algorithm not in ladders:
+        return None
+    ladder, multiple = rung if rung is not None else (algorithm, 1)
+    return {"ladder": ladder, "multiple": multiple,
+            "spp": float(sum(float(r["spp"]) for r in rows) / len(rows)),
+            "target_seconds": None if info is None else info.get("target_seconds"),
+            "seconds": float(sum(float(r["seconds"]) for r in rows) / len(rows))}
 
 
 def _remove_superseded(out: Path, desc: Descriptor) -> None:
