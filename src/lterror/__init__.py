@@ -10,9 +10,11 @@ the per-pixel standard deviation image and the error spectrum ensemble.
 """
 
 from lterror.analysis import analyze
+from lterror.convergence import convergence
 from lterror.descriptor import Descriptor, load
 from lterror.errors import InputError, LterrorError, LterrorWarning, RenderError, StudyError
 
 __version__ = "0.1.0"
 
-__all__ = ["Descriptor", "InputError", "LterrorError", "LterrorWarning", "RenderError", "StudyError", "analyze", "load"]
+__all__ = ["Descriptor", "InputError", "LterrorError", "LterrorWarning", "RenderError", "StudyError", "analyze", "convergence",
+           "load"]
