@@ -118,10 +118,11 @@ def run_demo(*, out: str | os.PathLike = DEFAULT_OUT, quick: bool = False, worke
                       report=report_path, seconds=time.perf_counter() - t0)
 
 
-def comparison_table(descriptors):
+def comparison_table(descriptors, *, targets=None):
     """Per scene, each algorithm's mse with its interval and tail index, best first, and below the
     table the verdicts of :func:`lterror.report.compare.compare` (simultaneous intervals, ties
-    named) as sentences: a rich renderable."""
+    named) as sentences: a rich renderable. With ``targets`` (:func:`lterror.target.time_to_target`)
+    the time to the target RMSE, its interval and the equal-quality time ratio are columns too."""
     from rich.console import Group
     from rich.table import Table
     from rich.text import Text
@@ -129,7 +130,11 @@ def comparison_table(descriptors):
     from lterror.report.compare import compare
 
     table = Table(title="equal-time comparison: error of one second of rendering (lower is better)")
-    for col in ("scene", "algorithm", "N", "spp", "s/run", "MSE/s", "95% interval", "tail index"):
+    columns = ["scene", "algorithm", "N", "spp", "s/run", "MSE/s", "95% interval", "tail index"]
+    if targets is not None:
+        columns += ["T* to target (s)", "T* 95%", "time ratio"]
+        targets = {(t.scene, t.name): t for t in targets}
+    for col in columns:
         table.add_column(col, justify="left" if col in ("scene", "algorithm") else "right")
     verdicts = []
     by_scene: dict[str, list] = {}
@@ -144,9 +149,16 @@ def comparison_table(descriptors):
             if d.heavy_tail:
                 tail += " (heavy)"
             ratio = "" if row.is_best else f" ({row.ratio:.2g}x)"
-            table.add_row(scene, str(getattr(d, "algorithm", None) or d.name), str(d.n), f"{d.mean_spp:.4g}",
-                          f"{d.time_per_sample * d.mean_spp:.3g}", f"{d.mse:.4g}{ratio}", f"{lo:.4g} - {hi:.4g}",
-                          tail)
+            cells = [scene, str(getattr(d, "algorithm", None) or d.name), str(d.n), f"{d.mean_spp:.4g}",
+                     f"{d.time_per_sample * d.mean_spp:.3g}", f"{d.mse:.4g}{ratio}", f"{lo:.4g} - {hi:.4g}", tail]
+            if targets is not None:
+                t = targets.get((d.scene, (d.rung or {}).get("ladder", d.name)))
+                ci = "-" if t is None or t.seconds_ci95 is None else f"{t.seconds_ci95[0]:.3g} - {t.seconds_ci95[1]:.3g}"
+                cells += (["-", "-", "-"] if t is None else
+                          [f"{t.seconds:.3g}" + (" (ladder)" if t.method == "ladder" else ""), ci, f"{t.ratio:.3g}x"])
+                if t is not None:
+                    verdicts += [f"{scene + ': ' if scene else ''}{row.name}: {note}" for note in t.notes]
+            table.add_row(*cells)
             verdicts.append(f"{scene + ': ' if scene else ''}{row.name}: {row.verdict}")
             if d.heavy_tail:
                 verdicts.append(f"{scene + ': ' if scene else ''}{row.name}: heavy tail, its intervals are unreliable; "

@@ -26,6 +26,9 @@ _COMMANDS = [
     ("lterror.cli.generate", "generate"),
     ("lterror.cli.generate", "demo"),
     ("lterror.cli.reproduce", "reproduce"),
+    ("lterror.cli.convergence", "convergence"),
+    ("lterror.cli.compare", "compare"),
+    ("lterror.cli.plan", "plan"),
 ]
 
 

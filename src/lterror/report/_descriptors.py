@@ -44,3 +44,25 @@ def check_usable(d, path: str | os.PathLike) -> None:
     if problems:
         raise InputError(f"{path}: descriptor cannot be shown ({'; '.join(problems)}); write it again with "
                          "`lterror analyze`")
+
+
+def descriptor_paths(paths) -> list:
+    """The descriptor files among ``paths``: a file as given, a folder's ``*.json`` (recursively,
+    sorted; channel descriptors ``NAME-R/G/B`` left out, the Y descriptor holds them), a study
+    folder's ``descriptors/``."""
+    from pathlib import Path
+
+    from lterror.studydir import StudyDir
+
+    out = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            folder = StudyDir(p).descriptors if StudyDir(p).descriptors.is_dir() else p
+            found = sorted(q for q in folder.rglob("*.json")
+                           if not q.name.startswith(".") and not q.stem.endswith(("-R", "-G", "-B")))
+            if not found:
+                raise InputError(f"{p}: no descriptors (NAME.json) in this folder; run `lterror analyze` first")
+            out += found
+        else:
+            out.append(p)
+    return out
