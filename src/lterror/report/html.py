@@ -46,6 +46,7 @@ from lterror.errors import InputError, LterrorError, StudyError, warn
 from lterror.io.atomic import atomic_write_text
 from lterror.studydir import StudyDir
 from lterror.naming import slugify
+from lterror.report.convergence import convergence_context, convergence_figures
 from lterror.report import images as _images
 from lterror.report._descriptors import load_for_figures
 from lterror.report._output import ReportFolder
@@ -535,6 +536,7 @@ def _section_figures(sec: _Section, idx: int) -> dict[str, tuple[str, tuple[str,
     for i, d in enumerate(sec.descriptors):
         figs[f"mse-vs-n-{i}"] = (f"{folder}/mse-vs-n-{i:02d}-{slugify(d.name)}", (".png", ".svg"))
         figs[f"runs-{i}"] = (f"{folder}/runs-{i:02d}-{slugify(d.name)}", (".png",))
+    figs.update(convergence_figures(sec.descriptors, folder))
     return figs
 
 
@@ -608,6 +610,7 @@ def _section_context(sec: _Section, folder: ReportFolder, colors: dict, idx: int
             continue
         ctx["runs"].append({"not_shown": None, "name": d.name,
                             "figure": _figure(paths[0], out, f"error images of single runs of {d.name}")})
+    ctx["convergence"] = convergence_context(ds, save, lambda p, alt, extra: _figure(p, out, alt, extra))
     return ctx
 
 
