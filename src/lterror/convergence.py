@@ -25,11 +25,11 @@ the mean error ``M`` (the descriptor's ``ese_of_mean``, ``E[M] = B + V / N``):
 
     variance part V = N / (N - 1) (P - M),   squared-bias part B = (N M - P) / (N - 1),
 
-each fitted on its own. ``M`` comes from the mean of all the rung's runs, so the bootstrap holds
-it fixed: the variance part's interval resamples its dominant noise, the bias part's interval is
-conditional on ``M`` (narrower than the truth; docs/convergence.md). Without a reference the power
-is about the mean of the runs, low by ``refless_factor`` (``(N - 1) / N``), which is divided out;
-a bias is then invisible, and for an algorithm whose backend declares it biased but consistent
+each fitted on its own. Their intervals are a delete-a-group jackknife (the runs in ten groups by
+index, as bias2's interval; the same group left out of every rung; Student t), since ``M`` moves
+with the runs left out and a bootstrap from the descriptor alone cannot resample it. Without a
+reference the power is about the mean of the runs, low by ``refless_factor`` (``(N - 1) / N``),
+which is divided out; a bias is then invisible, and for an algorithm whose backend declares it biased but consistent
 the result says so (:attr:`LadderFit.notes`).
 """
 
@@ -130,7 +130,8 @@ class LadderFit:
         if self.parts:
             for part, fits in self.parts.items():
                 what = "variance" if part == "variance" else "squared bias"
-                out += [fits[b].verdict(f"the {what} of {b} frequencies", verb="converges") for b in BANDS]
+                out += [fits[b].verdict(f"the {what} of {b} frequencies", verb="converges") for b in BANDS
+                        if math.isfinite(fits[b].alpha)]
         return out
 
     def as_dict(self) -> dict:
@@ -233,13 +234,70 @@ def _rung_series(d, bands: dict[str, tuple[int, int]], bins: int) -> dict:
     a = a / factor
     m = np.asarray(d.mse_per_run, dtype=np.float64) / unit / factor
     cols = [a[:, :bins]] + [a[:, lo:hi].mean(axis=1, keepdims=True) for lo, hi in bands.values()] + [m[:, None]]
+    jack = None
+    if str(d.reference) != "mean" and d.ese_of_mean_jackknife is not None and d.run_group is not None:
+        mu = np.asarray(d.ese_of_mean_jackknife, dtype=np.float64) / (float(d.time_per_sample) * float(d.mean_spp))
+        jack = {"groups": np.asarray(d.run_group, dtype=np.int64),
+                "mean_error": np.concatenate([mu[:, :bins]] + [mu[:, lo:hi].mean(axis=1, keepdims=True)
+                                                               for lo, hi in bands.values()]
+                                             + [np.asarray(d.mse_of_mean_jackknife, dtype=np.float64)[:, None]], axis=1)}
     mean_err = None
-    if str(d.reference) != "mean" and d.ese_of_mean is not None:
+    if str(d.reference) != "mean" and d.ese_of_mean is not None and d.bias2 is not None:
         mu = np.asarray(d.ese_of_mean, dtype=np.float64) / (float(d.time_per_sample) * float(d.mean_spp))
         mean_err = np.concatenate([mu[:bins]] + [[mu[lo:hi].mean()] for lo, hi in bands.values()]
-                                  + [[float(d.bias2) + float(d.variance_combined or 0.0)] if d.bias2 is not None
-                                     else [np.nan]])
-    return {"x": np.concatenate(cols, axis=1), "seconds": seconds, "spp": spp, "mean_error": mean_err}
+                                  + [[float(d.bias2) + float(d.variance_combined or 0.0)]])
+    return {"x": np.concatenate(cols, axis=1), "seconds": seconds, "spp": spp, "mean_error": mean_err, "jack": jack}
+
+
+#: two-sided 95 % Student t quantiles for 1..9 degrees of freedom (the jackknife's groups - 1)
+_T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
+
+
+def _split(series: list[dict], times: np.ndarray, t_of, labels: list[str]) -> dict[str, dict[str, BandFit]] | None:
+    """With a reference: the variance and squared-bias parts' fits, ``V = N / (N - 1) (P - M)`` and
+    ``B = (N M - P) / (N - 1)`` per rung, and their intervals from the delete-a-group jackknife
+    (the same group g left out of every rung; Student t with groups - 1 degrees of freedom): the
+    spectrum of the mean M moves with the runs left out, which a bootstrap from the descriptor
+    cannot resample."""
+    def parts(x, m, t):
+        n = x.shape[0]
+        p = x.mean(axis=0)
+        return n / (n - 1) * (p - m), (n * m - p) / (n - 1)
+
+    full = [parts(s["x"], s["mean_error"], None) for s in series]
+    var = np.stack([f[0] for f in full])
+    bias = np.stack([f[1] for f in full])
+    groups = None
+    if all(s["jack"] is not None for s in series):
+        groups = sorted(set.intersection(*(set(np.unique(s["jack"]["groups"]).tolist()) for s in series)))
+        groups = [g for g in groups if all(np.sum(s["jack"]["groups"] != g) >= 2 for s in series)]
+    jack = []
+    for g in groups or []:
+        keep = [s["jack"]["groups"] != g for s in series]
+        pv = [parts(s["x"][k], s["jack"]["mean_error"][g], None) for s, k in zip(series, keep)]
+        tg = np.array([t_of(s)[k].mean() for s, k in zip(series, keep)])
+        jack.append((tg, np.stack([p[0] for p in pv]), np.stack([p[1] for p in pv])))
+    out = {}
+    for name, power, idx in (("variance", var, 1), ("bias2", bias, 2)):
+        log_c, alpha = fit_rate(times, power)
+        k = len(jack)
+        if k >= 2:
+            reps = np.stack([fit_rate(j[0], j[idx])[1] for j in jack])
+            with np.errstate(invalid="ignore"):
+                se = np.sqrt((k - 1) / k * np.sum((reps - reps.mean(axis=0)) ** 2, axis=0))
+            half = _T975.get(k - 1, 1.96) * se
+        else:
+            half = np.full(alpha.shape, np.nan)
+        fits = {}
+        for c, label in enumerate(labels):
+            if label == "bin":
+                continue
+            ok = np.isfinite(alpha[c]) and np.isfinite(half[c])
+            fits[label] = BandFit(alpha=float(alpha[c]), log_c=float(log_c[c]),
+                                  alpha_ci95=(float(alpha[c] - half[c]), float(alpha[c] + half[c])) if ok else None,
+                                  power=tuple(float(x) for x in power[:, c]))
+        out[name] = fits
+    return out
 
 
 def _biased_without_reference(d) -> bool:
@@ -340,16 +398,7 @@ def _fit_ladder(scene, algorithm, rungs, time, resamples, rng) -> LadderFit:
         return out, (alpha_bin, lo_b, hi_b)
 
     total, per_bin = fit_all(power, boot_p)
-    parts = None
-    if with_reference:
-        n = np.array([s["x"].shape[0] for s in series], dtype=np.float64)[:, None]
-        mean_err = np.stack([s["mean_error"] for s in series])  # held fixed in the bootstrap
-        var = n / (n - 1) * (power - mean_err)
-        bias = (n * mean_err - power) / (n - 1)
-        bvar = n / (n - 1) * (boot_p - mean_err)
-        bbias = (n * mean_err - boot_p) / (n - 1)
-        # the total MSE's parts: the per-run variance N V_hat and bias2 (METHOD.md 4), from the mean-error MSE
-        parts = {"variance": fit_all(var, bvar)[0], "bias2": fit_all(bias, bbias)[0]}
+    parts = _split(series, times, t_of, labels) if with_reference else None
     notes = []
     if any(_biased_without_reference(d) for d in rungs):
         notes.append(f"{algorithm} is declared biased but consistent by its renderer, and these descriptors have no "

@@ -25,7 +25,8 @@ from lterror.io.atomic import atomic_write_bytes, atomic_write_text
 ARRAY_KEYS = ("frequency", "ese_mean", "ese_bands", "sdpp", "covariance", "mse_per_run", "mean_image")
 #: arrays lterror adds beside METHOD.md's (present when computed)
 OPTIONAL_ARRAY_KEYS = ("ese_mean_ci95", "mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_n_naive", "run_errors",
-                       "run_errors_index", "ese_runs", "ese_per_run", "ese_of_mean")
+                       "run_errors_index", "ese_runs", "ese_per_run", "ese_of_mean", "ese_of_mean_jackknife",
+                       "mse_of_mean_jackknife", "run_group")
 #: scalars stored in both the NPZ and the JSON
 SCALAR_KEYS = ("n", "mse", "mse_variance", "rmse", "rmse_std", "time_per_sample", "mean_spp",
                "expected_mse_combined", "bias2")
@@ -135,6 +136,10 @@ class Descriptor:
         times ``tau``; input order; ``ese_mean`` is their mean), and ``bins``: that of the mean of
         the runs' errors, ``(Ybar - Y_ref) sqrt(tau mean_spp)`` (zero without a reference). What
         :func:`lterror.convergence` resamples and splits into variance and squared bias.
+    ese_of_mean_jackknife, mse_of_mean_jackknife, run_group : numpy.ndarray or None
+        With a reference: the spectrum (``groups x bins``) and the MSE (image units) of the mean
+        error without each group of runs (run index mod 10), and each run's group: the
+        delete-a-group jackknife of the variance/bias split.
     rung : dict or None
         For a rung of a budget ladder (``budgets`` in a study): ``ladder`` (the algorithm),
         ``multiple``, ``spp`` (mean rendered), ``target_seconds`` (or None) and ``seconds`` (the
@@ -197,6 +202,9 @@ class Descriptor:
     study_facts: dict | None = None
     ese_per_run: np.ndarray | None = None
     ese_of_mean: np.ndarray | None = None
+    ese_of_mean_jackknife: np.ndarray | None = None
+    mse_of_mean_jackknife: np.ndarray | None = None
+    run_group: np.ndarray | None = None
     rung: dict | None = None
     channels: dict = field(default_factory=dict, repr=False)
 
@@ -505,6 +513,8 @@ def load(path: str | os.PathLike) -> Descriptor:
         bias2_corrected=meta.get("bias2_corrected"),
         study_facts=meta.get("study_facts"),
         ese_per_run=arrays.get("ese_per_run"), ese_of_mean=arrays.get("ese_of_mean"), rung=meta.get("rung"),
+        ese_of_mean_jackknife=arrays.get("ese_of_mean_jackknife"),
+        mse_of_mean_jackknife=arrays.get("mse_of_mean_jackknife"), run_group=arrays.get("run_group"),
     )
 
 

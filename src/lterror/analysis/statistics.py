@@ -50,17 +50,39 @@ def run_errors(runs: Sequence[Run], m: np.ndarray, context: ErrorContext, crop, 
     return {"run_errors": np.stack(images).astype(np.float32), "run_errors_index": np.array(picks)}
 
 
-def mean_error_spectrum(plan, context: ErrorContext, mean_image: np.ndarray, ch: str, tau: float,
-                        mean_spp: float) -> np.ndarray:
+def mean_error_spectra(plan, context: ErrorContext, acc, kept: Sequence[int], mean_image: np.ndarray, ch: str,
+                       tau: float, mean_spp: float) -> dict:
     """The radial power spectrum of the mean of the runs' errors, time-normalised like the runs':
     ``E = (Ybar - Y_ref) sqrt(tau mean_spp)`` (relative: over ``Y_ref + 0.001``), METHOD.md 3.9-10.
 
     Its expectation is the squared bias's spectrum plus the runs' variance spectrum over N, so
     with the runs' mean spectrum it splits the error power into its two parts
-    (:func:`lterror.convergence`). Zero without a reference (the mean is the reference).
+    (:func:`lterror.convergence`); zero without a reference (the mean is the reference). With a
+    reference also, for the delete-a-group jackknife of that split, the same spectrum and the
+    MSE of the mean without each group of runs (runs ``index mod 10``, as bias2's jackknife):
+    ``ese_of_mean_jackknife`` (groups x bins), ``mse_of_mean_jackknife`` (groups, image units)
+    and ``run_group`` (each run's group, in the descriptor's run order).
     """
-    e = context.error(plane(plan.region.crop(mean_image), ch), mean_spp) * math.sqrt(tau)
-    return plan.operator.radial_average(e)
+    scale = math.sqrt(tau)
+    reference = context.reference
+
+    def spectrum(mean_d):
+        e = context.error(reference + mean_d, mean_spp) * scale
+        return plan.operator.radial_average(e), float(np.mean(e * e)) / (tau * mean_spp)
+
+    out = {"ese_of_mean": spectrum(plane(plan.region.crop(mean_image), ch) - reference)[0]}
+    if not getattr(acc, "groups", 0) or acc.group_count is None:
+        return out
+    n = int(acc.group_count.sum())
+    total = acc.group_sum_d.sum(axis=0)
+    used = [g for g in range(acc.groups) if acc.group_count[g] > 0 and n - acc.group_count[g] >= 2]
+    if len(used) < 2:
+        return out
+    jack = [spectrum((total - acc.group_sum_d[g]) / (n - int(acc.group_count[g])) + acc.shift_d) for g in range(acc.groups)]
+    out.update(ese_of_mean_jackknife=np.stack([j[0] for j in jack]),
+               mse_of_mean_jackknife=np.array([j[1] for j in jack]),
+               run_group=np.array([i % acc.groups for i in kept], dtype=np.int64))
+    return out
 
 
 def statistics(res: EnsembleResult, *, with_reference: bool, spp: Sequence[float],
