@@ -16,9 +16,11 @@ burn-in or a cooldown check is part of it, and bends a fit made on nominal budge
 
 ``alpha`` is an effective exponent over the ladder's range: 1 for unbiased Monte Carlo, below 1
 slower (bias, the start-up of Markov chains, a photon radius shrinking), above 1 QMC-like. Its
-95 % interval is a percentile bootstrap: the runs are resampled within each rung (T with them)
-and the fit repeated; its coverage is measured in ``benchmarks/convergence.py``
-(docs/convergence.md).
+95 % interval comes from a bootstrap: the runs are resampled within each rung (T with them) and
+the fit repeated; the interval is ``alpha +- t se``, ``se`` the replicates' standard deviation
+times ``sqrt(N / (N - 1))`` (a bootstrap's spread of a mean is low by that factor) and ``t``
+Student's 97.5 % quantile with ``N - 1`` degrees of freedom (N of the smallest rung). Its coverage
+is measured in ``benchmarks/convergence.py`` (docs/convergence.md).
 
 With a reference the power is the variance plus the squared bias, split with the spectrum of
 the mean error ``M`` (the descriptor's ``ese_of_mean``, ``E[M] = B + V / N``):
@@ -60,8 +62,8 @@ class BandFit:
     alpha : float
         The fitted exponent (NaN where a rung's power is not positive).
     alpha_ci95 : tuple of float or None
-        Its 95 % percentile-bootstrap interval (None where more than 2.5 % of the resamples have
-        a power that is not positive: the interval is unbounded).
+        Its 95 % interval (module docstring; None where more than 2.5 % of the resamples have a
+        power that is not positive: the interval is unbounded).
     log_c : float
         ``log C`` of the fit (natural log, T in the unit of ``time``).
     power : tuple of float
@@ -253,6 +255,15 @@ def _rung_series(d, bands: dict[str, tuple[int, int]], bins: int) -> dict:
 _T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 
 
+def _t975(df: int) -> float:
+    """The two-sided 95 % quantile of Student's t with ``df`` degrees of freedom."""
+    if df in _T975:
+        return _T975[df]
+    from scipy.stats import t as student_t
+
+    return float(student_t.ppf(0.975, max(df, 1)))
+
+
 def _split(series: list[dict], times: np.ndarray, t_of, labels: list[str]) -> dict[str, dict[str, BandFit]] | None:
     """With a reference: the variance and squared-bias parts' fits, ``V = N / (N - 1) (P - M)`` and
     ``B = (N M - P) / (N - 1)`` per rung, and their intervals from the delete-a-group jackknife
@@ -285,7 +296,7 @@ def _split(series: list[dict], times: np.ndarray, t_of, labels: list[str]) -> di
             reps = np.stack([fit_rate(j[0], j[idx])[1] for j in jack])
             with np.errstate(invalid="ignore"):
                 se = np.sqrt((k - 1) / k * np.sum((reps - reps.mean(axis=0)) ** 2, axis=0))
-            half = _T975.get(k - 1, 1.96) * se
+            half = _t975(k - 1) * se
         else:
             half = np.full(alpha.shape, np.nan)
         fits = {}
@@ -375,14 +386,19 @@ def _fit_ladder(scene, algorithm, rungs, time, resamples, rng) -> LadderFit:
     with_reference = all(s["mean_error"] is not None for s in series)
     labels = ["bin"] * bins + list(BANDS) + ["mse"]
 
+    n_min = min(s["x"].shape[0] for s in series)
+    q = _t975(n_min - 1)
+
     def fit_all(p, bp):
         log_c, alpha = fit_rate(times, p)
         blog_c, balpha = fit_rate(boot_t, bp)
         bad = ~np.isfinite(balpha)
-        lo, hi = np.nanquantile(np.where(bad, np.nan, balpha), [0.025, 0.975], axis=0) \
-            if not np.all(bad) else (np.full(alpha.shape, np.nan), np.full(alpha.shape, np.nan))
-        unbounded = bad.mean(axis=0) > 0.025
-        lo, hi = np.where(unbounded, np.nan, lo), np.where(unbounded, np.nan, hi)
+        # the bootstrap's spread of alpha, unbiased for the runs' (N - 1) / N, times Student's t
+        # with N - 1 degrees of freedom: the percentile interval covered 0.88 at N = 8 and 16
+        with np.errstate(invalid="ignore"):
+            se = np.nanstd(np.where(bad, np.nan, balpha), axis=0, ddof=1) * math.sqrt(n_min / (n_min - 1))
+        unbounded = (bad.mean(axis=0) > 0.025) | ~np.isfinite(se) | ~np.isfinite(alpha)
+        lo, hi = np.where(unbounded, np.nan, alpha - q * se), np.where(unbounded, np.nan, alpha + q * se)
         out = {}
         for k, label in enumerate(labels):
             if label == "bin":
