@@ -83,7 +83,7 @@ def test_no_ladder_and_old_descriptors_are_named_errors():
     d = ladder_descriptors(n=4, seed=1)[0]
     with pytest.raises(InputError, match="no budget ladder"):
         lterror.convergence([d])
-    old = [dataclasses.replace(x, ese_per_run=None) for x in ladder_descriptors(n=4, seed=1, multiples=(1, 2))]
+    old = [dataclasses.replace(x, ese_runs=None) for x in ladder_descriptors(n=4, seed=1, multiples=(1, 2))]
     with pytest.raises(InputError, match="no per-run spectra"):
         lterror.convergence(old)
     with pytest.raises(InputError, match="time = 'wall'"):

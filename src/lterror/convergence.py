@@ -7,7 +7,7 @@ of one run *in image units* (not per second),
     P(f, T) = mean_n a_n(f) / (tau spp_n),
 
 with ``a_n`` the run's time-normalised radial power spectrum (METHOD.md 3.9-3.10, the
-descriptor's ``ese_per_run``), is fitted as ``P = C T^-alpha`` by least squares on
+descriptor's ``ese_runs``), is fitted as ``P = C T^-alpha`` by least squares on
 ``log P`` against ``log T`` over the rungs, per band: the low, mid and high thirds of the bins
 above DC, every bin (for the figure), and the total MSE (``mse_per_run / (tau spp_n)``). T is the
 rung's *measured* mean seconds per run (a per-run overhead such as a renderer's start-up, a
@@ -223,14 +223,14 @@ def fit_rate(times: np.ndarray, power: np.ndarray) -> tuple[np.ndarray, np.ndarr
 def _rung_series(d, bands: dict[str, tuple[int, int]], bins: int) -> dict:
     """Per run of one rung: its power per bin, per band and its MSE, in image units; and the
     rung's mean-error spectrum, seconds and budgets."""
-    if d.ese_per_run is None:
-        raise InputError(f"{d.name!r}: the descriptor has no per-run spectra (ese_per_run); analyse its runs "
+    if d.ese_runs is None:
+        raise InputError(f"{d.name!r}: the descriptor has no per-run spectra (ese_runs); analyse its runs "
                          "again with this lterror (`lterror analyze`)")
     spp = np.array([float(r["spp"]) for r in d.runs]) if len(d.runs) == d.n else np.full(d.n, float(d.mean_spp))
     seconds = (np.array([float(r["seconds"]) for r in d.runs]) if len(d.runs) == d.n
                else np.full(d.n, float(d.time_per_sample) * float(d.mean_spp)))
     unit = float(d.time_per_sample) * spp  # a_n = |FFT(e_n)|^2 * tau spp_n: divide to get image units
-    a = np.asarray(d.ese_per_run, dtype=np.float64) / unit[:, None]
+    a = np.asarray(d.ese_runs, dtype=np.float64) / unit[:, None]
     # reference-less: the errors are about the mean of the runs, low by the refless factor
     factor = 1.0 if str(d.reference) != "mean" else float(d.refless_factor or 1.0)
     a = a / factor

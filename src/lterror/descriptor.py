@@ -25,7 +25,7 @@ from lterror.io.atomic import atomic_write_bytes, atomic_write_text
 ARRAY_KEYS = ("frequency", "ese_mean", "ese_bands", "sdpp", "covariance", "mse_per_run", "mean_image")
 #: arrays lterror adds beside METHOD.md's (present when computed)
 OPTIONAL_ARRAY_KEYS = ("ese_mean_ci95", "mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_n_naive", "run_errors",
-                       "run_errors_index", "ese_runs", "ese_per_run", "ese_of_mean", "ese_of_mean_jackknife",
+                       "run_errors_index", "ese_runs", "ese_of_mean", "ese_of_mean_jackknife",
                        "mse_of_mean_jackknife", "run_group")
 #: scalars stored in both the NPZ and the JSON
 SCALAR_KEYS = ("n", "mse", "mse_variance", "rmse", "rmse_std", "time_per_sample", "mean_spp",
@@ -131,11 +131,10 @@ class Descriptor:
         ``renderer_versions``, ``facts``: the distinct algorithm facts the backend recorded
         (integrator, sampler, sampler_kind, consistent_biased), ``threads``, ``hosts``), so that the
         report needs nothing but the descriptor.
-    ese_per_run, ese_of_mean : numpy.ndarray or None
-        ``N x bins``: each run's time-normalised radial power spectrum ``a_n`` (METHOD.md 3.10,
-        times ``tau``; input order; ``ese_mean`` is their mean), and ``bins``: that of the mean of
-        the runs' errors, ``(Ybar - Y_ref) sqrt(tau mean_spp)`` (zero without a reference). What
-        :func:`lterror.convergence` resamples and splits into variance and squared bias.
+    ese_of_mean : numpy.ndarray or None
+        ``bins``: the time-normalised radial power spectrum of the mean of the runs' errors,
+        ``(Ybar - Y_ref) sqrt(tau mean_spp)`` (zero without a reference): with ``ese_runs`` what
+        :func:`lterror.convergence` splits into variance and squared bias.
     ese_of_mean_jackknife, mse_of_mean_jackknife, run_group : numpy.ndarray or None
         With a reference: the spectrum (``groups x bins``) and the MSE (image units) of the mean
         error without each group of runs (run index mod 10), and each run's group: the
@@ -200,7 +199,6 @@ class Descriptor:
     run_errors_index: np.ndarray | None = None
     ese_runs: np.ndarray | None = None
     study_facts: dict | None = None
-    ese_per_run: np.ndarray | None = None
     ese_of_mean: np.ndarray | None = None
     ese_of_mean_jackknife: np.ndarray | None = None
     mse_of_mean_jackknife: np.ndarray | None = None
@@ -512,7 +510,7 @@ def load(path: str | os.PathLike) -> Descriptor:
         reference_noise_mse=meta.get("reference_noise_mse"), reference_noise_bias2=meta.get("reference_noise_bias2"),
         bias2_corrected=meta.get("bias2_corrected"),
         study_facts=meta.get("study_facts"),
-        ese_per_run=arrays.get("ese_per_run"), ese_of_mean=arrays.get("ese_of_mean"), rung=meta.get("rung"),
+        ese_of_mean=arrays.get("ese_of_mean"), rung=meta.get("rung"),
         ese_of_mean_jackknife=arrays.get("ese_of_mean_jackknife"),
         mse_of_mean_jackknife=arrays.get("mse_of_mean_jackknife"), run_group=arrays.get("run_group"),
     )

@@ -20,7 +20,8 @@ import numpy as np
 from lterror.analysis.inputs import (as_runs, check_folder, reference_name, reference_pixels,
                                      refuse_identical_runs, refuse_repeated_runs)
 from lterror.analysis.kernel import Cache, Plan, ThreadDriver, decode_chunk, error_chunk, merge_errors
-from lterror.analysis.statistics import extreme_runs, mean_error_spectra, noise_share, reference_noise, run_errors, statistics
+from lterror.analysis.statistics import (extreme_runs, mean_error_spectra, noise_share, reference_noise, run_errors,
+                                         statistics)
 from lterror.descriptor import Descriptor
 from lterror.ensemble import plane
 from lterror.errors import InputError
@@ -243,7 +244,6 @@ def analyze(
             **statistics(res, with_reference=reference is not None, spp=[r.spp for r in kept_runs],
                           noise=None if ref_noise is None else noise_share(ref_noise[ch], ref_planes[ch], relative,
                                                                             tau, mean_spp)),
-            ese_per_run=res.spectra,
             **mean_error_spectra(plan, contexts[ch], total.errors[ch], kept, mean_image, ch, tau, mean_spp),
             **(run_errors(kept_runs, res.mse_per_run, contexts[ch], (rows, cols), ch, tau, cached=cached_y)
                if ch == "Y" else {}),
