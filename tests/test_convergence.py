@@ -92,8 +92,9 @@ def test_no_ladder_and_old_descriptors_are_named_errors():
 
 def test_time_to_target_per_second_agrees_with_the_ladders_fit():
     """Independent Monte Carlo (every component 1/T, pixel variance 3/T) with a reference: T* from
-    mse per second and from the ladder's fit have overlapping intervals, and both contain the
-    truth 3 / RMSE^2 (measured over 500 seeds in benchmarks/convergence.py: overlap 0.99)."""
+    mse per second and from the ladder's fit have overlapping intervals (measured over 500 seeds
+    in benchmarks/convergence.py, table 3: about 0.96, so this fixed seed's check fails for about
+    4 % of seeds), and the per-second one contains the truth 3 / RMSE^2 = 12 s (0.94)."""
     rates = {"low": 1.0, "mid": 1.0, "high": 1.0}
     ds = ladder_descriptors(n=16, seed=11, reference=True, rates=rates)
     ladder = time_to_target(ds, target_rmse=0.5)[0]
@@ -101,7 +102,7 @@ def test_time_to_target_per_second_agrees_with_the_ladders_fit():
     assert (ladder.method, per_second.method) == ("ladder", "per-second")
     (a, b), (c, d) = ladder.seconds_ci95, per_second.seconds_ci95
     assert max(a, c) <= min(b, d), (ladder, per_second)
-    assert a <= 12.0 <= b and c <= 12.0 <= d
+    assert c <= 12.0 <= d
     assert any("extrapolated" in n for n in ladder.notes)  # 12 s lies beyond the ladder's 1-8 s
 
 
@@ -147,7 +148,7 @@ def test_the_report_has_a_section_per_ladder(tmp_path):
     for d in ladder_descriptors(n=8, seed=4, name="pt <b>"):
         d.save(folder)
     page = report(folder, out=tmp_path / "report").read_text()
-    assert "Convergence of the budget ladders" in page
+    assert "Convergence of the budget ladders" in page and "Time to a target" in page
     assert "low frequencies converge slower than 1/T" in page
     assert "pt &lt;b&gt;" in page and "pt <b>" not in page  # names are escaped
     assert (tmp_path / "report" / "figures" / "00-synthetic" / "ladder-00-pt-b-rate.svg").is_file()

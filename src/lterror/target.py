@@ -7,8 +7,9 @@ Two ways, from descriptors only:
   ``mse`` (``mse_ci95``; reference-less, the corrected ``mse_corrected`` and its interval)
   divided by the same. This is exact only where per second holds: independent Monte Carlo.
 - **from a ladder's rate** (:func:`lterror.convergence`): the total MSE fitted as
-  ``MSE = C T**-alpha`` over the rungs gives ``T* = (C / RMSE_target**2) ** (1 / alpha)``, with the
-  percentile interval of the fit's bootstrap replicates. This is the honest answer for Markov
+  ``MSE = C T**-alpha`` over the rungs gives ``T* = (C / RMSE_target**2) ** (1 / alpha)``; its
+  interval is ``T* exp(+- t se)``, ``se`` the spread of ``log T*`` over the fit's bootstrap
+  replicates (corrected, with Student's t, as alpha's interval in :mod:`lterror.convergence`). This is the honest answer for Markov
   chains, QMC and biased but consistent algorithms (within the ladder's range; outside it the
   rate is extrapolated, and the result says so).
 
@@ -25,6 +26,7 @@ from typing import Sequence
 
 import numpy as np
 
+from lterror.convergence import _t975
 from lterror.errors import InputError
 
 __all__ = ["TargetTime", "time_to_target"]
@@ -133,12 +135,16 @@ def time_to_target(descriptors: Sequence, *, target_rmse: float | None = None, r
                 t = math.exp((log_c - math.log(r2)) / alpha) if alpha > 0 else math.inf
                 rep = fit.mse.replicates
                 ci = None
-                if rep is not None:
-                    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-                        ts = np.exp((rep[:, 0] - math.log(r2)) / rep[:, 1])
-                    ts = np.where(rep[:, 1] > 0, ts, np.inf)
-                    if np.mean(~np.isfinite(ts)) <= 0.025:
-                        ci = tuple(float(x) for x in np.quantile(ts, [0.025, 0.975]))
+                if rep is not None and alpha > 0:
+                    # log T* of each bootstrap replicate; its spread as alpha's (lterror.convergence):
+                    # corrected by sqrt(N / (N - 1)), times Student's t with N - 1 degrees of freedom
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        logs = np.where(rep[:, 1] > 0, (rep[:, 0] - math.log(r2)) / rep[:, 1], np.nan)
+                    n = min(int(r["n"]) for r in fit.rungs)
+                    if np.mean(~np.isfinite(logs)) <= 0.025:
+                        se = float(np.nanstd(logs, ddof=1)) * math.sqrt(n / (n - 1))
+                        half = _t975(n - 1) * se
+                        ci = (t * math.exp(-half), t * math.exp(half))
                 if not min(fit.times) <= t <= max(fit.times):
                     notes.append(f"T* = {t:.3g} s lies outside the ladder's {min(fit.times):.3g}-{max(fit.times):.3g} s: "
                                  "the rate is extrapolated")

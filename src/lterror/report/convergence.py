@@ -6,8 +6,8 @@
   slower than 1/T (METHOD.md section 4).
 - :func:`rate_figure`: the fitted exponent alpha per frequency bin with its 95 % bootstrap band,
   the band fits (low, mid, high thirds) as horizontal segments, and the line alpha = 1.
-- :func:`convergence_context`: per ladder of a report section, the two figures, the rungs and a
-  verdict per band, for templates/convergence.html.
+- :func:`convergence_context`: a report section's time to target (every algorithm) and, per ladder,
+  the two figures, the rungs and a verdict per band, for templates/convergence.html.
 """
 
 from __future__ import annotations
@@ -94,32 +94,47 @@ def convergence_figures(descriptors: Sequence, folder: str) -> dict[str, tuple[s
     return figs
 
 
-def convergence_context(descriptors: Sequence, save: Callable, figure: Callable) -> list[dict]:
-    """Per ladder of a section: its rungs, verdicts, notes and two figures (templates/convergence.html).
+def convergence_context(descriptors: Sequence, save: Callable, figure: Callable) -> dict:
+    """A section's time to target and ladders (templates/convergence.html).
 
-    ``save(fig, key)`` writes a figure under a key of :func:`convergence_figures` and returns its
-    paths; ``figure(path, alt, extra)`` makes the template's figure record.
+    ``targets``: per algorithm (rung 1 of a ladder) T* to the scene's best RMSE at its budget, its
+    interval, method and the equal-quality time ratio (:func:`lterror.target.time_to_target`);
+    ``ladders``: per ladder its rungs, verdicts, notes and two figures. ``save(fig, key)`` writes
+    a figure under a key of :func:`convergence_figures` and returns its paths; ``figure(path, alt,
+    extra)`` makes the template's figure record.
     """
     from lterror.convergence import convergence
     from lterror.errors import LterrorError, warn
+    from lterror.target import time_to_target
 
     names = ladders(descriptors)
-    if not names:
-        return []
+    result = None
+    out: dict = {"ladders": [], "targets": [], "target_rmse": None}
+    if names:
+        try:
+            result = convergence([d for d in descriptors if getattr(d, "rung", None)])
+        except LterrorError as exc:
+            warn(f"the convergence of {', '.join(names)} is not shown in the report ({exc})")
+            out["ladders"] = [{"name": n, "not_shown": str(exc)} for n in names]
+            names = []
     try:
-        result = convergence([d for d in descriptors if getattr(d, "rung", None)])
+        targets = time_to_target(descriptors, rates=result)
     except LterrorError as exc:
-        warn(f"the convergence of {', '.join(names)} is not shown in the report ({exc})")
-        return [{"name": n, "not_shown": str(exc)} for n in names]
-    out = []
+        warn(f"the time to target is not shown in the report ({exc})")
+        targets = []
+    out["targets"] = [{"name": t.name, "seconds": f"{t.seconds:.3g}", "method": t.method,
+                       "ci": None if t.seconds_ci95 is None else [f"{x:.3g}" for x in t.seconds_ci95],
+                       "ratio": f"{t.ratio:.3g}", "notes": list(t.notes)} for t in targets]
+    out["target_rmse"] = f"{targets[0].target_rmse:.4g}" if targets else None
     for i, name in enumerate(names):
         fit = next(f for f in result.fits if f.algorithm == name)
         rungs = save(rungs_figure(fit), f"ladder-rungs-{i}")
         rate = save(rate_figure(fit), f"ladder-rate-{i}")
-        out.append({"name": name, "not_shown": None, "time": fit.time, "with_reference": fit.with_reference,
-                    "rungs": [{"multiple": r["multiple"], "n": r["n"], "spp": f"{r['spp']:.4g}",
-                               "seconds": f"{r['seconds']:.3g}"} for r in fit.rungs],
-                    "verdicts": fit.verdicts(), "notes": list(fit.notes),
-                    "rungs_figure": figure(rungs[0], f"ESE means of the rungs of {name}", rungs[1:]),
-                    "rate_figure": figure(rate[0], f"convergence rate per frequency of {name}", rate[1:])})
+        out["ladders"].append({
+            "name": name, "not_shown": None, "time": fit.time, "with_reference": fit.with_reference,
+            "rungs": [{"multiple": r["multiple"], "n": r["n"], "spp": f"{r['spp']:.4g}",
+                       "seconds": f"{r['seconds']:.3g}"} for r in fit.rungs],
+            "verdicts": fit.verdicts(), "notes": list(fit.notes),
+            "rungs_figure": figure(rungs[0], f"ESE means of the rungs of {name}", rungs[1:]),
+            "rate_figure": figure(rate[0], f"convergence rate per frequency of {name}", rate[1:])})
     return out
