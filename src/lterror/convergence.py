@@ -46,7 +46,7 @@ import numpy as np
 
 from lterror.errors import InputError
 
-__all__ = ["BandFit", "LadderFit", "ConvergenceResult", "convergence", "band_slices", "fit_rate", "BANDS"]
+__all__ = ["BandFit", "LadderFit", "ConvergenceResult", "convergence", "band_slices", "fit_rate", "t975", "BANDS"]
 
 #: the bands of the fit, in order
 BANDS = ("low", "mid", "high")
@@ -255,7 +255,7 @@ def _rung_series(d, bands: dict[str, tuple[int, int]], bins: int) -> dict:
 _T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 
 
-def _t975(df: int) -> float:
+def t975(df: int) -> float:
     """The two-sided 95 % quantile of Student's t with ``df`` degrees of freedom."""
     if df in _T975:
         return _T975[df]
@@ -296,7 +296,7 @@ def _split(series: list[dict], times: np.ndarray, t_of, labels: list[str]) -> di
             reps = np.stack([fit_rate(j[0], j[idx])[1] for j in jack])
             with np.errstate(invalid="ignore"):
                 se = np.sqrt((k - 1) / k * np.sum((reps - reps.mean(axis=0)) ** 2, axis=0))
-            half = _t975(k - 1) * se
+            half = t975(k - 1) * se
         else:
             half = np.full(alpha.shape, np.nan)
         fits = {}
@@ -387,7 +387,7 @@ def _fit_ladder(scene, algorithm, rungs, time, resamples, rng) -> LadderFit:
     labels = ["bin"] * bins + list(BANDS) + ["mse"]
 
     n_min = min(s["x"].shape[0] for s in series)
-    q = _t975(n_min - 1)
+    q = t975(n_min - 1)
 
     def fit_all(p, bp):
         log_c, alpha = fit_rate(times, p)

@@ -26,7 +26,7 @@ from typing import Sequence
 
 import numpy as np
 
-from lterror.convergence import _t975
+from lterror.convergence import t975
 from lterror.errors import InputError
 
 __all__ = ["TargetTime", "time_to_target"]
@@ -143,7 +143,7 @@ def time_to_target(descriptors: Sequence, *, target_rmse: float | None = None, r
                     n = min(int(r["n"]) for r in fit.rungs)
                     if np.mean(~np.isfinite(logs)) <= 0.025:
                         se = float(np.nanstd(logs, ddof=1)) * math.sqrt(n / (n - 1))
-                        half = _t975(n - 1) * se
+                        half = t975(n - 1) * se
                         ci = (t * math.exp(-half), t * math.exp(half))
                 if not min(fit.times) <= t <= max(fit.times):
                     notes.append(f"T* = {t:.3g} s lies outside the ladder's {min(fit.times):.3g}-{max(fit.times):.3g} s: "
