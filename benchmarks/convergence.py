@@ -96,10 +96,8 @@ def _trial_target(seed: int) -> dict:
     rates = {"low": 1.0, "mid": 1.0, "high": 1.0}
     ds = ladder_descriptors(multiples=MULTIPLES, n=16, seed=seed, reference=True, rates=rates)
     target = 0.25  # RMSE: true T* = 3 / 0.25**2 = 48 s, outside the ladder (1-8 s): extrapolated
-    rows = {r.method: r for r in time_to_target(ds, target_rmse=target, resamples=RESAMPLES, seed=seed)}
     ladder = time_to_target(ds, target_rmse=target, resamples=RESAMPLES, seed=seed)[0]
     per_second = time_to_target(ds[:1], target_rmse=target)[0]
-    del rows
     true_t = 3.0 / target ** 2
     (a, b), (c, d) = ladder.seconds_ci95, per_second.seconds_ci95
     return {"overlap": max(a, c) <= min(b, d), "per-second covers": c <= true_t <= d,
@@ -139,44 +137,60 @@ def simulated_n(width: float = 0.10, k: int = 8, trials: int = 400) -> int:
     return hi
 
 
+def table_rates(pool, r: int) -> None:
+    from lterror.example_ladder import LADDER_RATES
+
+    print(f"1. coverage of alpha_ci95 (reference-less, ladder {MULTIPLES}, {RESAMPLES} resamples), R = {r}")
+    print("| N | band | true alpha | coverage | mean width | mean error of alpha |\n|---|---|---|---|---|---|")
+    truth = dict(LADDER_RATES, mse=_true_mse_alpha(LADDER_RATES, [float(m) for m in MULTIPLES]))
+    for n in (8, 16, 32):
+        res = list(pool.map(_trial_rates, [(seed, n) for seed in range(r)], chunksize=4))
+        for band in ("low", "mid", "high", "mse"):
+            hits = sum(x[band][0] for x in res)
+            width = np.nanmean([x[band][1] for x in res])
+            err = np.mean([x[band][2] for x in res])
+            print(f"| {n} | {band} | {truth[band]:.3f} | {_rate(hits, r)} | {width:.3f} | {err:+.3f} |")
+
+
+def table_parts(pool, r: int) -> None:
+    print(f"\n2. with a reference and a squared bias (T^-0.5, low band), N = 16, R = {r}")
+    res = list(pool.map(_trial_parts, range(r), chunksize=4))
+    print("| part | coverage |\n|---|---|")
+    for key in res[0]:
+        print(f"| {key} | {_rate(sum(x[key] for x in res), r)} |")
+
+
+def table_target(pool, r: int) -> None:
+    print(f"\n3. time to target, independent MC (all 1/T), N = 16, target RMSE 0.25 (true T* 48 s), R = {r}")
+    res = list(pool.map(_trial_target, range(r), chunksize=4))
+    print("| check | rate |\n|---|---|")
+    for key in res[0]:
+        print(f"| {key} | {_rate(sum(x[key] for x in res), r)} |")
+
+
+def table_plan(pool, r: int) -> None:
+    r = min(r, 200)
+    print(f"\n4. plan: predicted N / simulated N ({SIMULATED_N}) for a 10 % mse interval, pilots of 200, R = {r}")
+    ratios = np.array(list(pool.map(_trial_plan, range(r))))
+    print(f"median {np.median(ratios):.3f}, 5-95 % {np.quantile(ratios, 0.05):.3f}-{np.quantile(ratios, 0.95):.3f}, "
+          f"share within 25 %: {_rate(int(np.sum(np.abs(ratios - 1) <= 0.25)), ratios.size)}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=500)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--tables", default="1,2,3,4", help="which tables, e.g. 3 or 1,2")
     ap.add_argument("--simulate-n", action="store_true", help="measure SIMULATED_N again")
     args = ap.parse_args()
-    r = args.trials
     t0 = time.perf_counter()
+    tables = {int(x) for x in args.tables.split(",")}
     with ProcessPoolExecutor(args.workers) as pool:
-        print(f"1. coverage of alpha_ci95 (reference-less, ladder {MULTIPLES}, {RESAMPLES} resamples), R = {r}")
-        print("| N | band | true alpha | coverage | mean width | mean error of alpha |\n|---|---|---|---|---|---|")
-        from lterror.example_ladder import LADDER_RATES
-
-        truth = dict(LADDER_RATES, mse=_true_mse_alpha(LADDER_RATES, [float(m) for m in MULTIPLES]))
-        for n in (8, 16, 32):
-            res = list(pool.map(_trial_rates, [(seed, n) for seed in range(r)], chunksize=4))
-            for band in ("low", "mid", "high", "mse"):
-                hits = sum(x[band][0] for x in res)
-                width = np.nanmean([x[band][1] for x in res])
-                err = np.mean([x[band][2] for x in res])
-                print(f"| {n} | {band} | {truth[band]:.3f} | {_rate(hits, r)} | {width:.3f} | {err:+.3f} |")
-        print(f"\n2. with a reference and a squared bias (T^-0.5, low band), N = 16, R = {r}")
-        res = list(pool.map(_trial_parts, range(r), chunksize=4))
-        print("| part | coverage |\n|---|---|")
-        for key in res[0]:
-            print(f"| {key} | {_rate(sum(x[key] for x in res), r)} |")
-        print(f"\n3. time to target, independent MC (all 1/T), N = 16, target RMSE 0.25 (true T* 48 s), R = {r}")
-        res = list(pool.map(_trial_target, range(r), chunksize=4))
-        print("| check | rate |\n|---|---|")
-        for key in res[0]:
-            print(f"| {key} | {_rate(sum(x[key] for x in res), r)} |")
-        if args.simulate_n:
-            print(f"\nsimulated N for a 10 % width: {simulated_n()}")
-        print(f"\n4. plan: predicted N / simulated N ({SIMULATED_N}) for a 10 % mse interval, pilots of 200, "
-              f"R = {min(r, 200)}")
-        ratios = np.array(list(pool.map(_trial_plan, range(min(r, 200)))))
-        print(f"median {np.median(ratios):.3f}, 5-95 % {np.quantile(ratios, 0.05):.3f}-{np.quantile(ratios, 0.95):.3f}, "
-              f"share within 25 %: {_rate(int(np.sum(np.abs(ratios - 1) <= 0.25)), ratios.size)}")
+        for k, table in ((1, table_rates), (2, table_parts), (3, table_target), (4, table_plan)):
+            if k in tables:
+                table(pool, args.trials)
+    if args.simulate_n:
+        print(f"\nsimulated N for a 10 % width: {simulated_n()}")
     print(f"\n({time.perf_counter() - t0:.0f} s)")
 
 

@@ -93,8 +93,8 @@ def test_no_ladder_and_old_descriptors_are_named_errors():
 def test_time_to_target_per_second_agrees_with_the_ladders_fit():
     """Independent Monte Carlo (every component 1/T, pixel variance 3/T) with a reference: T* from
     mse per second and from the ladder's fit have overlapping intervals (measured over 500 seeds
-    in benchmarks/convergence.py, table 3: about 0.96, so this fixed seed's check fails for about
-    4 % of seeds), and the per-second one contains the truth 3 / RMSE^2 = 12 s (0.94)."""
+    in benchmarks/convergence.py, table 3: 0.974, so this fixed seed's check fails for about 3 % of
+    seeds), and the per-second one contains the truth 3 / RMSE^2 = 12 s (0.938)."""
     rates = {"low": 1.0, "mid": 1.0, "high": 1.0}
     ds = ladder_descriptors(n=16, seed=11, reference=True, rates=rates)
     ladder = time_to_target(ds, target_rmse=0.5)[0]

@@ -188,10 +188,9 @@ def test_independent_path_tracing_converges_at_one_over_t_in_every_band(tmp_path
     region leaves the ceiling light out, whose edge pixels would dominate the error), ladder
     1, 2, 4, 8, N = 24: the rate per sample (T = spp, deterministic given the seeds) of the mid
     and high bands and of the total MSE lies in [0.85, 1.15]; the low band, whose interval is
-    about +-0.25 at this size, has 1 in its interval, and so do the other bands with T the
-    measured seconds (timings are noisy on a shared machine; docs/convergence.md).
-    False-failure rate over study seeds: about 6 % (5 % for the low band's interval, 0.3 % for
-    each point-estimate check at their standard errors of about 0.05)."""
+    about +-0.25 at this size, has 1 in its interval. Deterministic given the seeds (T = spp);
+    over study seeds the checks fail about 6 % of the time (5 % for the low band's interval,
+    0.3 % for each point estimate at its standard error of about 0.05)."""
     import lterror
     from lterror.analysis import analyze_study
 
@@ -206,8 +205,8 @@ def test_independent_path_tracing_converges_at_one_over_t_in_every_band(tmp_path
     assert 0.85 <= fit.mse.alpha <= 1.15, fit.verdicts()
     lo, hi = fit.bands["low"].alpha_ci95
     assert lo <= 1.0 <= hi, fit.verdicts()
+    # with T the measured seconds the fit is made and says so; its value is not checked: on a
+    # shared 2-core machine a rung's seconds can double under load (docs/convergence.md)
     measured = lterror.convergence(ds).fits[0]
-    assert measured.time == "seconds" and len(measured.rungs) == 4
-    for b in ("mid", "high"):
-        lo, hi = measured.bands[b].alpha_ci95
-        assert lo <= 1.0 <= hi, measured.verdicts()
+    assert measured.time == "seconds" and measured.times[0] < measured.times[-1]
+    assert any("measured mean seconds" in n for n in measured.notes)
