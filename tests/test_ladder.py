@@ -104,52 +104,59 @@ def _rows(out: Path) -> dict[str, list[dict]]:
     return by
 
 
+def _noise_study(tmp_path: Path, budgets: str, *, runs: int = 3) -> str:
+    """A ladder ``noise`` and an algorithm named ``noise 2x``, both a `command` renderer writing
+    noise from its seed (no renderer to start: fast); scene a file the command ignores."""
+    folder = tmp_path / "noise"
+    folder.mkdir(exist_ok=True)
+    table, gate = gate_algorithm(folder, name="noise")
+    gate.touch()  # always open
+    (tmp_path / "scene.txt").write_text("the command renderer ignores its scene")
+    other = table.replace('name = "noise"', 'name = "noise 2x"')
+    return (f'name = "ladder"\nseed = 4\nruns = {runs}\nresolution = [8, 8]\n[[scene]]\nname = "s"\n'
+            f'file = "scene.txt"\n' + table + f"budgets = {budgets}\n" + other)
+
+
 def test_a_ladder_renders_each_rung_in_its_folder_and_a_later_rung_alone(tmp_path):
     toml = tmp_path / "study.toml"
-    toml.write_text(STUDY.format(runs=3, budgets="[1, 2]"))
+    toml.write_text(_noise_study(tmp_path, "[1, 2]"))
     out = tmp_path / "out"
     summary = generate(toml, out=out, progress=False, workers=2)
     assert summary.ok and summary.rendered == 9
     rows = _rows(out)
-    assert sorted(rows) == ["pt", "pt 2x", "pt @2x"]
-    assert {r["spp"] for r in rows["pt @2x"]} == {4} and {r["spp"] for r in rows["pt"]} == {2}
-    assert {Path(r["path"]).parent.as_posix() for r in rows["pt @2x"]} == {"runs/cornell/pt@2x"}
-    assert {Path(r["path"]).parent.as_posix() for r in rows["pt 2x"]} == {"runs/cornell/pt-2x"}
-    assert [r["seed"] for r in rows["pt @2x"]] == [run_seed(4, 0, i, multiple=2) for i in range(3)]
+    assert sorted(rows) == ["noise", "noise 2x", "noise @2x"]
+    assert {r["spp"] for r in rows["noise @2x"]} == {2} and {r["spp"] for r in rows["noise"]} == {1}
+    assert {Path(r["path"]).parent.as_posix() for r in rows["noise @2x"]} == {"runs/s/noise@2x"}
+    assert {Path(r["path"]).parent.as_posix() for r in rows["noise 2x"]} == {"runs/s/noise-2x"}
+    assert [r["seed"] for r in rows["noise @2x"]] == [run_seed(4, 0, i, multiple=2) for i in range(3)]
     before = {r["path"]: r["seed"] for rs in rows.values() for r in rs}
     # a rung added later: only its runs are rendered, every other seed and file stays
-    toml.write_text(STUDY.format(runs=3, budgets="[1, 2, 4]"))
+    toml.write_text(_noise_study(tmp_path, "[1, 2, 4]"))
     summary = generate(toml, out=out, progress=False, workers=2)
     assert summary.ok and (summary.rendered, summary.skipped) == (3, 9)
     rows = _rows(out)
-    assert {r["path"]: r["seed"] for a, rs in rows.items() if a != "pt @4x" for r in rs} == before
-    assert {r["spp"] for r in rows["pt @4x"]} == {8}
+    assert {r["path"]: r["seed"] for a, rs in rows.items() if a != "noise @4x" for r in rs} == before
+    assert {r["spp"] for r in rows["noise @4x"]} == {4}
 
     from lterror.analysis import analyze_study
 
     ds = {d.name: d for d in analyze_study(out)}
-    assert sorted(ds) == ["pt", "pt 2x", "pt @2x", "pt @4x"]
-    assert ds["pt 2x"].rung is None
-    assert ds["pt"].rung["multiple"] == 1 and ds["pt @4x"].rung == {
-        "ladder": "pt", "multiple": 4, "spp": 8.0, "target_seconds": None,
-        "seconds": pytest.approx(sum(r["seconds"] for r in rows["pt @4x"]) / 3)}
-    assert (out / "descriptors" / "cornell" / "pt@4x.json").is_file()
-    assert (out / "descriptors" / "cornell" / "pt-2x.json").is_file()
+    assert sorted(ds) == ["noise", "noise 2x", "noise @2x", "noise @4x"]
+    assert ds["noise 2x"].rung is None
+    assert ds["noise"].rung["multiple"] == 1 and ds["noise @4x"].rung == {
+        "ladder": "noise", "multiple": 4, "spp": 4.0, "target_seconds": None,
+        "seconds": pytest.approx(sum(r["seconds"] for r in rows["noise @4x"]) / 3)}
+    assert (out / "descriptors" / "s" / "noise@4x.json").is_file()
+    assert (out / "descriptors" / "s" / "noise-2x.json").is_file()
 
 
 @pytest.mark.slow
 def test_a_ladder_study_killed_mid_way_resumes(tmp_path):
     """SIGKILL once 4 runs are done (a gated algorithm last, so that the study cannot end first);
-    the resume renders every run of every rung exactly once with its seed. The ladder is a
-    `command` renderer writing noise (no renderer to start: the test stays fast)."""
-    fast = tmp_path / "fast"
-    fast.mkdir()
-    fast_table, fast_gate = gate_algorithm(fast, name="noise")
-    fast_gate.touch()  # always open: its runs end at once
+    the resume renders every run of every rung exactly once with its seed."""
     gate_table, gate = gate_algorithm(tmp_path)
-    (tmp_path / "scene.txt").write_text("the command renderers ignore their scene")
-    text = ('name = "kill"\nseed = 4\nruns = 4\nresolution = [8, 8]\n[[scene]]\nname = "s"\nfile = "scene.txt"\n'
-            + fast_table + "budgets = [1, 2, 4]\n" + gate_table)
+    text = _noise_study(tmp_path, "[1, 2, 4]", runs=4).split("[[algorithm]]")
+    text = "[[algorithm]]".join(text[:2]) + gate_table  # the ladder, then the gated algorithm
     toml = tmp_path / "study.toml"
     toml.write_text(text)
     out = tmp_path / "out"
