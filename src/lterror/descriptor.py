@@ -26,7 +26,8 @@ ARRAY_KEYS = ("frequency", "ese_mean", "ese_bands", "sdpp", "covariance", "mse_p
 #: arrays lterror adds beside METHOD.md's (present when computed)
 OPTIONAL_ARRAY_KEYS = ("ese_mean_ci95", "mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_n_naive", "run_errors",
                        "run_errors_index", "ese_runs", "error_moment4", "spectrum_2d", "tile_ese",
-                       "tile_frequency", "bias_image", "bias_se")
+                       "tile_frequency", "bias_image", "bias_se", "ese_of_mean", "ese_of_mean_jackknife",
+                       "mse_of_mean_jackknife", "run_group")
 #: prefix of the NPZ names holding the accumulators' state, from which ``--add-to`` grows a
 #: descriptor (:mod:`lterror.analysis.grow`)
 STATE_PREFIX = "state_"
@@ -159,6 +160,18 @@ class Descriptor:
         ``renderer_versions``, ``facts``: the distinct algorithm facts the backend recorded
         (integrator, sampler, sampler_kind, consistent_biased), ``threads``, ``hosts``), so that the
         report needs nothing but the descriptor.
+    ese_of_mean : numpy.ndarray or None
+        ``bins``: the time-normalised radial power spectrum of the mean of the runs' errors,
+        ``(Ybar - Y_ref) sqrt(tau mean_spp)`` (zero without a reference): with ``ese_runs`` what
+        :func:`lterror.convergence` splits into variance and squared bias.
+    ese_of_mean_jackknife, mse_of_mean_jackknife, run_group : numpy.ndarray or None
+        With a reference: the spectrum (``groups x bins``) and the MSE (image units) of the mean
+        error without each group of runs (run index mod 10), and each run's group: the
+        delete-a-group jackknife of the variance/bias split.
+    rung : dict or None
+        For a rung of a budget ladder (``budgets`` in a study): ``ladder`` (the algorithm),
+        ``multiple``, ``spp`` (mean rendered), ``target_seconds`` (or None) and ``seconds`` (the
+        measured mean seconds per run, the T of the convergence fit).
     channels : dict
         With ``channels="rgb"``: the per-channel descriptors ``{"R": ..., "G": ..., "B": ...}``.
     """
@@ -228,6 +241,11 @@ class Descriptor:
     inputs: int | None = None
     run_errors_missing: list | None = None
     state: dict | None = field(default=None, repr=False)
+    ese_of_mean: np.ndarray | None = None
+    ese_of_mean_jackknife: np.ndarray | None = None
+    mse_of_mean_jackknife: np.ndarray | None = None
+    run_group: np.ndarray | None = None
+    rung: dict | None = None
     channels: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -311,6 +329,7 @@ class Descriptor:
             study_facts=self.study_facts,
             tiles=int(self.tiles), anisotropy=self.anisotropy, reference_sha256=self.reference_sha256,
             inputs=self.inputs, run_errors_missing=self.run_errors_missing,
+            rung=self.rung,
         )
         return d
 
@@ -542,6 +561,9 @@ def load(path: str | os.PathLike) -> Descriptor:
         reference_sha256=meta.get("reference_sha256"), inputs=meta.get("inputs"),
         run_errors_missing=meta.get("run_errors_missing"),
         state={k[len(STATE_PREFIX):]: v for k, v in arrays.items() if k.startswith(STATE_PREFIX)} or None,
+        ese_of_mean=arrays.get("ese_of_mean"), rung=meta.get("rung"),
+        ese_of_mean_jackknife=arrays.get("ese_of_mean_jackknife"),
+        mse_of_mean_jackknife=arrays.get("mse_of_mean_jackknife"), run_group=arrays.get("run_group"),
     )
 
 

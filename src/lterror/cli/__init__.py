@@ -26,6 +26,9 @@ _COMMANDS = [
     ("lterror.cli.generate", "generate"),
     ("lterror.cli.generate", "demo"),
     ("lterror.cli.reproduce", "reproduce"),
+    ("lterror.cli.convergence", "convergence"),
+    ("lterror.cli.compare", "compare"),
+    ("lterror.cli.plan", "plan"),
 ]
 # (module, attribute) of each ``lterror plot`` sub-command defined outside cli/report.py
 _PLOT_COMMANDS = [("lterror.cli.maps", name) for name in ("winner", "bias", "spectrum_2d", "local_ese")]
