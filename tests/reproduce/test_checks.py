@@ -145,3 +145,44 @@ def test_convergence_ratio_of_unbiased_monte_carlo_is_one():
 def test_findings_serialise_without_nan():
     f = checks.Finding("e", "x", float("nan"), (float("nan"), 1.0), "t", NOT_CHECKED)
     assert f.as_json()["measured"] is None and f.as_json()["interval"] == [None, 1.0]
+
+
+def test_wins_somewhere_is_the_winner_maps_share():
+    """A has a quarter of B's variance in the left half of the image and the same in the right:
+    the share where A wins is about a half (the winner map's power at N = 40 for a 4x ratio is
+    near 1), B wins nowhere."""
+    rng = np.random.default_rng(5)
+    sd_a = np.ones((32, 32))
+    sd_a[:, :16] = 0.5
+    truth = np.full((32, 32), 1.0)
+    a = lterror.analyze([truth + rng.normal(0, 1, (32, 32)) * sd_a for _ in range(40)], reference=truth, spp=1,
+                        seconds=1.0, name="a")
+    b = lterror.analyze([truth + rng.normal(0, 1, (32, 32)) for _ in range(40)], reference=truth, spp=1, seconds=1.0,
+                        name="b")
+    f = checks.wins_somewhere("e", "s", a, b)
+    assert f.verdict == MEASURED and 0.4 < f.measured <= 0.5 and "b wins 0.0%" in f.note
+
+
+def test_blotchiest_tile_is_located():
+    rng = np.random.default_rng(6)
+    truth = np.full((32, 32), 1.0)
+    runs_a, runs_b = [], []
+    for _ in range(20):
+        blotch = np.zeros((32, 32))
+        blotch[24:, 24:] = rng.normal(0, 2.0)  # one correlated tile (bottom right of 4 x 4)
+        runs_a.append(truth + rng.normal(0, 0.3, (32, 32)) + blotch)
+        runs_b.append(truth + rng.normal(0, 0.3, (32, 32)))
+    a = lterror.analyze(runs_a, reference=truth, spp=1, seconds=1.0, name="a", tiles=4)
+    b = lterror.analyze(runs_b, reference=truth, spp=1, seconds=1.0, name="b", tiles=4)
+    f = checks.blotchiest_tile("e", "s", a, b)
+    assert f.measured > 5 and "tile (row 3, column 3)" in f.note
+
+
+def test_ladder_rates_of_unbiased_monte_carlo():
+    from lterror.example_ladder import ladder_descriptors
+
+    rows = checks.ladder_rates("e", "s", ladder_descriptors(multiples=(1, 4, 16), n=16), time="seconds")
+    bands = [r for r in rows if "squared bias" not in r.finding]
+    assert {r.verdict for r in rows} == {MEASURED} and len(bands) == 3
+    for r in bands:  # the synthetic ladder's error falls as 1/T in every band
+        assert r.interval[0] < 1.0 < r.interval[1], r

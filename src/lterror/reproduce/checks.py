@@ -218,3 +218,47 @@ def convergence_ratio(experiment: str, scene: str, short, long, *, factor: float
         out.append(_row(experiment, f"{scene}: {long.name} over {short.name}, {band} band (time normalised)", m,
                         "reported (1: converges as 1/T)", None, note))
     return out
+
+
+def wins_somewhere(experiment: str, scene: str, mlt, pt) -> Finding:
+    """The paper's point that MLT can lose on MSE while winning on some lighting effects: the
+    share of the image where ``mlt``'s per-pixel error variance is lower than ``pt``'s at equal
+    time, by the winner map (:func:`lterror.maps.winner_map`: Welch tests, false discovery rate 5 %
+    over the pixels), zero included. A reported row."""
+    from lterror.maps import winner_map
+
+    w = winner_map(mlt, pt, fdr=0.05)
+    return Finding(experiment, f"{scene}: share of the image where {mlt.name} wins at equal time (winner map)",
+                   float(w.share_a), None, "reported (FDR 5 %)", MEASURED,
+                   f"{pt.name} wins {w.share_b:.1%}")
+
+
+def blotchiest_tile(experiment: str, scene: str, mlt, pt) -> Finding:
+    """Where the chains break up: the largest low/high ratio of a tile's ensemble mean (local ESE,
+    :func:`lterror.maps.local_ese`) of ``mlt`` over ``pt``'s largest. A reported row."""
+    from lterror.maps import local_ese
+
+    a, b = local_ese(mlt), local_ese(pt)
+    ra, rb = float(np.nanmax(a.ratio)), float(np.nanmax(b.ratio))
+    tile = np.unravel_index(int(np.nanargmax(a.ratio)), a.ratio.shape)
+    return Finding(experiment, f"{scene}: the blotchiest tile's low/high ratio, {mlt.name} over {pt.name} (local ESE)",
+                   ra / rb, None, "reported", MEASURED,
+                   f"{mlt.name} {ra:.3g} in tile (row {tile[0]}, column {tile[1]}) of {a.tiles}x{a.tiles}; "
+                   f"{pt.name} {rb:.3g}")
+
+
+def ladder_rates(experiment: str, scene: str, rungs: Sequence, *, time: str = "seconds") -> list[Finding]:
+    """Per band, the effective rate alpha of P ~ T^-alpha over a budget ladder's rungs
+    (:func:`lterror.convergence`, bootstrap over runs within each rung), and with a reference the
+    squared-bias part's; reported rows (alpha = 1: converges as 1/T)."""
+    from lterror.convergence import convergence
+
+    (fit,) = convergence(list(rungs), time=time).fits
+    out = []
+    for band, f in fit.bands.items():
+        out.append(Finding(experiment, f"{scene}: {fit.algorithm}, {band} band: alpha (P ~ T^-alpha, T in {time})",
+                           f.alpha, f.alpha_ci95, "reported (1: converges as 1/T)", MEASURED, f.verdict(band)))
+    for band, f in ((fit.parts or {}).get("bias2") or {}).items():
+        out.append(Finding(experiment, f"{scene}: {fit.algorithm}, {band} band: alpha of the squared bias",
+                           f.alpha, f.alpha_ci95, "reported", MEASURED))
+    return out

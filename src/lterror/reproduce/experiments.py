@@ -110,7 +110,7 @@ def _pt_vs_pssmlt(ctx) -> list[Finding]:
     for scene in PT_VS_PSSMLT_SCENES[mode.name]:
         ds = ctx.study(f"pt-vs-pssmlt-{scene}", study_text(
             f"PT versus PSSMLT on {scene}", seed=2019, runs=mode.runs, size=mode.size, scenes=[{"name": scene}],
-            algorithms=[_lux_pt(mode, 8), _lux_pssmlt(mode, 8), _mitsuba_pt(mode, 8)]))
+            algorithms=[_lux_pt(mode, 8), _lux_pssmlt(mode, 8), _mitsuba_pt(mode, 8)]), tiles=4)
         pt, mlt, mi = ds["lux pt"], ds["lux pssmlt"], ds["mitsuba pt"]
         out += [ctx.soft(checks.is_flat("pt_vs_pssmlt", scene, pt)), ctx.soft(checks.is_flat("pt_vs_pssmlt", scene, mi))]
         gate = checks.means_agree("pt_vs_pssmlt", scene, mlt, pt)
@@ -123,6 +123,9 @@ def _pt_vs_pssmlt(ctx) -> list[Finding]:
         for check, what, threshold in compared:
             out.append(ctx.soft(check("pt_vs_pssmlt", scene, mlt, pt)) if gate.verdict == checks.PASS else
                        checks.not_checked("pt_vs_pssmlt", what, threshold, "the mean images disagree at this budget"))
+        out.append(checks.wins_somewhere("pt_vs_pssmlt", scene, mlt, pt) if gate.verdict == checks.PASS else
+                   checks.not_checked("pt_vs_pssmlt", f"{scene}: share of the image where {mlt.name} wins at equal "
+                                      "time (winner map)", "reported (FDR 5 %)", "the mean images disagree"))
         ctx.keep(f"pt_vs_pssmlt:{scene}", ds)
     return out
 
@@ -169,19 +172,23 @@ def _chains(ctx) -> list[Finding]:
     pt, mlt = ds["lux pt"], ds["lux pssmlt"]
     out = [checks.more_low_frequency("chains", "ajar", mlt, pt),
            checks.wider_tail("chains", "ajar", mlt, pt)]
-    return [checks.Finding(f.experiment, f.finding, f.measured, f.interval, "reported", checks.MEASURED, f.note)
-            for f in out]
+    out = [checks.Finding(f.experiment, f.finding, f.measured, f.interval, "reported", checks.MEASURED, f.note)
+           for f in out]
+    return out + [checks.blotchiest_tile("chains", "ajar", mlt, pt)]
 
 
 def _biased_consistent(ctx) -> list[Finding]:
     mode = ctx.mode
-    short = {"name": "vcm T", "renderer": "luxcore", "integrator": "vcm", "max_depth": 8, "spp": mode.ladder_spp}
-    long = {**short, "name": "vcm 16T", "spp": 16 * mode.ladder_spp}
+    # a budget ladder T, 4T, 16T: each rung fresh runs of that length (not a continuation)
+    vcm = {"name": "vcm", "renderer": "luxcore", "integrator": "vcm", "max_depth": 8, "spp": mode.ladder_spp,
+           "budgets": [1, 4, 16]}
     ref = {"name": "ajar", "reference": {"algorithm": "lux pt", "spp": mode.reference_spp, "runs": 8}}
     ds = ctx.study("biased-consistent-ajar", study_text(
-        "VCM at T and 16T on ajar", seed=16, runs=max(10, mode.runs // 2), size=mode.size, scenes=[ref],
-        algorithms=[_lux_pt(mode, 8, f"spp = {mode.ladder_spp}"), short, long]))
-    return checks.convergence_ratio("biased_consistent", "ajar", ds["vcm T"], ds["vcm 16T"], factor=16.0)
+        "VCM at T, 4T and 16T on ajar", seed=16, runs=max(10, mode.runs // 2), size=mode.size, scenes=[ref],
+        algorithms=[_lux_pt(mode, 8, f"spp = {mode.ladder_spp}"), vcm]))
+    rungs = sorted((d for d in ds.values() if d.rung is not None), key=lambda d: d.rung["multiple"])
+    out = checks.convergence_ratio("biased_consistent", "ajar", rungs[0], rungs[-1], factor=16.0)
+    return out + checks.ladder_rates("biased_consistent", "ajar", rungs)
 
 
 def _mse_vs_n(ctx) -> list[Finding]:

@@ -45,9 +45,10 @@ class _Context:
         self._kept: dict[str, dict] = {}
         self.rendered = 0
 
-    def study(self, folder: str, text: str) -> dict[str, Any]:
-        """Generate (or resume) the study ``text`` in ``OUT/folder``, analyse and report it; its
-        descriptors by algorithm name."""
+    def study(self, folder: str, text: str, **analysis) -> dict[str, Any]:
+        """Generate (or resume) the study ``text`` in ``OUT/folder``, analyse (with the options
+        ``analysis`` of :func:`lterror.analysis.analyze`) and report it; its descriptors by
+        algorithm name (a ladder's rungs by their labels)."""
         from lterror.analysis import analyze_study
         from lterror.io.atomic import atomic_write_text
         from lterror.report.html import report
@@ -68,11 +69,11 @@ class _Context:
         # a study that rendered nothing now and whose analysis recorded these very runs is not
         # analysed and reported again: the check reads the same descriptors
         stamp = root / ".lterror-reproduce.json"
-        state = {"lterror": _version(), "study": text, "done": summary.done + summary.rendered}
+        state = {"lterror": _version(), "study": text, "done": summary.done + summary.rendered, "analysis": analysis}
         descriptors = _analysed(root, stamp, state) if rendered == 0 else None
         index = StudyDir(root).report / "index.html"
         if descriptors is None or not index.is_file():
-            descriptors = analyze_study(root)
+            descriptors = analyze_study(root, **analysis)
             index = report(root)
             atomic_write_text(stamp, json.dumps(state))
         self.links.setdefault(self.experiment, []).append((folder, index.relative_to(self.out).as_posix()))
@@ -130,10 +131,21 @@ def _analysed(root: Path, stamp: Path, state: dict) -> list | None:
             return None
         study = StudyDir(root)
         with Manifest(study.manifest_path) as m:
-            pairs = m.pairs()
+            pairs = [(r["scene"], r["algorithm"]) for r in _done_pairs(m)]
         return [load(study.descriptors / (pair_path(*pair) + ".json")) for pair in pairs]
     except (OSError, ValueError, LterrorError):
         return None
+
+
+def _done_pairs(manifest) -> list[dict]:
+    """One row per (scene, algorithm or rung) with finished runs, in the study's order."""
+    seen, out = set(), []
+    for row in manifest.runs(status="done"):
+        key = (row["scene"], row["algorithm"])
+        if key not in seen:
+            seen.add(key)
+            out.append(row)
+    return out
 
 
 def reproduce(*, mode: str = "default", only: Iterable[str] | None = None, out: str | os.PathLike | None = None,
