@@ -1,4 +1,5 @@
-"""The built-in procedural scenes: ``cornell``, ``caustic``, ``torus``, ``ajar`` and ``box``.
+"""The built-in procedural scenes: ``cornell``, ``caustic``, ``torus``, ``ajar``, ``box``, ``bottle``
+and ``bathroom``.
 
 Each scene is built from triangle meshes, the material kinds of :mod:`lterror.scenes.model` and
 one-sided area lights, so that every backend renders the same thing. Nothing is downloaded.
@@ -33,7 +34,8 @@ BOX_LIGHT_POWER = 80.0
 class SceneParameter:
     """One parameter of a built-in scene.
 
-    ``kind`` is ``float`` or ``str``; floats must lie in ``(low, high]``, strings in ``choices``.
+    ``kind`` is ``float``, ``str`` or ``bool``; floats must lie in ``(low, high]``, strings in
+    ``choices``, booleans be ``true`` or ``false`` (a TOML boolean, not a string or a number).
     """
 
     default: Any
@@ -44,11 +46,18 @@ class SceneParameter:
     choices: tuple[str, ...] = ()
 
     def allowed(self) -> str:
+        if self.kind is bool:
+            return "true or false"
         if self.kind is str:
             return "one of " + ", ".join(repr(c) for c in self.choices)
         return f"a number in ({self.low:g}, {self.high:g}]"
 
     def check(self, scene: str, name: str, value: Any) -> Any:
+        if self.kind is bool:
+            if not isinstance(value, bool):
+                raise StudyError(f"scene {scene!r}: {name} = {value!r} is not allowed; allowed values: "
+                                 f"{self.allowed()} (a boolean, e.g. {name} = {str(self.default).lower()})")
+            return value
         if self.kind is str:
             if value not in self.choices:
                 raise StudyError(f"scene {scene!r}: {name} = {value!r} is not allowed; "
@@ -227,6 +236,124 @@ def _box(glass_roughness: float, light_size: float) -> Scene:
                  parameters={"glass_roughness": glass_roughness, "light_size": light_size})
 
 
+# --------------------------------------------------------------------------------------------
+# bottle
+
+
+#: power of the ``bottle`` scene's light in radiance x area (equal for every light_size)
+BOTTLE_LIGHT_POWER = 10.0
+#: indices of refraction of the bottle's glass and of its liquid (water)
+GLASS_IOR, LIQUID_IOR = 1.5, 1.33
+
+
+def _bottle(liquid: bool, light_size: float) -> Scene:
+    radiance = BOTTLE_LIGHT_POWER / light_size**2
+    table_top = 0.75
+    mats = {"wall": Material("diffuse", (0.45, 0.5, 0.58)), "floor": Material("diffuse", (0.35, 0.33, 0.3)),
+            "table": Material("diffuse", (0.62, 0.58, 0.52)),
+            # one material per interface, named by the media on its two sides (model.Material)
+            "glass_air": Material("dielectric", ior=GLASS_IOR),
+            "glass_liquid": Material("dielectric", ior=GLASS_IOR, exterior_ior=LIQUID_IOR),
+            "liquid_air": Material("dielectric", ior=LIQUID_IOR),
+            "emitter": EMITTER_MATERIAL}
+    shell = g.bottle(radius=0.13, neck_radius=0.045, body_height=0.3, shoulder_height=0.43, height=0.58,
+                     wall=0.012, bottom=0.03, level=0.2 if liquid else None)
+    # standing on the table (1e-4 above, so the bottom and the table top never coincide)
+    lift = lambda geo: g.transform(geo, translate=(0.1, table_top + 1e-4, -0.1))  # noqa: E731
+    room = g.box((-2.0, 0.0, -2.0), (2.0, 2.6, 2.0), inward=True, skip=("-y",))
+    meshes = [
+        g.mesh("room", room, "wall"),
+        g.mesh("floor", g.rect((0, 0, 0), (4, 4), "+y"), "floor"),
+        g.mesh("table", g.box((-0.9, table_top - 0.04, -0.7), (0.9, table_top, 0.5), skip=("-y",)), "table"),
+    ]
+    meshes += [g.mesh(f"leg_{i}", g.box((x - 0.03, 0.0, z - 0.03), (x + 0.03, table_top - 0.04, z + 0.03),
+                                       skip=("-y", "+y")), "table")
+               for i, (x, z) in enumerate(((-0.8, -0.6), (0.8, -0.6), (-0.8, 0.4), (0.8, 0.4)))]
+    meshes.append(g.mesh("bottle", lift(shell["outer"]), "glass_air"))
+    meshes.append(g.mesh("bottle_inside", lift(shell["inner_dry"]), "glass_air"))
+    if liquid:
+        meshes.append(g.mesh("bottle_wet", lift(shell["inner_wet"]), "glass_liquid"))
+        meshes.append(g.mesh("liquid", lift(shell["liquid"]), "liquid_air"))
+    # small, above left, aimed at the bottle's body: the caustic falls on the table to the right
+    light_pos, aim = (-0.9, 1.75, 0.25), (0.1, table_top + 0.15, -0.1)
+    meshes.append(g.mesh("light", g.facing_quad(light_pos, tuple(a - p for a, p in zip(aim, light_pos)),
+                                                (light_size, light_size)), "emitter",
+                         emission=(radiance, radiance, radiance)))
+    return Scene(name="bottle", camera=Camera((0.35, 1.3, 1.55), (0.12, 0.92, -0.1), fov=32.0),
+                 materials=mats, meshes=tuple(meshes), resolution=(128, 128), max_depth=16,
+                 description="a glass bottle (IOR 1.5) holding a liquid (IOR 1.33) on a table, lit by a "
+                             "small area light: caustics through nested dielectrics",
+                 parameters={"liquid": liquid, "light_size": light_size})
+
+
+# --------------------------------------------------------------------------------------------
+# bathroom
+
+
+def _bathroom(tile_roughness: float, mirror: bool) -> Scene:
+    w, h, d = 2.4, 2.5, 2.4  # x, y, z; the camera stands near the open-looking front wall (+z)
+    wainscot = 1.3  # wall tiles up to here
+    tile_base = (0.82, 0.84, 0.86)
+    mats = {"paint": Material("diffuse", (0.75, 0.73, 0.68)), "grout": Material("diffuse", (0.4, 0.4, 0.4)),
+            "floor_dark": Material("glossy", (0.18, 0.2, 0.24), alpha=tile_roughness, specular=0.25),
+            "floor_light": Material("glossy", (0.7, 0.7, 0.68), alpha=tile_roughness, specular=0.25),
+            "wall_tile": Material("glossy", tile_base, alpha=min(1.0, 4 * tile_roughness), specular=0.2),
+            "ceramic": Material("glossy", (0.85, 0.85, 0.83), alpha=0.05, specular=0.15),
+            "cabinet": Material("diffuse", (0.45, 0.32, 0.22)), "door": Material("diffuse", (0.12, 0.2, 0.35)), "shade": Material("diffuse", (0.8, 0.78, 0.74)),
+            "mirror": Material("conductor", reflectance=(0.9, 0.9, 0.9)),
+            "emitter": EMITTER_MATERIAL}
+    hx, hz = w / 2, d / 2
+    eps = 0.002  # tiles stand this far in front of the grout
+    room = g.box((-hx, 0.0, -hz), (hx, h, hz), inward=True)
+    floor_a, floor_b = g.tiles((0, eps, 0), (w, d), "+y", tile=0.3, gap=0.008)
+    walls = []
+    for normal, centre, size in (("+z", (0, wainscot / 2, -hz + eps), (w, wainscot)),
+                                 ("-z", (0, wainscot / 2, hz - eps), (w, wainscot)),
+                                 ("+x", (-hx + eps, wainscot / 2, 0), (wainscot, d)),
+                                 ("-x", (hx - eps, wainscot / 2, 0), (wainscot, d))):
+        walls += list(g.tiles(centre, size, normal, tile=0.15, gap=0.006))
+    # the basin: a cabinet against the back wall, a ceramic bowl standing on it
+    cab_top = 0.8
+    cabinet = g.box((-0.45, 0.0, -hz), (0.45, cab_top, -hz + 0.5), skip=("-y", "-z"))
+    bowl_outer = [(0.0, 0.0), (0.12, 0.0), (0.2, 0.04), (0.24, 0.1), (0.25, 0.16)]
+    bowl_inner = [(0.23, 0.16), (0.225, 0.11), (0.19, 0.06), (0.1, 0.03), (0.0, 0.03)]
+    bowl = g.merge(g.lathe(bowl_outer, segments=48), g.lathe([(0.25, 0.16), (0.23, 0.16)], segments=48, smooth=False),
+                   g.lathe(bowl_inner, segments=48))
+    bowl = g.transform(bowl, translate=(0.0, cab_top + 1e-4, -hz + 0.26))
+    # the fixture: a light strip on a ledge above the mirror facing the ceiling, hidden from the
+    # room by the ledge's front lip: the room is lit by the ceiling and the walls, not directly
+    # (the strip keeps >= 0.1 from the walls and the lip: LuxCore and Mitsuba disagree by ~1 % on
+    # walls that graze a light within a few cm, measured with the strip 3 cm from the wall)
+    ledge_y, ledge_d = 1.95, 0.32
+    ledge = g.box((-0.45, ledge_y - 0.03, -hz), (0.45, ledge_y, -hz + ledge_d), skip=("-z",))
+    lip = g.box((-0.45, ledge_y, -hz + ledge_d - 0.02), (0.45, ledge_y + 0.1, -hz + ledge_d), skip=("-y",))
+    meshes = [
+        g.mesh("room", room, "paint"),
+        g.mesh("grout_floor", g.rect((0, 0, 0), (w, d), "+y"), "grout"),
+        g.mesh("floor_tiles_dark", floor_a, "floor_dark"),
+        g.mesh("floor_tiles_light", floor_b, "floor_light"),
+        g.mesh("grout_walls", g.merge(*(g.rect(c, s, n) for n, c, s in (
+            ("+z", (0, wainscot / 2, -hz + eps / 2), (w, wainscot)), ("-z", (0, wainscot / 2, hz - eps / 2), (w, wainscot)),
+            ("+x", (-hx + eps / 2, wainscot / 2, 0), (wainscot, d)), ("-x", (hx - eps / 2, wainscot / 2, 0), (wainscot, d))))),
+               "grout"),
+        g.mesh("wall_tiles", g.merge(*walls), "wall_tile"),
+        g.mesh("cabinet", cabinet, "cabinet"),
+        g.mesh("basin", bowl, "ceramic"),
+        g.mesh("ledge", g.merge(ledge, lip), "shade"),
+        # behind the camera, seen in the mirror
+        g.mesh("door", g.rect((-0.75, 1.0, hz - 0.01), (0.8, 2.0), "-z"), "door"),
+        g.mesh("light", g.rect((0, ledge_y + 0.005, -hz + 0.15), (0.7, 0.08), "+y"), "emitter",
+               emission=(150.0, 138.0, 112.0)),
+    ]
+    if mirror:
+        meshes.append(g.mesh("mirror", g.rect((0, 1.45 + 0.05, -hz + 0.01), (0.8, 0.7), "+z"), "mirror"))
+    return Scene(name="bathroom", camera=Camera((0.75, 1.45, hz - 0.15), (-0.1, 1.0, -hz), fov=62.0),
+                 materials=mats, meshes=tuple(meshes), resolution=(128, 128), max_depth=12,
+                 description="a small tiled bathroom (glossy tiles of two roughnesses), a mirror and a "
+                             "basin, lit indirectly by a light strip hidden on a ledge",
+                 parameters={"tile_roughness": tile_roughness, "mirror": mirror})
+
+
 BUILTIN_SCENES: dict[str, BuiltinScene] = {
     "cornell": BuiltinScene("cornell", "diffuse Cornell box", _cornell),
     "caustic": BuiltinScene("caustic", "glass sphere, small light: a caustic on the floor", _caustic),
@@ -245,6 +372,18 @@ BUILTIN_SCENES: dict[str, BuiltinScene] = {
                                      "(the authors used 0.25, 1, 4 with radiance 1280, 80, 5)",
                                      low=0.0, high=7.0),
     }),
+    "bottle": BuiltinScene("bottle", "glass bottle holding a liquid: caustics through nested dielectrics",
+                           _bottle, {
+        "liquid": SceneParameter(True, "whether the bottle holds a liquid (IOR 1.33, a flat surface) up to "
+                                 "a third of its height; false: an empty bottle", kind=bool),
+        "light_size": SceneParameter(0.2, f"side of the square light; radiance = {BOTTLE_LIGHT_POWER:g} / "
+                                     "size^2 (equal power for every size)", low=0.0, high=1.0),
+    }),
+    "bathroom": BuiltinScene("bathroom", "tiled bathroom lit indirectly by a hidden light strip", _bathroom, {
+        "tile_roughness": SceneParameter(0.05, "GGX alpha of the floor tiles; the wall tiles have 4x this "
+                                         "(at most 1)", low=0.0, high=1.0),
+        "mirror": SceneParameter(True, "whether a mirror hangs above the basin (false: bare wall)", kind=bool),
+    }),
 }
 
 
@@ -254,7 +393,8 @@ def builtin_scene(name: str, **params: Any) -> Scene:
     Parameters
     ----------
     name : str
-        One of :data:`BUILTIN_SCENES` (``cornell``, ``caustic``, ``torus``, ``ajar``, ``box``).
+        One of :data:`BUILTIN_SCENES` (``cornell``, ``caustic``, ``torus``, ``ajar``, ``box``,
+        ``bottle``, ``bathroom``).
     **params
         The scene's parameters (see ``BUILTIN_SCENES[name].parameters``); missing ones take their
         defaults.

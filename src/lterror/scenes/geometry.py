@@ -186,3 +186,151 @@ def facing_quad(center: Sequence[float], normal: Sequence[float], size: tuple[fl
     c = np.asarray(center, dtype=np.float64)
     eu, ev = size[0] * u, size[1] * v
     return quad(c - 0.5 * (eu + ev), eu, ev)
+
+
+def lathe(profile: Sequence[Sequence[float]], *, segments: int = 64, smooth: bool = True,
+          center: Sequence[float] = (0.0, 0.0, 0.0)) -> Geometry:
+    """A surface of revolution: the polyline ``profile`` of ``(r, y)`` points swept about the y axis.
+
+    The front (normal side) lies to the right of the walking direction in the ``(r, y)`` plane:
+    a segment with tangent ``(dr, dy)`` has the normal ``(dy, -dr)``, so a profile walked upwards
+    at a positive radius faces outwards and one walked downwards faces the axis. A point with
+    ``r = 0`` is a pole (one vertex, a triangle fan), so no degenerate triangles appear.
+
+    smooth
+        Per-vertex normals averaged from the two adjacent segments (a point's normal is its
+        segment's at the ends and at poles: the axis direction); else flat shading. To keep a crease
+        (a bottle's bottom edge), sweep the pieces on either side separately and :func:`merge` them.
+
+    The vertex ring of profile point ``k`` holds the angles ``2 pi j / segments``; two lathes of
+    the same ``segments`` that share a profile point share its vertex positions exactly (a
+    watertight seam, e.g. between a bottle's inner wall and its liquid's surface).
+    """
+    p = np.asarray(profile, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 2:
+        raise ValueError("lathe: profile must be a sequence of at least two (r, y) points")
+    if segments < 3 or np.any(p[:, 0] < 0):
+        raise ValueError("lathe: need segments >= 3 and radii r >= 0")
+    if np.any(np.linalg.norm(np.diff(p, axis=0), axis=1) == 0):
+        raise ValueError("lathe: two consecutive profile points coincide")
+    if np.any(p[1:-1, 0] == 0):
+        raise ValueError("lathe: only the first and the last profile point may lie on the axis")
+    tangent = np.diff(p, axis=0)
+    seg_n = np.stack([tangent[:, 1], -tangent[:, 0]], axis=1)
+    seg_n /= np.linalg.norm(seg_n, axis=1, keepdims=True)
+    pn = np.vstack([seg_n[:1], seg_n[:-1] + seg_n[1:], seg_n[-1:]])
+    pn /= np.linalg.norm(pn, axis=1, keepdims=True)
+    phi = 2 * np.pi * np.arange(segments) / segments
+    c, s = np.cos(phi), np.sin(phi)
+    verts, normals, ring = [], [], []
+    for k, (r, y) in enumerate(p):
+        start = len(verts)
+        nr, ny = pn[k]
+        if r == 0:  # pole: the normal is along the axis
+            verts.append((0.0, y, 0.0))
+            normals.append((0.0, float(np.sign(ny)) or 1.0, 0.0))
+            ring.append([start] * segments)
+            continue
+        for j in range(segments):
+            verts.append((r * c[j], y, r * s[j]))
+            normals.append((nr * c[j], ny, nr * s[j]))
+        ring.append(list(range(start, start + segments)))
+    faces = []
+    for k in range(len(p) - 1):
+        a_ring, b_ring = ring[k], ring[k + 1]
+        for j in range(segments):
+            j1 = (j + 1) % segments
+            a0, a1, b0, b1 = a_ring[j], a_ring[j1], b_ring[j], b_ring[j1]
+            # the quad (a0, a1, b1, b0) as (a0, b0, b1) and (a0, b1, a1): counter-clockwise seen
+            # from the (dy, -dr) side; at a pole one of the two degenerates and is left out
+            if b0 != b1:
+                faces.append([a0, b0, b1])
+            if a0 != a1:
+                faces.append([a0, b1, a1] if b0 != b1 else [a0, b0, a1])
+    v = np.asarray(verts, dtype=np.float64) + np.asarray(center, dtype=np.float64)
+    return v, np.asarray(faces, dtype=np.int32), np.asarray(normals, dtype=np.float64) if smooth else None
+
+
+def disk_ring(center: Sequence[float], radius: float, *, segments: int = 64, up: bool = True) -> Geometry:
+    """A flat disk at height ``center[1]`` facing +y (``up``) or -y, whose rim vertices are those
+    of a :func:`lathe` ring of the same ``radius`` and ``segments`` (the two meet watertight)."""
+    cy = float(center[1])
+    prof = [(0.0, cy), (radius, cy)] if not up else [(radius, cy), (0.0, cy)]
+    cx, cz = float(center[0]), float(center[2])
+    return lathe(prof, segments=segments, smooth=False, center=(cx, 0.0, cz))
+
+
+def tiles(center: Sequence[float], size: tuple[float, float], normal: str, *, tile: float,
+          gap: float) -> tuple[Geometry, Geometry]:
+    """Square tiles of side ``tile - gap`` on a grid of pitch ``tile`` covering an axis-aligned
+    rectangle (as :func:`rect`: ``size`` along the two other axes in x, y, z order), split in a
+    checkerboard into two geometries (``even``, ``odd``). Cells cut by the rectangle's edge are
+    shortened; the gaps show whatever lies behind (the grout)."""
+    axes = {"x": 0, "y": 1, "z": 2}
+    n = axes[normal[1]]
+    a, b = [i for i in range(3) if i != n]
+    c = np.asarray(center, dtype=np.float64)
+    lo = c[[a, b]] - 0.5 * np.asarray(size, dtype=np.float64)
+    hi = lo + np.asarray(size, dtype=np.float64)
+    counts = np.ceil((hi - lo) / tile - 1e-9).astype(int)
+    parts: tuple[list, list] = ([], [])
+    for i in range(counts[0]):
+        for j in range(counts[1]):
+            u0, v0 = lo[0] + i * tile + gap / 2, lo[1] + j * tile + gap / 2
+            u1, v1 = min(lo[0] + (i + 1) * tile, hi[0]) - gap / 2, min(lo[1] + (j + 1) * tile, hi[1]) - gap / 2
+            if u1 - u0 <= gap or v1 - v0 <= gap:
+                continue
+            centre = c.copy()
+            centre[a], centre[b] = (u0 + u1) / 2, (v0 + v1) / 2
+            parts[(i + j) % 2].append(rect(centre, (u1 - u0, v1 - v0), normal))
+    return merge(*parts[0]), merge(*parts[1])
+
+
+def bottle(*, radius: float, neck_radius: float, body_height: float, shoulder_height: float,
+           height: float, wall: float, bottom: float, level: float | None = None,
+           segments: int = 64, shoulder_points: int = 10) -> dict[str, Geometry]:
+    """A bottle's glass shell (and its liquid's surface) as lathes about the y axis, standing at y = 0.
+
+    The outer profile: a flat bottom of ``radius``, a straight body up to ``body_height``, a
+    shoulder narrowing to ``neck_radius`` by ``shoulder_height`` (a half cosine, vertical at both
+    ends, so body, shoulder and neck meet smoothly), the neck up to ``height`` and a flat lip. The
+    inner profile is the outer one moved inwards by ``wall`` (the radii; the bottom is ``bottom``
+    thick). Every surface's front faces out of the glass: the outer wall outwards, the inner wall
+    towards the axis, the inner bottom up.
+
+    With ``level`` (the liquid's height above y = 0, between ``bottom`` and ``body_height``) the
+    inner wall is split there: ``"inner_dry"`` above, ``"inner_wet"`` below (with the inner
+    bottom), and ``"liquid"`` is the liquid's flat free surface facing up, whose rim is the inner
+    wall's vertex ring at ``level`` (watertight). Without ``level``, ``"inner_dry"`` is the whole
+    inner wall and bottom.
+
+    Returns
+    -------
+    dict
+        ``"outer"`` (bottom, outer wall and lip), ``"inner_dry"``, and with ``level`` also
+        ``"inner_wet"`` and ``"liquid"``.
+    """
+    if not (0 < wall < neck_radius < radius and 0 < bottom < body_height < shoulder_height < height):
+        raise ValueError("bottle: need 0 < wall < neck_radius < radius and "
+                         "0 < bottom < body_height < shoulder_height < height")
+    if level is not None and not bottom < level < body_height:
+        raise ValueError("bottle: the liquid level must lie between the bottom and the shoulder")
+    u = np.linspace(0.0, 1.0, shoulder_points)[1:-1]
+    shoulder = np.stack([radius + (neck_radius - radius) * 0.5 * (1 - np.cos(np.pi * u)),
+                         body_height + (shoulder_height - body_height) * u], axis=1)
+    side = np.vstack([[[radius, 0.0], [radius, body_height]], shoulder,
+                      [[neck_radius, shoulder_height], [neck_radius, height]]])
+    inner = side[::-1] - [wall, 0.0]  # walked down: faces the axis
+    inner[-1, 1] = bottom
+    lathe_ = lambda prof, smooth=True: lathe(prof, segments=segments, smooth=smooth)  # noqa: E731
+    outer = merge(lathe_([(0.0, 0.0), (radius, 0.0)], False), lathe_(side),
+                  lathe_([(neck_radius, height), (neck_radius - wall, height)], False))
+    inner_bottom = [(radius - wall, bottom), (0.0, bottom)]
+    if level is None:
+        return {"outer": outer, "inner_dry": merge(lathe_(inner), lathe_(inner_bottom, False))}
+    cut = int(np.searchsorted(-inner[:, 1], -level))  # inner walks down: first point below level
+    dry = np.vstack([inner[:cut], [[radius - wall, level]]])
+    wet = np.vstack([[[radius - wall, level]], inner[cut:]])
+    return {"outer": outer, "inner_dry": lathe_(dry),
+            "inner_wet": merge(lathe_(wet), lathe_(inner_bottom, False)),
+            "liquid": disk_ring((0.0, level, 0.0), radius - wall, segments=segments, up=True)}

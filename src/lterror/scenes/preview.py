@@ -19,7 +19,8 @@ from lterror.report._style import plt
 from lterror.report.images import tonemap
 
 #: exposure in stops per preview (``ajar`` is dark by design: its camera room is lit through the gap)
-EXPOSURE = {"cornell": 0.0, "caustic": 0.0, "torus": 0.0, "ajar": 1.0, "box": 0.0}
+EXPOSURE = {"cornell": 0.0, "caustic": 0.0, "torus": 0.0, "ajar": 1.0, "box": 0.0, "bottle": 0.0,
+            "bathroom": 0.0}
 #: extra preview variants beside the defaults: (file suffix, scene, parameters)
 VARIANTS = (("glossy", "torus", {"material": "glossy"}), ("light4", "box", {"light_size": 4.0}),
             ("light025", "box", {"light_size": 0.25, "glass_roughness": 1 / 2048}))

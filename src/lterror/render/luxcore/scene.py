@@ -9,7 +9,7 @@ import numpy as np
 
 from lterror.errors import RenderError
 from lterror.render.base import check_scene
-from lterror.scenes.model import Material, Scene
+from lterror.scenes.model import MATERIAL_KINDS, Material, Scene
 
 
 def _triple(v) -> str:
@@ -25,6 +25,14 @@ def material_props(name: str, material: Material, emission=None) -> dict[str, An
     Conductors: ``mirror`` reflects ``kr`` at every angle, as Mitsuba's ``material = none``
     conductor does; ``metal2`` takes a Fresnel texture (``fresnelcolor``, Schlick from ``kr``),
     which reaches 1 at grazing angles, where Mitsuba keeps the tint constant.
+
+    Dielectrics: ``interiorior`` is the model's ``ior``, ``exteriorior`` its ``exterior_ior``
+    (LuxCore refracts with their ratio and, given both, ignores volumes), so a nested interface
+    (glass holding a liquid) is one surface. ``glossy``: a ``mix`` of ``matte`` (``material1``)
+    and ``metal2`` (``material2``) with ``amount = specular`` (LuxCore's mix evaluates, samples and
+    weighs ``(1 - amount) material1 + amount material2``); the metal's ``fresnelcolor`` of
+    ``kr = 1`` is Schlick's ``1 + 0 (1 - cos)^5 = 1`` at every angle, the model's white GGX lobe,
+    so the Fresnel difference of a tinted ``rough_conductor`` does not arise.
     """
     p = f"scene.materials.{name}."
     k = material.kind
@@ -33,10 +41,10 @@ def material_props(name: str, material: Material, emission=None) -> dict[str, An
         props.update({p + "type": "matte", p + "kd": _triple(material.reflectance)})
     elif k == "dielectric":
         props.update({p + "type": "glass", p + "kr": "1 1 1", p + "kt": "1 1 1",
-                      p + "interiorior": float(material.ior), p + "exteriorior": 1.0})
+                      p + "interiorior": float(material.ior), p + "exteriorior": float(material.exterior_ior)})
     elif k == "rough_dielectric":
         props.update({p + "type": "roughglass", p + "kr": "1 1 1", p + "kt": "1 1 1",
-                      p + "interiorior": float(material.ior), p + "exteriorior": 1.0,
+                      p + "interiorior": float(material.ior), p + "exteriorior": float(material.exterior_ior),
                       p + "uroughness": float(material.alpha), p + "vroughness": float(material.alpha)})
     elif k == "conductor":
         props.update({p + "type": "mirror", p + "kr": _triple(material.reflectance)})
@@ -45,8 +53,20 @@ def material_props(name: str, material: Material, emission=None) -> dict[str, An
         props.update({tex + "type": "fresnelcolor", tex + "kr": _triple(material.reflectance),
                       p + "type": "metal2", p + "fresnel": f"{name}__fresnel",
                       p + "uroughness": float(material.alpha), p + "vroughness": float(material.alpha)})
+    elif k == "glossy":
+        tex = f"scene.textures.{name}__fresnel."
+        props.update({tex + "type": "fresnelcolor", tex + "kr": "1 1 1",
+                      f"scene.materials.{name}__base.type": "matte",
+                      f"scene.materials.{name}__base.kd": _triple(material.reflectance),
+                      f"scene.materials.{name}__lobe.type": "metal2",
+                      f"scene.materials.{name}__lobe.fresnel": f"{name}__fresnel",
+                      f"scene.materials.{name}__lobe.uroughness": float(material.alpha),
+                      f"scene.materials.{name}__lobe.vroughness": float(material.alpha),
+                      p + "type": "mix", p + "material1": f"{name}__base", p + "material2": f"{name}__lobe",
+                      p + "amount": float(material.specular)})
     else:
-        raise RenderError(f"material kind {k!r} has no LuxCore translation")
+        raise RenderError(f"material kind {k!r} has no LuxCore translation (lterror's LuxCore backend "
+                          f"translates {', '.join(MATERIAL_KINDS)})")
     if emission is not None:
         # radiance as given: gain 1, no power/efficacy normalisation; one-sided (LuxCore's
         # triangle lights emit on the side of the geometric normal, as the model wants)

@@ -11,7 +11,7 @@ import numpy as np
 from lterror.errors import RenderError
 from lterror.render.base import check_scene
 from lterror.render.mitsuba.variants import _mitsuba
-from lterror.scenes.model import Material, Mesh, Scene
+from lterror.scenes.model import MATERIAL_KINDS, Material, Mesh, Scene
 
 INTEGRATORS = ("path", "volpath", "ptracer")
 SAMPLERS = ("independent", "stratified", "multijitter", "orthogonal", "ldsampler")
@@ -23,22 +23,35 @@ def _rgb(value) -> dict:
 
 
 def bsdf_spec(material: Material) -> dict:
-    """The Mitsuba BSDF (as a ``load_dict`` dict) for a neutral material."""
+    """The Mitsuba BSDF (as a ``load_dict`` dict) for a neutral material.
+
+    Dielectrics: ``int_ior`` is the model's ``ior`` (the side away from the normal), ``ext_ior``
+    its ``exterior_ior``; Mitsuba refracts with their ratio, which is what a nested interface
+    (glass holding a liquid) needs. ``glossy``: ``blendbsdf`` with ``weight = specular`` of a
+    ``diffuse`` (``bsdf_0``) and a white GGX ``roughconductor`` (``bsdf_1``, ``material = none``:
+    reflectance 1 at every angle), as the model defines it.
+    """
     k = material.kind
     if k == "diffuse":
         return {"type": "diffuse", "reflectance": _rgb(material.reflectance)}
     if k == "dielectric":
-        return {"type": "dielectric", "int_ior": float(material.ior), "ext_ior": 1.0}
+        return {"type": "dielectric", "int_ior": float(material.ior), "ext_ior": float(material.exterior_ior)}
     if k == "rough_dielectric":
         return {"type": "roughdielectric", "distribution": "ggx", "alpha": float(material.alpha),
-                "int_ior": float(material.ior), "ext_ior": 1.0}
+                "int_ior": float(material.ior), "ext_ior": float(material.exterior_ior)}
     if k == "conductor":
         return {"type": "conductor", "material": "none",
                 "specular_reflectance": _rgb(material.reflectance)}
     if k == "rough_conductor":
         return {"type": "roughconductor", "material": "none", "distribution": "ggx",
                 "alpha": float(material.alpha), "specular_reflectance": _rgb(material.reflectance)}
-    raise RenderError(f"material kind {k!r} has no Mitsuba translation")
+    if k == "glossy":
+        return {"type": "blendbsdf", "weight": float(material.specular),
+                "bsdf_0": {"type": "diffuse", "reflectance": _rgb(material.reflectance)},
+                "bsdf_1": {"type": "roughconductor", "material": "none", "distribution": "ggx",
+                           "alpha": float(material.alpha), "specular_reflectance": _rgb((1.0, 1.0, 1.0))}}
+    raise RenderError(f"material kind {k!r} has no Mitsuba translation (lterror's Mitsuba backend "
+                      f"translates {', '.join(MATERIAL_KINDS)})")
 
 
 def integrator_spec(integrator: str, max_depth: int, rr_depth: int | None = None) -> dict:
