@@ -198,6 +198,44 @@ def test_cross_renderer_agreement(builtin, scene_name, runs, mit_spp, lux_spp, p
         assert not bad.any(), (alg, (lm / rm).round(4), (tol / rm).round(4))
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("scene_name, runs, spp, power", [
+    ("bottle", 16, 256, 0.04),
+    ("bathroom", 12, 256, 0.03),
+])
+def test_paper_scenes_agree_with_mitsuba(builtin, scene_name, runs, spp, power):
+    """The paper's bottle and bathroom (issue 18): LuxCore ``path`` vs Mitsuba ``path`` at the scene's
+    depth (16 and 12), ``runs`` x ``spp`` each at 24x24. Compared as test_cross_renderer_agreement
+    does: the image mean and 2 x 2 blocks within k = 4.5 standard errors measured from the runs
+    of both renderers: per value a false failure of about 1e-4 (bottle, Student-t with 30 dof) and
+    3e-4 (bathroom, 22 dof), with 5 values about 5e-4 / 1.5e-3 per scene (the bottle's caustic is
+    heavy-tailed, which raises that a little).
+
+    This covers the new material translations: the nested dielectrics (``exterior_ior``: the
+    bottle's glass/liquid wall and the liquid's surface) and the ``glossy`` blend of the tiles and
+    the basin, and the mirror. Measured on three ensembles each (seed offsets 0, 100, 200):
+    LuxCore / Mitsuba on the image mean 0.993-1.00 (bottle; tolerance 2.3 %) and 1.00 (bathroom;
+    tolerance 1.3 %), blocks within |z| < 2. The bathroom's light strip keeps 0.1 from every wall:
+    3 cm from the back wall, LuxCore was 1.2-3.5 % brighter (z = 2 to 4.6 in five ensembles) and the
+    noise four times larger; the noise bound ``power`` guards the tolerance (asserted on the mean).
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    scene = builtin(scene_name)
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        jobs = [pool.submit(_luxcore_runs, scene_name, {"integrator": "path"}, range(h, runs, 2), spp)
+                for h in (0, 1)]
+        ref = _mitsuba(scene, CROSS_RES)
+        rm, rs = _block_stats([ref.render(seed=1000 + i, spp=spp).image for i in range(runs)], 2)
+        ims = [im for f in jobs for im in f.result()]
+    assert len(ims) == runs
+    lm, ls = _block_stats(ims, 2)
+    tol = 4.5 * np.sqrt(ls**2 + rs**2)
+    assert tol[0] < power * rm[0], ("noise too large for a meaningful test", tol[0] / rm[0])
+    assert not (np.abs(lm - rm) > tol).any(), ((lm / rm).round(4), (tol / rm).round(4))
+
+
 def _lighttracer_runs(scene_name, seeds, spp):
     from lterror.scenes import builtin_scene
 

@@ -7,10 +7,10 @@ from lterror.errors import StudyError
 from lterror.scenes import BUILTIN_SCENES, Scene, builtin_scene
 from lterror.scenes import geometry as g
 
-NAMES = ["cornell", "caustic", "torus", "ajar", "box"]
+NAMES = ["cornell", "caustic", "torus", "ajar", "box", "bottle", "bathroom"]
 
 
-def test_registry_lists_the_five_scenes():
+def test_registry_lists_the_seven_scenes():
     assert list(BUILTIN_SCENES) == NAMES
     for entry in BUILTIN_SCENES.values():
         assert entry.description
@@ -51,6 +51,8 @@ def test_lights_face_into_the_scene():
             if name == "ajar":
                 assert n[0] < -0.99, "ajar's light faces away from the gap (towards -x)"
                 assert centre[0] < 0, "ajar's light is in the far room"
+            elif name == "bathroom":
+                assert n[1] > 0.999, "bathroom's light strip faces the ceiling (the room is lit indirectly)"
             else:
                 assert np.dot(n, target - centre) > 0, f"{name}: light faces away from the scene"
 
@@ -72,8 +74,61 @@ def test_torus_material_choice():
     assert builtin_scene("torus", material="glossy").materials["body"].kind == "rough_conductor"
 
 
+def test_bottle_interfaces_have_the_media_on_their_two_sides():
+    s = builtin_scene("bottle")
+    assert s.parameters == {"liquid": True, "light_size": 0.2} and s.max_depth == 16
+    by_name = {m.name: m for m in s.meshes}
+    mat = {n: s.materials[m.material] for n, m in by_name.items()}
+    assert all(m.kind == "dielectric" for k, m in mat.items() if k.startswith(("bottle", "liquid")))
+    # air | glass, liquid | glass (ratio 1.5 / 1.33 across the wet wall), air | liquid
+    assert (mat["bottle"].ior, mat["bottle"].exterior_ior) == (1.5, 1.0)
+    assert (mat["bottle_inside"].ior, mat["bottle_inside"].exterior_ior) == (1.5, 1.0)
+    assert (mat["bottle_wet"].ior, mat["bottle_wet"].exterior_ior) == (1.5, 1.33)
+    assert (mat["liquid"].ior, mat["liquid"].exterior_ior) == (1.33, 1.0)
+    # the front (exterior_ior's side) of the wet wall faces the axis, where the liquid is; the
+    # liquid's surface faces up into the air; the bottle stands on the table
+    wet = by_name["bottle_wet"]
+    fn = g.face_normals(wet.vertices, wet.faces)
+    axis = np.array([0.1, 0.0, -0.1])
+    radial = wet.vertices[wet.faces].mean(axis=1) - axis
+    side = np.abs(fn[:, 1]) < 0.5
+    assert np.all(np.sum((fn * radial)[side][:, [0, 2]], axis=1) < 0)
+    top = by_name["liquid"]
+    assert np.all(g.face_normals(top.vertices, top.faces)[:, 1] > 0.999)
+    table_top = by_name["table"].vertices[:, 1].max()
+    assert 0 < by_name["bottle"].vertices[:, 1].min() - table_top < 1e-3
+    dry = builtin_scene("bottle", liquid=False)
+    assert {"bottle_wet", "liquid"}.isdisjoint(m.name for m in dry.meshes)
+    assert dry.parameters["liquid"] is False
+
+
+@pytest.mark.parametrize("size", [0.05, 0.2, 1.0])
+def test_bottle_light_has_equal_power(size):
+    (light,) = builtin_scene("bottle", light_size=size).emitters()
+    p = light.vertices[light.faces]
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
+    assert np.isclose(area, size**2) and np.isclose(light.emission[0] * area, 10.0)
+
+
+def test_bathroom_tiles_mirror_and_hidden_light():
+    s = builtin_scene("bathroom", tile_roughness=0.1)
+    assert s.parameters == {"tile_roughness": 0.1, "mirror": True}
+    m = s.materials
+    assert m["floor_dark"].kind == m["wall_tile"].kind == "glossy"
+    assert m["floor_dark"].alpha == m["floor_light"].alpha == 0.1 and np.isclose(m["wall_tile"].alpha, 0.4)
+    assert builtin_scene("bathroom", tile_roughness=0.5).materials["wall_tile"].alpha == 1.0
+    assert m["mirror"].kind == "conductor" and "mirror" in [x.name for x in s.meshes]
+    assert "mirror" not in [x.name for x in builtin_scene("bathroom", mirror=False).meshes]
+    # the light strip faces the ceiling, is hidden from the camera (max_depth 1 renders black) and
+    # the room is lit through the ceiling and walls
+    (light,) = s.emitters()
+    assert np.all(g.face_normals(light.vertices, light.faces)[:, 1] > 0.999)
+    assert _render(s, max_depth=1, spp=4).max() == 0.0
+
+
 @pytest.mark.parametrize("call,match", [
-    (lambda: builtin_scene("teapot"), r"'teapot'.*allowed values: cornell, caustic, torus, ajar, box"),
+    (lambda: builtin_scene("teapot"), r"'teapot'.*allowed values: cornell, caustic, torus, ajar, box, bottle, "
+                                      r"bathroom"),
     (lambda: builtin_scene("cornell", size=2), r"unknown parameter\(s\) size.*none"),
     (lambda: builtin_scene("box", roughness=0.1), r"roughness.*allowed parameters: glass_roughness, light_size"),
     (lambda: builtin_scene("box", light_size=0), r"light_size = 0 is out of range.*\(0, 7\]"),
@@ -82,6 +137,15 @@ def test_torus_material_choice():
     (lambda: builtin_scene("box", glass_roughness=True), r"must be a number"),
     (lambda: builtin_scene("torus", material="wood"), r"material = 'wood'.*'glass', 'glossy'"),
     (lambda: builtin_scene("ajar", opening_deg=120), r"opening_deg.*\(0, 90\]"),
+    (lambda: builtin_scene("bottle", liquid="yes"), r"scene 'bottle': liquid = 'yes' is not allowed; allowed "
+                                                    r"values: true or false"),
+    (lambda: builtin_scene("bottle", liquid=1), r"liquid = 1 is not allowed.*true or false"),
+    (lambda: builtin_scene("bottle", light_size=1.5), r"light_size = 1.5 is out of range.*\(0, 1\]"),
+    (lambda: builtin_scene("bottle", ior=1.4), r"unknown parameter\(s\) ior.*allowed parameters: light_size, "
+                                               r"liquid"),
+    (lambda: builtin_scene("bathroom", tile_roughness=0), r"tile_roughness = 0 is out of range.*\(0, 1\]"),
+    (lambda: builtin_scene("bathroom", tile_roughness="rough"), r"tile_roughness = 'rough' must be a number"),
+    (lambda: builtin_scene("bathroom", mirror="false"), r"mirror = 'false' is not allowed.*true or false"),
 ])
 def test_bad_names_and_parameters_raise_study_error(call, match):
     with pytest.raises(StudyError, match=match):
@@ -102,11 +166,12 @@ def _render(scene, *, spp=4, res=32, seed=1, **algo):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_every_scene_renders_lit(name):
-    img = _render(builtin_scene(name), spp=16 if name == "ajar" else 4)
+    img = _render(builtin_scene(name), spp=16 if name in ("ajar", "bathroom") else 4)
     assert img.shape == (32, 32, 3) and np.isfinite(img).all() and img.min() >= 0
     lum = img @ np.array([0.212671, 0.715160, 0.072169])
     # not black: most pixels receive light; in ajar the camera room is lit only through the gap,
-    # which path tracing finds rarely (0.22 of the pixels at 16 spp with this seed)
+    # which path tracing finds rarely (0.22 of the pixels at 16 spp with this seed); the bathroom
+    # is lit through its ceiling (0.73 of the pixels at 4 spp, 0.99 at 16)
     assert np.mean(lum > 0) > (0.1 if name == "ajar" else 0.8), name
 
 

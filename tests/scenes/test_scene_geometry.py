@@ -103,3 +103,88 @@ def test_preview_tonemap_is_exposure_then_srgb(tmp_path):
     assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG" and len(list(tmp_path.iterdir())) == 1
     with pytest.raises(Exception, match="8-bit"):
         read_image(tmp_path / "p.png")  # previews can never be fed back into an analysis
+
+
+# ----------------------------------------------------------------------------------------------
+# lathe, bottle and tiles (issue 18)
+
+
+def _welded_edges(*parts):
+    """Directed edges of the merged parts, vertices identified by position (seams between lathes
+    share positions, not indices)."""
+    v, f, _ = g.merge(*parts)
+    _, ids = np.unique(np.round(v, 9), axis=0, return_inverse=True)
+    f = ids.reshape(-1)[f]
+    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    return edges, {tuple(e) for e in edges}
+
+
+def _closed_and_oriented(*parts) -> bool:
+    """Every edge shared by exactly two faces, in opposite directions (a closed, consistently
+    oriented surface)."""
+    edges, directed = _welded_edges(*parts)
+    return len(directed) == len(edges) and all((b, a) in directed for a, b in directed)
+
+
+def _flip(geo):
+    v, f, n = geo
+    return v, f[:, ::-1].copy(), None if n is None else -n
+
+
+def test_lathe_faces_right_of_the_walking_direction():
+    # walked up at r = 1: faces out; walked down: faces the axis; a pole at either end
+    up = g.lathe([(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)], segments=12)
+    v, f, n = up
+    fn = g.face_normals(v, f)
+    centre = v[f].mean(axis=1) - (0.0, 0.5, 0.0)
+    assert np.all(np.sum(fn * centre, axis=1) > 0), "a closed cylinder walked up faces out"
+    assert _closed_and_oriented(up)
+    # smooth normals agree with the faces' side, and poles are single vertices (no zero areas)
+    assert np.all(np.sum(fn * n[f].mean(axis=1), axis=1) > 0)
+    p = v[f]
+    assert (0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)).min() > 1e-6
+    down = g.lathe([(1.0, 1.0), (1.0, 0.0)], segments=12)
+    dn = g.face_normals(down[0], down[1])
+    assert np.all(np.sum(dn[:, [0, 2]] * down[0][down[1]].mean(axis=1)[:, [0, 2]], axis=1) < 0)
+    with pytest.raises(ValueError, match="axis"):
+        g.lathe([(1, 0), (0, 0.5), (1, 1)])
+    with pytest.raises(ValueError, match="coincide"):
+        g.lathe([(1, 0), (1, 0), (1, 1)])
+
+
+@pytest.mark.parametrize("level", [None, 0.2])
+def test_bottle_glass_and_liquid_are_closed(level):
+    parts = g.bottle(radius=0.13, neck_radius=0.045, body_height=0.3, shoulder_height=0.43, height=0.58,
+                     wall=0.012, bottom=0.03, level=level, segments=24)
+    glass = [parts["outer"], parts["inner_dry"]] + ([parts["inner_wet"]] if level else [])
+    # the glass is one closed shell facing out of the glass, with the wall's thickness
+    assert _closed_and_oriented(*glass)
+    v = parts["outer"][0]
+    assert np.isclose(np.hypot(v[:, 0], v[:, 2]).max(), 0.13) and np.isclose(v[:, 1].max(), 0.58)
+    inner = parts["inner_dry"][0]
+    assert np.isclose(np.hypot(inner[:, 0], inner[:, 2]).max(), 0.13 - 0.012)
+    if level is None:
+        assert set(parts) == {"outer", "inner_dry"}
+        return
+    # the liquid: its free surface (facing up, out of the liquid) and the wet wall (facing into
+    # the liquid, out of the glass) enclose it exactly, sharing the ring at the level
+    assert _closed_and_oriented(parts["liquid"], _flip(parts["inner_wet"]))
+    lv, lf, _ = parts["liquid"]
+    np.testing.assert_allclose(lv[:, 1], level)
+    np.testing.assert_allclose(g.face_normals(lv, lf), np.tile([0.0, 1.0, 0.0], (len(lf), 1)), atol=1e-12)
+    wv, wf, _ = parts["inner_wet"]
+    assert np.isclose(wv[:, 1].max(), level) and np.isclose(wv[:, 1].min(), 0.03)
+    with pytest.raises(ValueError, match="level"):
+        g.bottle(radius=0.13, neck_radius=0.045, body_height=0.3, shoulder_height=0.43, height=0.58,
+                 wall=0.012, bottom=0.03, level=0.35)
+
+
+def test_tiles_checkerboard_with_gaps():
+    even, odd = g.tiles((0, 0, 0), (1.0, 0.6), "+y", tile=0.2, gap=0.01)
+    assert len(even[1]) + len(odd[1]) == 2 * 5 * 3 and abs(len(even[1]) - len(odd[1])) <= 2
+    for v, f, _ in (even, odd):
+        np.testing.assert_allclose(g.face_normals(v, f), np.tile([0.0, 1.0, 0.0], (len(f), 1)))
+        assert v[:, 0].min() >= -0.5 + 0.005 - 1e-12 and v[:, 2].max() <= 0.3 - 0.005 + 1e-12
+    p = np.vstack([even[0], odd[0]])[np.vstack([even[1], odd[1] + len(even[0])])]
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
+    assert np.isclose(area, 15 * 0.19**2)

@@ -1,7 +1,7 @@
 """Render preview pictures of the built-in scenes (the ones in ``docs/scenes.md``).
 
-``python -m lterror.scenes.preview [--out docs/img] [--size 192] [--spp 256]`` renders every
-built-in scene with Mitsuba 3 (``path``, box filter) and writes ``scene-<name>.png``: the linear
+``python -m lterror.scenes.preview [--out docs/img] [--size 192] [--spp 256] [--only LABEL ...]``
+renders every built-in scene (or only the previews named, e.g. ``--only bottle bathroom``) with Mitsuba 3 (``path``, box filter) and writes ``scene-<name>.png``: the linear
 image times ``2**exposure`` (the per-scene exposure in :data:`EXPOSURE`, in stops), clipped, then
 encoded with the sRGB transfer curve (the report's :func:`lterror.report.images.tonemap`). The PNGs are for looking at only; never analyse them.
 """
@@ -23,7 +23,8 @@ EXPOSURE = {"cornell": 0.0, "caustic": 0.0, "torus": 0.0, "ajar": 1.0, "box": 0.
             "bathroom": 0.0}
 #: extra preview variants beside the defaults: (file suffix, scene, parameters)
 VARIANTS = (("glossy", "torus", {"material": "glossy"}), ("light4", "box", {"light_size": 4.0}),
-            ("light025", "box", {"light_size": 0.25, "glass_roughness": 1 / 2048}))
+            ("light025", "box", {"light_size": 0.25, "glass_roughness": 1 / 2048}),
+            ("empty", "bottle", {"liquid": False}))
 
 
 def write_png(path: Path, image: np.ndarray, exposure: float) -> None:
@@ -40,10 +41,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--size", type=int, default=192)
     ap.add_argument("--spp", type=int, default=256)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--only", nargs="+", metavar="LABEL", help="previews to render (scene names, or "
+                    "variants such as torus-glossy); default: all")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     jobs = [(name, name, {}) for name in BUILTIN_SCENES]
     jobs += [(f"{scene}-{suffix}", scene, params) for suffix, scene, params in VARIANTS]
+    if args.only:
+        unknown = sorted(set(args.only) - {label for label, _, _ in jobs})
+        if unknown:
+            ap.error(f"--only: unknown preview(s) {', '.join(unknown)}; allowed: "
+                     f"{', '.join(label for label, _, _ in jobs)}")
+        jobs = [job for job in jobs if job[0] in args.only]
     for label, scene, params in jobs:
         spp = args.spp * (4 if scene == "ajar" else 1)  # path tracing struggles with the gap
         b = MitsubaBackend()
