@@ -215,9 +215,8 @@ def test_paper_scenes_agree_with_mitsuba(builtin, scene_name, runs, spp, power):
     bottle's glass/liquid wall and the liquid's surface) and the ``glossy`` blend of the tiles and
     the basin, and the mirror. Measured on three ensembles each (seed offsets 0, 100, 200):
     LuxCore / Mitsuba on the image mean 0.993, 1.000, 0.998 (bottle; tolerance 2.1-2.3 %) and
-    1.000, 0.998, 0.995 (bathroom; tolerance 1.3-1.7 %), every block within |z| < 2.4. Time: 125 s
-    and 76 s at a load of 25 on the 2 cores; about 10 s each on an idle machine, from single runs
-    at 24x24 and 128 spp (LuxCore 0.26 / 0.31 s, Mitsuba 0.08 / 0.12 s, bottle / bathroom).
+    1.000, 0.998, 0.995 (bathroom; tolerance 1.3-1.7 %), every block within |z| < 2.4. Time: 19 s
+    and 16 s at a load of 11 on the 2 cores (125 s and 76 s at a load of 25).
     The bathroom's light strip keeps 0.1 from every wall:
     3 cm from the back wall, LuxCore was 1.2-3.5 % brighter (z = 2 to 4.6 in five ensembles) and the
     noise four times larger; the noise bound ``power`` guards the tolerance (asserted on the mean).
