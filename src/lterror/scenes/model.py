@@ -26,7 +26,7 @@ import numpy as np
 MaterialKind = Literal["diffuse", "dielectric", "rough_dielectric", "conductor", "rough_conductor", "glossy"]
 
 #: every material kind, in the order the docs list them; a backend translates each or refuses it by
-#: name (a ``RenderError`` naming the kind and the material)
+#: name (a ``RenderError`` naming the kind and the kinds it translates)
 MATERIAL_KINDS: tuple[str, ...] = ("diffuse", "dielectric", "rough_dielectric", "conductor",
                                    "rough_conductor", "glossy")
 

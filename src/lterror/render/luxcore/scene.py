@@ -27,7 +27,7 @@ def material_props(name: str, material: Material, emission=None) -> dict[str, An
     which reaches 1 at grazing angles, where Mitsuba keeps the tint constant.
 
     Dielectrics: ``interiorior`` is the model's ``ior``, ``exteriorior`` its ``exterior_ior``
-    (LuxCore refracts with their ratio and, given both, ignores volumes), so a nested interface
+    (LuxCore refracts with their ratio; an explicit exteriorior takes the place of any volume's), so a nested interface
     (glass holding a liquid) is one surface. ``glossy``: a ``mix`` of ``matte`` (``material1``)
     and ``metal2`` (``material2``) with ``amount = specular`` (LuxCore's mix evaluates, samples and
     weighs ``(1 - amount) material1 + amount material2``); the metal's ``fresnelcolor`` of
