@@ -41,7 +41,11 @@ def run_means(study: Path, desc) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     from lterror import load
     from lterror.report.compare import mean_disagreement
-    from lterror.reproduce.measures import low_high_ratio, ratio_of_measures, tail_over_mean
+    from lterror.reproduce.measures import (
+        low_high_ratio,
+        ratio_of_measures,
+        tail_over_mean,
+    )
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("study", type=Path)
@@ -68,9 +72,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"pssmlt/pt time-normalised ESE power: {bands}")
         if args.figures:
             out = args.figures / f"ese-{scene_dir.name}.png"
-            subprocess.run([str(Path(sys.executable).with_name("lterror")), "plot", "ese", *map(str, sorted(scene_dir.glob("*.json"))),
-                            "--out", str(out), "--title", f"{scene_dir.name}: PT vs PSSMLT at equal time (LuxCore)"],
-                           check=True)
+            descriptors = [str(p) for p in sorted(scene_dir.glob("*.json"))]
+            title = f"{scene_dir.name}: PT vs PSSMLT at equal time (LuxCore)"
+            subprocess.run([str(Path(sys.executable).with_name("lterror")), "plot", "ese", *descriptors,
+                            "--out", str(out), "--title", title, "--ci"], check=True)
             print(f"wrote {out}")
     return 0
 

@@ -127,8 +127,8 @@ def test_bathroom_tiles_mirror_and_hidden_light():
 
 
 @pytest.mark.parametrize("call,match", [
-    (lambda: builtin_scene("teapot"), r"'teapot'.*allowed values: cornell, caustic, torus, ajar, box, bottle, "
-                                      r"bathroom"),
+    (lambda: builtin_scene("teapot"), (r"'teapot'.*allowed values: cornell, caustic, torus, ajar, box, bottle, "
+                                       r"bathroom")),
     (lambda: builtin_scene("cornell", size=2), r"unknown parameter\(s\) size.*none"),
     (lambda: builtin_scene("box", roughness=0.1), r"roughness.*allowed parameters: glass_roughness, light_size"),
     (lambda: builtin_scene("box", light_size=0), r"light_size = 0 is out of range.*\(0, 7\]"),
@@ -137,12 +137,12 @@ def test_bathroom_tiles_mirror_and_hidden_light():
     (lambda: builtin_scene("box", glass_roughness=True), r"must be a number"),
     (lambda: builtin_scene("torus", material="wood"), r"material = 'wood'.*'glass', 'glossy'"),
     (lambda: builtin_scene("ajar", opening_deg=120), r"opening_deg.*\(0, 90\]"),
-    (lambda: builtin_scene("bottle", liquid="yes"), r"scene 'bottle': liquid = 'yes' is not allowed; allowed "
-                                                    r"values: true or false"),
+    (lambda: builtin_scene("bottle", liquid="yes"), (r"scene 'bottle': liquid = 'yes' is not allowed; allowed "
+                                                     r"values: true or false")),
     (lambda: builtin_scene("bottle", liquid=1), r"liquid = 1 is not allowed.*true or false"),
     (lambda: builtin_scene("bottle", light_size=1.5), r"light_size = 1.5 is out of range.*\(0, 1\]"),
-    (lambda: builtin_scene("bottle", ior=1.4), r"unknown parameter\(s\) ior.*allowed parameters: light_size, "
-                                               r"liquid"),
+    (lambda: builtin_scene("bottle", ior=1.4), (r"unknown parameter\(s\) ior.*allowed parameters: light_size, "
+                                                r"liquid")),
     (lambda: builtin_scene("bathroom", tile_roughness=0), r"tile_roughness = 0 is out of range.*\(0, 1\]"),
     (lambda: builtin_scene("bathroom", tile_roughness="rough"), r"tile_roughness = 'rough' must be a number"),
     (lambda: builtin_scene("bathroom", mirror="false"), r"mirror = 'false' is not allowed.*true or false"),

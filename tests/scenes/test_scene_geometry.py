@@ -172,7 +172,7 @@ def test_bottle_glass_and_liquid_are_closed(level):
     lv, lf, _ = parts["liquid"]
     np.testing.assert_allclose(lv[:, 1], level)
     np.testing.assert_allclose(g.face_normals(lv, lf), np.tile([0.0, 1.0, 0.0], (len(lf), 1)), atol=1e-12)
-    wv, wf, _ = parts["inner_wet"]
+    wv = parts["inner_wet"][0]
     assert np.isclose(wv[:, 1].max(), level) and np.isclose(wv[:, 1].min(), 0.03)
     with pytest.raises(ValueError, match="level"):
         g.bottle(radius=0.13, neck_radius=0.045, body_height=0.3, shoulder_height=0.43, height=0.58,

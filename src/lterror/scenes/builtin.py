@@ -259,7 +259,10 @@ def _bottle(liquid: bool, light_size: float) -> Scene:
     shell = g.bottle(radius=0.13, neck_radius=0.045, body_height=0.3, shoulder_height=0.43, height=0.58,
                      wall=0.012, bottom=0.03, level=0.2 if liquid else None)
     # standing on the table (1e-4 above, so the bottom and the table top never coincide)
-    lift = lambda geo: g.transform(geo, translate=(0.1, table_top + 1e-4, -0.1))  # noqa: E731
+
+    def lift(geo):
+        return g.transform(geo, translate=(0.1, table_top + 1e-4, -0.1))
+
     room = g.box((-2.0, 0.0, -2.0), (2.0, 2.6, 2.0), inward=True, skip=("-y",))
     meshes = [
         g.mesh("room", room, "wall"),
@@ -299,19 +302,26 @@ def _bathroom(tile_roughness: float, mirror: bool) -> Scene:
             "floor_light": Material("glossy", (0.7, 0.7, 0.68), alpha=tile_roughness, specular=0.25),
             "wall_tile": Material("glossy", tile_base, alpha=min(1.0, 4 * tile_roughness), specular=0.2),
             "ceramic": Material("glossy", (0.85, 0.85, 0.83), alpha=0.05, specular=0.15),
-            "cabinet": Material("diffuse", (0.45, 0.32, 0.22)), "door": Material("diffuse", (0.12, 0.2, 0.35)), "shade": Material("diffuse", (0.8, 0.78, 0.74)),
+            "cabinet": Material("diffuse", (0.45, 0.32, 0.22)), "door": Material("diffuse", (0.12, 0.2, 0.35)),
+            "shade": Material("diffuse", (0.8, 0.78, 0.74)),
             "mirror": Material("conductor", reflectance=(0.9, 0.9, 0.9)),
             "emitter": EMITTER_MATERIAL}
     hx, hz = w / 2, d / 2
     eps = 0.002  # tiles stand this far in front of the grout
     room = g.box((-hx, 0.0, -hz), (hx, h, hz), inward=True)
     floor_a, floor_b = g.tiles((0, eps, 0), (w, d), "+y", tile=0.3, gap=0.008)
-    walls = []
-    for normal, centre, size in (("+z", (0, wainscot / 2, -hz + eps), (w, wainscot)),
-                                 ("-z", (0, wainscot / 2, hz - eps), (w, wainscot)),
-                                 ("+x", (-hx + eps, wainscot / 2, 0), (wainscot, d)),
-                                 ("-x", (hx - eps, wainscot / 2, 0), (wainscot, d))):
-        walls += list(g.tiles(centre, size, normal, tile=0.15, gap=0.006))
+    # the four walls' tiled part, each as (facing, centre at the wall, size) and, eps in front of
+    # its grout, as a checkerboard of 0.15 tiles
+    wainscots = (("+z", (0, wainscot / 2, -hz), (w, wainscot)), ("-z", (0, wainscot / 2, hz), (w, wainscot)),
+                 ("+x", (-hx, wainscot / 2, 0), (wainscot, d)), ("-x", (hx, wainscot / 2, 0), (wainscot, d)))
+
+    def off_wall(normal, centre, distance):
+        c = list(centre)
+        c["xyz".index(normal[1])] += distance if normal[0] == "+" else -distance
+        return tuple(c)
+
+    grout_walls = g.merge(*(g.rect(off_wall(n, c, eps / 2), size, n) for n, c, size in wainscots))
+    walls = [t for n, c, size in wainscots for t in g.tiles(off_wall(n, c, eps), size, n, tile=0.15, gap=0.006)]
     # the basin: a cabinet against the back wall, a ceramic bowl standing on it
     cab_top = 0.8
     cabinet = g.box((-0.45, 0.0, -hz), (0.45, cab_top, -hz + 0.5), skip=("-y", "-z"))
@@ -332,10 +342,7 @@ def _bathroom(tile_roughness: float, mirror: bool) -> Scene:
         g.mesh("grout_floor", g.rect((0, 0, 0), (w, d), "+y"), "grout"),
         g.mesh("floor_tiles_dark", floor_a, "floor_dark"),
         g.mesh("floor_tiles_light", floor_b, "floor_light"),
-        g.mesh("grout_walls", g.merge(*(g.rect(c, s, n) for n, c, s in (
-            ("+z", (0, wainscot / 2, -hz + eps / 2), (w, wainscot)), ("-z", (0, wainscot / 2, hz - eps / 2), (w, wainscot)),
-            ("+x", (-hx + eps / 2, wainscot / 2, 0), (wainscot, d)), ("-x", (hx - eps / 2, wainscot / 2, 0), (wainscot, d))))),
-               "grout"),
+        g.mesh("grout_walls", grout_walls, "grout"),
         g.mesh("wall_tiles", g.merge(*walls), "wall_tile"),
         g.mesh("cabinet", cabinet, "cabinet"),
         g.mesh("basin", bowl, "ceramic"),

@@ -322,7 +322,10 @@ def bottle(*, radius: float, neck_radius: float, body_height: float, shoulder_he
                       [[neck_radius, shoulder_height], [neck_radius, height]]])
     inner = side[::-1] - [wall, 0.0]  # walked down: faces the axis
     inner[-1, 1] = bottom
-    lathe_ = lambda prof, smooth=True: lathe(prof, segments=segments, smooth=smooth)  # noqa: E731
+
+    def lathe_(prof, smooth=True):
+        return lathe(prof, segments=segments, smooth=smooth)
+
     outer = merge(lathe_([(0.0, 0.0), (radius, 0.0)], False), lathe_(side),
                   lathe_([(neck_radius, height), (neck_radius - wall, height)], False))
     inner_bottom = [(radius - wall, bottom), (0.0, bottom)]
