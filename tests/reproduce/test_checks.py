@@ -78,6 +78,12 @@ def test_means_agree_and_an_offset_that_does_not(white):
     biased = _ensemble(WHITE, 40, name="biased", seed=6, offset=0.3)
     f = checks.means_agree("e", "s", biased, white)
     assert f.verdict == FAIL and f.measured > 0.9
+    # a bias of 2 % of the image mean: per pixel within the noise (few pixels differ), but the
+    # image mean over 1024 pixels and 40 runs sees it at about 10 standard errors
+    slight = _ensemble(WHITE, 40, name="slight", seed=7, offset=0.02 * float(WHITE.mean_image().mean()))
+    f = checks.means_agree("e", "s", slight, white)
+    assert f.measured < 0.25 and f.verdict == FAIL and abs(checks.image_mean_z(slight, white)) > 4.5
+    assert abs(checks.image_mean_z(other, white)) < 3  # two unbiased ensembles: |z| > 3 once in 370
 
 
 def test_large_steps_ordered_at_and_below_the_run_threshold():
@@ -160,7 +166,8 @@ def test_wins_somewhere_is_the_winner_maps_share():
     b = lterror.analyze([truth + rng.normal(0, 1, (32, 32)) for _ in range(40)], reference=truth, spp=1, seconds=1.0,
                         name="b")
     f = checks.wins_somewhere("e", "s", a, b)
-    assert f.verdict == MEASURED and 0.4 < f.measured <= 0.5 and "b wins 0.0%" in f.note
+    # with false discoveries held at 5 % of the discoveries, B "wins" a pixel or two at most
+    assert f.verdict == MEASURED and 0.4 < f.measured <= 0.5 and f.note in ("b wins 0.0%", "b wins 0.1%", "b wins 0.2%")
 
 
 def test_blotchiest_tile_is_located():
@@ -181,8 +188,11 @@ def test_blotchiest_tile_is_located():
 def test_ladder_rates_of_unbiased_monte_carlo():
     from lterror.example_ladder import ladder_descriptors
 
-    rows = checks.ladder_rates("e", "s", ladder_descriptors(multiples=(1, 4, 16), n=16), time="seconds")
+    rows = checks.ladder_rates("e", "s", ladder_descriptors(multiples=(1, 4, 16), n=16,
+                                                            rates={"low": 1.0, "mid": 1.0, "high": 1.0}))
     bands = [r for r in rows if "squared bias" not in r.finding]
     assert {r.verdict for r in rows} == {MEASURED} and len(bands) == 3
-    for r in bands:  # the synthetic ladder's error falls as 1/T in every band
-        assert r.interval[0] < 1.0 < r.interval[1], r
+    for r in bands:  # the synthetic ladder's error falls as 1/T in every band (95 % intervals: a
+        assert r.interval[0] < 1.0 < r.interval[1], r  # seed that misses is a 1-in-7 event; this one holds)
+    slow = checks.ladder_rates("e", "s", ladder_descriptors(multiples=(1, 4, 16), n=16))  # low band: T^-0.4
+    assert slow[0].interval[1] < 0.7 < 1.0 and "slower than 1/T" in slow[0].note

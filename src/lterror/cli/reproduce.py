@@ -12,7 +12,7 @@ import click
 @click.option("--full", "mode", flag_value="full", help="The paper's sizes (512x512, N = 4000): a cluster's work.")
 @click.option("--only", "only", multiple=True, metavar="NAME",
               help="Run only this experiment (repeatable): pt_vs_pssmlt, large_steps, smaller_n, chains, "
-                   "biased_consistent, mse_vs_n, samplers.")
+                   "biased_consistent, mse_vs_n, samplers, paper_scenes.")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
               help="Output folder (default: ./lterror-reproduce-<mode>). Re-running on it resumes.")
 @click.option("--workers", type=int, default=None, help="Worker processes per study (default: fill the cores).")

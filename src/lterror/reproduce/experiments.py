@@ -9,6 +9,7 @@ sizes that fit the test suite.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -40,11 +41,11 @@ MODES = {
     "default": Mode("default", size=128, runs=40, budget="target_seconds = 1.0", pt_spp=16, rate_runs=50,
                     rate_spp=14, ladder_spp=8, reference_spp=1024, integrand_ns=(100, 1000, 10000),
                     experiments=("pt_vs_pssmlt", "large_steps", "smaller_n", "chains", "biased_consistent",
-                                 "mse_vs_n", "samplers")),
+                                 "mse_vs_n", "samplers", "paper_scenes")),
     "full": Mode("full", size=512, runs=4000, budget="target_seconds = 10.0", pt_spp=64, rate_runs=1000,
                  rate_spp=64, ladder_spp=32, reference_spp=65536, integrand_ns=(100, 1000, 10000),
                  experiments=("pt_vs_pssmlt", "large_steps", "smaller_n", "chains", "biased_consistent",
-                              "mse_vs_n", "samplers")),
+                              "mse_vs_n", "samplers", "paper_scenes")),
 }
 
 #: the scenes of the PT-versus-PSSMLT experiment per mode
@@ -127,6 +128,27 @@ def _pt_vs_pssmlt(ctx) -> list[Finding]:
                    checks.not_checked("pt_vs_pssmlt", f"{scene}: share of the image where {mlt.name} wins at equal "
                                       "time (winner map)", "reported (FDR 5 %)", "the mean images disagree"))
         ctx.keep(f"pt_vs_pssmlt:{scene}", ds)
+    return out
+
+
+def _paper_scenes(ctx) -> list[Finding]:
+    """The paper's bottle and bathroom (issue 18's built-ins): LuxCore PT against PSSMLT."""
+    mode, out = ctx.mode, []
+    for scene in ("bottle", "bathroom"):
+        ds = ctx.study(f"paper-scenes-{scene}", study_text(
+            f"PT versus PSSMLT on {scene}", seed=2020, runs=mode.runs, size=mode.size, scenes=[{"name": scene}],
+            algorithms=[_lux_pt(mode, 12), _lux_pssmlt(mode, 12)]))
+        pt, mlt = ds["lux pt"], ds["lux pssmlt"]
+        out.append(ctx.soft(checks.is_flat("paper_scenes", scene, pt)))
+        gate = checks.means_agree("paper_scenes", scene, mlt, pt)
+        out.append(gate)
+        if gate.verdict == checks.PASS:
+            low = checks.more_low_frequency("paper_scenes", scene, mlt, pt)
+            out += [dataclasses.replace(low, threshold="reported", verdict=checks.MEASURED),
+                    checks.wins_somewhere("paper_scenes", scene, mlt, pt)]
+        else:
+            out.append(checks.not_checked("paper_scenes", f"{scene}: {mlt.name} against {pt.name}", "reported",
+                                          "the mean images disagree at this budget: the disagreement is the finding"))
     return out
 
 
@@ -244,6 +266,9 @@ EXPERIMENTS = {e.name: e for e in (
     Experiment("mse_vs_n", "MSE versus N",
                "the proxy follows sigma^2/N while the naive MSE of one run wanders",
                {"quick": 0.3, "default": 2, "full": 120}, _mse_vs_n),
+    Experiment("paper_scenes", "The paper's bottle and bathroom: PT against PSSMLT",
+               "MLT's local exploration pays where light arrives after several bounces or through nested "
+               "dielectrics", {"quick": 0, "default": 6, "full": 1500}, _paper_scenes),
     Experiment("samplers", "Samplers at equal spp: independent against ldsampler",
                "a low-discrepancy sampler lowers the error at all frequencies; both are white",
                {"quick": 0.3, "default": 1, "full": 60}, _samplers),
