@@ -25,6 +25,10 @@ class RenderError(LterrorError, RuntimeError):
     """A renderer failed or is not usable on this machine."""
 
 
+class ClusterError(LterrorError, RuntimeError):
+    """A Dask cluster cannot be reached or has no workers (``--dask``, ``--dask-scheduler-file``)."""
+
+
 class LterrorWarning(UserWarning):
     """Something the user should know that does not stop the work (a pair left out, a study still
     being generated, a figure that could not be drawn). The command line prints each one as

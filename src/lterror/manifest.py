@@ -29,7 +29,8 @@ Tables
     One row per calibrated (scene, algorithm): the target, the chosen spp, its measured seconds,
     every measurement, the concurrency it was measured under.
 
-The database is in WAL mode; every change is one transaction, so a reader (``lterror analyze``)
+The database is in WAL mode (the rollback journal on a network file system, where WAL is unsafe:
+``journal=``); every change is one transaction, so a reader (``lterror analyze``)
 can read while ``generate`` writes, and a killed ``generate`` leaves it consistent. A run's row is
 marked ``done`` only after its EXR exists (the runner's rule).
 
@@ -124,9 +125,14 @@ class Manifest:
     create : bool, optional
         Create the database (and its folder) if it does not exist; otherwise a missing manifest is a
         :class:`~lterror.errors.StudyError`.
+    journal : {"auto", "wal", "delete"}, optional
+        With ``create``: SQLite's journal. WAL needs shared memory between the processes that open
+        the database, which a network file system (NFS, Lustre, GPFS, CIFS, ...) does not give, so
+        ``"auto"`` uses the rollback journal (``"delete"``) where :func:`network_filesystem` says
+        the folder is on one, and WAL elsewhere.
     """
 
-    def __init__(self, path: str | Path, *, create: bool = False):
+    def __init__(self, path: str | Path, *, create: bool = False, journal: str = "auto"):
         p = Path(path)
         if p.is_dir() or (create and p.suffix != ".sqlite"):
             p = p / MANIFEST_NAME
@@ -144,7 +150,12 @@ class Manifest:
         try:
             if create:
                 self._db = sqlite3.connect(str(p), timeout=60.0, isolation_level=None)
-                self._db.execute("PRAGMA journal_mode=WAL")
+                if journal not in JOURNALS:
+                    raise StudyError(f"journal = {journal!r} is not known; allowed values: {', '.join(JOURNALS)}")
+                if journal == "auto":
+                    journal = "delete" if network_filesystem(p.parent) else "wal"
+                self.journal = journal
+                self._db.execute(f"PRAGMA journal_mode={journal.upper()}")
                 self._db.execute("PRAGMA synchronous=FULL")
                 with self._tx():
                     for stmt in _SCHEMA.split(";"):
@@ -445,6 +456,33 @@ class Manifest:
                 "VALUES (?,?,?,?,?,?,?,?,?,?,?)",
                 (scene, algorithm, target_seconds, spp, seconds, json.dumps(measurements), workers,
                  threads, socket.gethostname(), renderer_version, now_utc()))
+
+
+JOURNALS = ("auto", "wal", "delete")
+#: file system types (as /proc/mounts names them) on which SQLite's WAL is unsafe
+NETWORK_FILESYSTEMS = ("nfs", "nfs4", "cifs", "smb3", "smbfs", "lustre", "gpfs", "beegfs", "ceph", "glusterfs",
+                       "9p", "afs", "orangefs", "pvfs2", "panfs", "wekafs", "fuse.sshfs", "fuse.glusterfs",
+                       "fuse.cephfs", "fuse.s3fs", "fuse.gcsfuse")
+
+
+def network_filesystem(folder: str | Path, *, mounts: str | Path = "/proc/mounts") -> bool:
+    """Whether ``folder`` is on a network file system: the type of the longest mount point that
+    contains it, from ``/proc/mounts`` (False where that file does not exist: not Linux)."""
+    try:
+        lines = Path(mounts).read_text().splitlines()
+    except OSError:
+        return False
+    target = os.path.realpath(folder)
+    best, kind = "", ""
+    for line in lines:
+        fields = line.split()
+        if len(fields) < 3:
+            continue
+        point = fields[1].replace("\\040", " ")
+        inside = target == point or target.startswith(point.rstrip("/") + "/")
+        if inside and len(point) >= len(best):
+            best, kind = point, fields[2]
+    return kind in NETWORK_FILESYSTEMS
 
 
 def _rollback(db: sqlite3.Connection) -> None:

@@ -417,7 +417,8 @@ def _pair_key(pos: int) -> str:
 
 
 def generate(study: Study | str | os.PathLike, *, out: str | os.PathLike, workers: int | None = None,
-             progress: bool = True, executor: Executor | None = None, verify: bool = False) -> GenerateSummary:
+             progress: bool = True, executor: Executor | None = None, verify: bool = False,
+             client=None, journal: str = "auto") -> GenerateSummary:
     """Render (or resume) a study into ``out``.
 
     Parameters
@@ -436,6 +437,14 @@ def generate(study: Study | str | os.PathLike, *, out: str | os.PathLike, worker
     verify : bool, optional
         Decode every done run in full before resuming (by default a done run's size and header
         are checked); a run that does not decode is rendered again with its own seed.
+    client : distributed.Client, optional
+        Render on this Dask cluster (:class:`~lterror.executors.dask.DaskExecutor`; one task per
+        run, each worker writes its runs into ``out``, which every worker must reach; the client
+        is not closed here). ``workers`` is then ignored: the cluster's worker threads are the
+        workers.
+    journal : {"auto", "wal", "delete"}, optional
+        The manifest's SQLite journal (:class:`~lterror.manifest.Manifest`): ``"auto"`` uses the
+        rollback journal on a network file system, where WAL is unsafe, and WAL elsewhere.
 
     Returns
     -------
@@ -457,8 +466,13 @@ def generate(study: Study | str | os.PathLike, *, out: str | os.PathLike, worker
         raise StudyError(f"--workers {workers}: give from 1 to {MAX_WORKERS} workers")
     out = Path(out).resolve()
     with _lock(out):
-        man = Manifest(out, create=True)
+        man = Manifest(out, create=True, journal=journal)
+        made = None
         try:
+            if executor is None and client is not None:
+                from lterror.executors.dask import DaskExecutor
+
+                executor = made = DaskExecutor(client)
             return _generate(study, out, man, workers, progress, executor, t_start, verify)
         except OSError as exc:
             if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
@@ -466,6 +480,8 @@ def generate(study: Study | str | os.PathLike, *, out: str | os.PathLike, worker
             raise StudyError(f"{exc.filename or out}: {exc.strerror}; {_remedy(exc)}") from None
         finally:
             man.close()
+            if made is not None:
+                made.close()
 
 
 def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progress: bool,
@@ -544,6 +560,7 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
     k = workers if workers is not None else default_workers(study.threads)
     own = executor is None
     ex = executor if executor is not None else LocalExecutor(min(k, n_todo))
+    ex.check_folder(out)  # the workers write the runs: each must reach this folder (on a cluster)
     summary.workers = ex.n_workers
     bar = _Progress(total, skipped, enabled=progress,
                     references=(sum(r.spec.runs for r in refs), sum(r.skipped for r in refs)) if refs else None)
@@ -603,6 +620,9 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
             if o.disk_full:  # not the run's fault: every further run would fail the same way
                 raise StudyError(f"{path}: the disk is full ({o.error.splitlines()[0]}); free disk space and run "
                                  f"`lterror generate` again (the {summary.done} runs done are kept)")
+            if o.unreachable:  # a cluster worker without the shared folder: every run there would fail
+                raise StudyError(f"{o.error}; put the study folder on a file system every worker shares, or stop "
+                                 f"that worker, and run `lterror generate` again (the {summary.done} runs done are kept)")
             size = path.stat().st_size if o.ok and path.is_file() else None
             if o.ok and size is None:  # the row is done only once the file exists
                 o.ok, o.error = False, f"the worker reported success but {rel} does not exist"
@@ -613,13 +633,13 @@ def _generate(study: Study, out: Path, man: Manifest, workers: int | None, progr
                 s, a = r.scene, r.algorithm
                 record = functools.partial(man.record_reference_run, scene=s.name, algorithm=a.name, idx=idx,
                                            seed=o.task.seed, path=rel, renderer=a.renderer,
-                                           renderer_version=o.version)
+                                           renderer_version=o.version, host=o.host)
             else:
                 pos, idx = o.task.tag
                 s, a = pairs[pos]
                 record = functools.partial(man.record_run, scene=s.name, algorithm=a.name, idx=idx,
                                            seed=o.task.seed, path=rel, renderer=a.renderer,
-                                           renderer_version=o.version)
+                                           renderer_version=o.version, host=o.host)
             if o.ok:
                 record(status="done", spp=o.spp, seconds=o.seconds, threads=o.threads, bytes=size,
                        cpu_seconds=o.cpu_seconds, extra={**o.extra, "worker": o.worker})

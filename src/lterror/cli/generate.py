@@ -13,6 +13,19 @@ def _workers(value):
     return value
 
 
+def _cluster(spec, scheduler_file):
+    """A Dask client for --dask / --dask-scheduler-file, or None (a context manager either way)."""
+    import contextlib
+
+    if spec is None and scheduler_file is None:
+        return contextlib.nullcontext(None)
+    if spec is not None and scheduler_file is not None:
+        raise click.UsageError("give --dask or --dask-scheduler-file, not both")
+    from lterror.executors.dask import dask_client
+
+    return dask_client(spec, scheduler_file=scheduler_file)
+
+
 @click.command()
 @click.argument("study_file", metavar="STUDY.toml", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), default=None,
@@ -23,7 +36,15 @@ def _workers(value):
 @click.option("--verify", is_flag=True,
               help="Decode every done run in full before resuming (by default its size and header are "
                    "checked); a damaged run is rendered again with its own seed.")
-def generate(study_file, out, workers, no_progress, verify):
+@click.option("--dask", "dask_spec", metavar="local:K|ADDRESS", default=None,
+              help="Render on Dask: local:K starts a local cluster of K single-threaded worker processes; "
+                   "tcp://HOST:PORT connects to a running scheduler (docs/cluster.md).")
+@click.option("--dask-scheduler-file", type=click.Path(path_type=Path), default=None,
+              help="Connect to the Dask scheduler that wrote this file (dask scheduler --scheduler-file).")
+@click.option("--journal", type=click.Choice(["auto", "wal", "delete"]), default="auto", show_default=True,
+              help="The manifest's SQLite journal: auto uses the rollback journal (delete) on a network "
+                   "file system, where WAL is unsafe.")
+def generate(study_file, out, workers, no_progress, verify, dask_spec, dask_scheduler_file, journal):
     """Render a study's N short, independent runs per (scene, algorithm).
 
     Writes DIR/runs/<scene>/<algorithm>/<idx>_seed<seed>.exr and DIR/manifest.sqlite; resumes an
@@ -38,7 +59,9 @@ def generate(study_file, out, workers, no_progress, verify):
     _workers(workers)
     study = load_study(study_file)
     out = out if out is not None else Path.cwd() / study.slug
-    summary = run(study, out=out, workers=workers, progress=not no_progress, verify=verify)
+    with _cluster(dask_spec, dask_scheduler_file) as client:
+        summary = run(study, out=out, workers=workers, progress=not no_progress, verify=verify, client=client,
+                      journal=journal)
     click.echo(summary.format())
     if summary.failed:
         raise SystemExit(1)

@@ -1,20 +1,12 @@
-"""Where renders run: persistent worker processes behind one small interface.
-
-The runner (:mod:`lterror.runner`) talks to an :class:`Executor`:
-
-- :meth:`Executor.register` a :class:`Job` (one scene with one algorithm: what a worker loads once),
-- :meth:`Executor.submit` :class:`Task` s (one seed at one spp, written to one EXR or, for
-  calibration, discarded) and iterate :meth:`Executor.as_completed` for their :class:`Outcome` s
-  (tasks submitted while iterating are picked up: that is how failed runs are retried),
-- :meth:`Executor.broadcast` one task to every worker at once (budget calibration measures under
-  the same concurrency as the runs).
+"""Renders on this machine: persistent worker processes behind the :class:`~lterror.executors.base.Executor`
+interface.
 
 :class:`LocalExecutor` runs K processes on this machine. Each keeps the backends it loaded (the
 scene is loaded once per job via ``prepare``, then one untimed ``warmup``, and one more untimed
 render at each budget it has not rendered yet, since JIT renderers compile per budget), renders many seeds
 and writes each EXR itself (atomically, with :func:`lterror.io.write_exr`); only small metadata goes
-back to the parent. A Dask executor fits the same interface: ``register`` scatters the job, a
-worker plugin keeps the loaded backends, ``submit``/``as_completed`` map to Dask's.
+back to the parent. The Dask executor (:mod:`lterror.executors.dask`) runs one of these, with one
+worker process, inside every Dask worker: the same caching, crash and timeout handling.
 
 Workers are started with the ``spawn`` method (renderers start thread pools and JIT compilers that
 do not survive ``fork``), ignore Ctrl-C (the parent stops them), and die with the parent even when
@@ -37,8 +29,8 @@ Stopping a worker
 
 from __future__ import annotations
 
-import abc
 import collections
+import contextlib
 import errno
 import multiprocessing as mp
 import os
@@ -47,114 +39,18 @@ import sys
 import threading
 import time
 import traceback
-from dataclasses import dataclass, field
 from multiprocessing.connection import wait
 from typing import Any, Iterator
 
-__all__ = ["Executor", "Job", "LocalExecutor", "Outcome", "Task", "default_workers", "set_parent_death_signal",
-           "usable_cores"]
+from lterror.executors.base import Executor, Job, Outcome, Task, timeout_grace
+
+__all__ = ["LocalExecutor", "set_parent_death_signal"]
 
 #: seconds a worker gets to stop its renderer and exit after SIGTERM before it is killed
 STOP_GRACE = 2.0
 #: what a worker stopped by SIGTERM or SIGHUP exits with (128 + SIGTERM, as a shell reports it)
 _STOPPED = 128 + signal.SIGTERM
 _STOP_SIGNALS = {signal.SIGTERM, signal.SIGHUP}
-
-
-@dataclass(frozen=True)
-class Job:
-    """One (scene, algorithm) a worker loads once.
-
-    ``scene`` is a :class:`lterror.study.SceneSpec` (built-in scenes are rebuilt in the worker from
-    their name and parameters, which is cheaper than pickling meshes); ``resolution`` is
-    ``(width, height)`` or None to keep a scene file's own.
-    """
-
-    key: str
-    renderer: str
-    scene: Any
-    algorithm: dict[str, Any]
-    resolution: tuple[int, int] | None
-    threads: int
-    #: False where a render's seconds are recorded but never compared (a study's reference runs):
-    #: then no untimed render at each new budget first, which for a high-budget reference would
-    #: cost a whole extra reference render per worker
-    timed: bool = True
-
-
-@dataclass(frozen=True)
-class Task:
-    """Render ``job`` once with ``seed`` and ``spp``; write the image to ``out`` (None: discard)."""
-
-    job: str
-    seed: int
-    spp: int
-    out: str | None = None
-    tag: Any = None
-
-
-@dataclass
-class Outcome:
-    """What came back for a task: the render's measurements, or ``error`` (then ``ok`` is False)."""
-
-    task: Task
-    ok: bool
-    seconds: float | None = None
-    cpu_seconds: float | None = None
-    threads: int | None = None
-    spp: int | None = None
-    version: str | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
-    error: str | None = None
-    worker: int | None = None
-    #: the image could not be written because the disk is full: the study cannot go on
-    disk_full: bool = False
-
-
-def timeout_grace(timeout: float) -> float:
-    """What a render gets beyond its ``timeout`` before its worker is stopped: writing the image
-    and the reply; also long enough that the command backend's own (clearer) timeout fires first."""
-    return 2.0 + 0.1 * float(timeout)
-
-
-def usable_cores() -> int:
-    """CPU cores this process may use (affinity mask, not the machine's total)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
-
-
-def default_workers(threads: int) -> int:
-    """Enough workers to fill the cores with ``threads`` threads per run."""
-    return max(1, usable_cores() // max(1, threads))
-
-
-class Executor(abc.ABC):
-    """The interface the runner uses; see the module docstring."""
-
-    n_workers: int
-
-    @abc.abstractmethod
-    def register(self, job: Job) -> None: ...
-
-    @abc.abstractmethod
-    def submit(self, task: Task) -> None: ...
-
-    @abc.abstractmethod
-    def as_completed(self) -> Iterator[Outcome]: ...
-
-    @abc.abstractmethod
-    def broadcast(self, task: Task) -> list[Outcome]: ...
-
-    @abc.abstractmethod
-    def close(self) -> None: ...
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -467,6 +363,14 @@ class LocalExecutor(Executor):
         while any(w.task is not None for w in self._workers):
             outcomes += self._collect()
         return outcomes
+
+    def stop_renders(self) -> None:
+        """SIGTERM every worker that is rendering (safe from another thread: :meth:`as_completed`
+        then reports their tasks failed and replaces them)."""
+        for w in list(self._workers):
+            if w.task is not None:
+                with contextlib.suppress(OSError, AttributeError):
+                    w.proc.terminate()
 
     def close(self) -> None:
         if self._closed:
