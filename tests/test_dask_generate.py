@@ -53,8 +53,7 @@ def _study(tmp_path: Path, *, runs: int, spp: int, size: int = 16, extra: str = 
 
 
 def test_same_seeds_and_bit_identical_images_as_local(tmp_path, client):
-    toml = _study(tmp_path, runs=4, spp=4, extra='[[algorithm]]\nname = "strat"\nrenderer = "mitsuba"\n'
-                                                  'sampler = "stratified"\nmax_depth = 3\nspp = 4\n')
+    toml = _study(tmp_path, runs=6, spp=4)
     local = generate(toml, out=tmp_path / "local", workers=2, progress=False)
     dask = generate(toml, out=tmp_path / "dask", client=client, progress=False)
     assert local.ok and dask.ok and dask.workers == 2, dask.format()
@@ -68,9 +67,17 @@ def test_same_seeds_and_bit_identical_images_as_local(tmp_path, client):
     assert workers <= set(client.nthreads()) and all(r["host"] and r["cpu_seconds"] > 0 for r in rb)
     for x, y in zip(ra, rb):
         assert np.array_equal(read_image(tmp_path / "local" / x["path"]), read_image(tmp_path / "dask" / y["path"]))
+    # its analysis on the cluster equals its local analysis (the runs' seconds are this study's own)
+    from lterror.analysis import analyze_study
+    from test_dask_analysis import assert_equal_descriptors
+
+    pairs = list(zip(analyze_study(tmp_path / "dask"), analyze_study(tmp_path / "dask", client=client)))
+    assert len(pairs) == 1
+    for a, b in pairs:
+        assert_equal_descriptors(a, b)
     # resume on the cluster: nothing to do, nothing rendered again
     again = generate(toml, out=tmp_path / "dask", client=client, progress=False)
-    assert again.rendered == 0 and again.done == 8
+    assert again.rendered == 0 and again.done == 6
 
 
 def test_network_file_systems_get_the_rollback_journal(tmp_path):

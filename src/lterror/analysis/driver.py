@@ -104,6 +104,8 @@ def analyze(
     workers: int | None = None,
     progress: bool = False,
     cache_dir: str | os.PathLike | None = None,
+    client=None,
+    keep_on_workers: bool = True,
 ) -> Descriptor:
     """Compute the error descriptor of an ensemble of short, independent runs.
 
@@ -158,6 +160,13 @@ def analyze(
         temporary file in this folder. Without it the cache is kept in memory (huge pages) when it
         takes at most a quarter of the available memory, else in a file in the system's
         temporary folder (:func:`lterror.analysis.cache.open_cache`).
+    client : distributed.Client, optional
+        Run the passes on this Dask cluster (:class:`lterror.analysis.dask.DaskPasses`: chunks of
+        runs on the workers, their partial states merged in a tree); the runs must be readable on
+        every worker. ``workers`` and ``cache_dir`` then do not apply.
+    keep_on_workers : bool
+        With ``client``, reference-less: keep each chunk's planes on its worker between the passes
+        (each run decoded once) rather than decoding every run again in pass 2.
 
     Returns
     -------
@@ -204,17 +213,25 @@ def analyze(
 
     n = len(run_list)
     cached_y = None  # reference-less: the shown single runs' Y planes, taken from the cache
-    cache = None if ref_planes is not None else open_cache(n, (len(planes), reg.height, reg.width),
-                                                             directory=cache_dir)
+    passes = None
+    if client is not None:
+        from lterror.analysis.dask import DaskPasses
+
+        passes = DaskPasses(client, plan, keep=keep_on_workers)
+    cache = None if ref_planes is not None or passes is not None else open_cache(
+        n, (len(planes), reg.height, reg.width), directory=cache_dir)
     try:
         with _progress(progress) as bar:
             advance = _advancer(bar, "decoding" if cache is None else f"decoding (cache: {cache.where})", n)
             contexts = None if ref_planes is None else plan.contexts(ref_planes)
-            parts = driver.map(lambda chunk: decode_chunk(plan, chunk, contexts=contexts, cache=cache,
-                                                          progress=advance), range(n))
-            total = parts[0]
-            for part in parts[1:]:
-                total.merge(part)
+            if passes is not None:
+                total = passes.decode(contexts, progress=advance)
+            else:
+                parts = driver.map(lambda chunk: decode_chunk(plan, chunk, contexts=contexts, cache=cache,
+                                                              progress=advance), range(n))
+                total = parts[0]
+                for part in parts[1:]:
+                    total.merge(part)
             refuse_identical_runs(run_list, total.sums)
 
             dropped = sorted(total.nonfinite)
@@ -232,26 +249,39 @@ def analyze(
             if contexts is None:  # reference-less: pass 2 against the mean of the runs
                 contexts = plan.contexts({ch: plane(reg.crop(mean_image), ch) for ch in planes})
                 advance = _advancer(bar, "errors", len(kept))
-                for part in driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts, cache=cache,
-                                                                 progress=advance), kept):
-                    total.merge(part)
+                if passes is not None:
+                    total.merge(passes.errors(contexts, kept, progress=advance))
+                else:
+                    for part in driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts, cache=cache,
+                                                                     progress=advance), kept):
+                        total.merge(part)
                 # the single runs the descriptor shows are still in the cache: no decoding them again
                 run_mse = total.errors["Y"].run_mse
-                cached_y = {j: np.array(cache.read(kept[j])[0]) for j in extreme_runs([run_mse[i] for i in kept])}
-            else:  # with a reference: the three runs shown are decoded once more, on the threads
+                shown = extreme_runs([run_mse[i] for i in kept])
+                if passes is not None:
+                    got = passes.planes([kept[j] for j in shown])
+                    cached_y = {j: got[kept[j]] for j in shown}
+                else:
+                    cached_y = {j: np.array(cache.read(kept[j])[0]) for j in shown}
+            else:  # with a reference: the three runs shown are decoded once more, on the threads (workers)
                 run_mse = total.errors["Y"].run_mse
                 picks = extreme_runs([run_mse[i] for i in kept])
+                if passes is not None:
+                    got = passes.planes([kept[j] for j in picks])
+                    cached_y = {j: got[kept[j]] for j in picks}
+                else:
+                    def region_y(chunk):
+                        return {j: plane(np.asarray(run_list[kept[j]].read(), dtype=np.float64)[rows, cols], "Y")
+                                for j in chunk}
 
-                def region_y(chunk):
-                    return {j: plane(np.asarray(run_list[kept[j]].read(), dtype=np.float64)[rows, cols], "Y")
-                            for j in chunk}
-
-                cached_y = {}
-                for part in driver.map(region_y, picks):
-                    cached_y.update(part)
+                    cached_y = {}
+                    for part in driver.map(region_y, picks):
+                        cached_y.update(part)
     finally:
         if cache is not None:
             cache.close()
+        if passes is not None:
+            passes.close()
 
     kept_runs = [run_list[i] for i in kept]
     tau = float(np.mean([r.seconds / r.spp for r in kept_runs]))

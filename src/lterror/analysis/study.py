@@ -52,6 +52,12 @@ def analyze_study(study_dir: str | os.PathLike, *, out: str | os.PathLike | None
         if len(rows) < wanted:
             warn(f"{scene}/{algorithm}: {len(rows)} of {wanted} runs are finished; its descriptor describes "
                  "those (run `lterror generate` again to finish the study, then analyse again)")
+        mixed = mixed_host_speeds(rows)
+        if mixed:
+            warn(f"{scene}/{algorithm}: its runs come from hosts whose time per sample differs by more than "
+                 f"{HOST_SPEED_TOLERANCE:.0%} ({mixed}); its per-second figures (time_per_sample, the errors "
+                 "normalised to one second) then mix machines: render an ensemble on one kind of node, or "
+                 "compare by spp")
         runs = [Run(root / r["path"], float(r["spp"]), float(r["seconds"]),
                     None if r.get("seed") is None else int(r["seed"])) for r in rows]
         opts = dict(options)
@@ -77,6 +83,27 @@ def _relative(records: list[dict], root: Path) -> list[dict]:
     """Run records with paths relative to the study (POSIX), as the manifest has them: a moved
     study still finds its runs (:func:`lterror.descriptor.load` resolves them against it)."""
     return [{**r, "path": Path(r["path"]).relative_to(root).as_posix()} for r in records]
+
+
+#: the spread of the hosts' mean time per sample over which analyze_study warns
+HOST_SPEED_TOLERANCE = 0.10
+
+
+def mixed_host_speeds(rows: list[dict], tolerance: float = HOST_SPEED_TOLERANCE) -> str | None:
+    """The hosts' mean time per sample (``seconds / spp`` of their runs) where the slowest
+    exceeds the fastest by more than ``tolerance`` (a study rendered on a cluster of unequal
+    nodes), as ``"host: 1.23e-03 s (n runs), ..."``; None where they agree or there is one host."""
+    per_host: dict[str, list[float]] = {}
+    for r in rows:
+        if r.get("host") and r.get("spp") and r.get("seconds") is not None:
+            per_host.setdefault(str(r["host"]), []).append(float(r["seconds"]) / float(r["spp"]))
+    if len(per_host) < 2:
+        return None
+    mean = {h: sum(v) / len(v) for h, v in per_host.items()}
+    if max(mean.values()) <= (1 + tolerance) * min(mean.values()):
+        return None
+    return ", ".join(f"{h}: {mean[h]:.3g} s per sample ({len(per_host[h])} runs)"
+                     for h in sorted(mean, key=mean.get))
 
 
 #: the algorithm facts a backend records in each run's ``extra`` (RenderBackend.facts)

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from lterror.cli._dask import cluster, dask_options
+
 from lterror.errors import InputError
 
 
@@ -83,8 +85,12 @@ def _reliability_notes(d, label: str) -> list[str]:
 @click.option("--cache-dir", type=click.Path(path_type=Path), default=None,
               help="Folder for the temporary cache file of reference-less mode (default: memory when the cache "
                    "takes at most a quarter of the available memory, else the system's temp folder).")
+@dask_options
+@click.option("--dask-decode-twice", is_flag=True,
+              help="On Dask without a reference: decode every run again in the second pass instead of "
+                   "keeping each chunk's planes on its worker's disk (docs/cluster.md).")
 def analyze(runs, reference, relative, region, channels, spp, seconds, name, out, drop_nonfinite_runs,
-            workers, cache_dir):
+            workers, cache_dir, dask_spec, dask_scheduler_file, dask_decode_twice):
     """Compute the error descriptor of an ensemble of short runs.
 
     RUNS is a folder of runs, the run files, or a study directory made by `lterror generate`
@@ -100,13 +106,17 @@ def analyze(runs, reference, relative, region, channels, spp, seconds, name, out
                    spp=spp, seconds=seconds, drop_nonfinite_runs=drop_nonfinite_runs, workers=workers,
                    cache_dir=cache_dir)
     progress = sys.stderr.isatty()
-    if len(runs) == 1 and StudyDir(runs[0]).is_study():
-        if name is not None:
-            raise InputError(f"{runs[0]}: --name cannot be used for a whole study (names come from the study file)")
-        descriptors = analyze_study(runs[0], out=out, progress=progress, **options)
-        _print_summary(descriptors, out or StudyDir(runs[0]).descriptors)
-        return
-    desc = run_analysis(list(runs), name=name, out=out, progress=progress, **options)
+    study = len(runs) == 1 and StudyDir(runs[0]).is_study()
+    if study and name is not None:
+        raise InputError(f"{runs[0]}: --name cannot be used for a whole study (names come from the study file)")
+    with cluster(dask_spec, dask_scheduler_file) as client:
+        if client is not None:
+            options.update(client=client, keep_on_workers=not dask_decode_twice)
+        if study:
+            descriptors = analyze_study(runs[0], out=out, progress=progress, **options)
+            _print_summary(descriptors, out or StudyDir(runs[0]).descriptors)
+            return
+        desc = run_analysis(list(runs), name=name, out=out, progress=progress, **options)
     _print_summary([desc], out)
 
 

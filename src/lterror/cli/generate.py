@@ -6,24 +6,13 @@ from pathlib import Path
 
 import click
 
+from lterror.cli._dask import cluster, dask_options
+
 
 def _workers(value):
     if value is not None and value < 1:
         raise click.BadParameter("give at least 1 worker", param_hint="--workers")
     return value
-
-
-def _cluster(spec, scheduler_file):
-    """A Dask client for --dask / --dask-scheduler-file, or None (a context manager either way)."""
-    import contextlib
-
-    if spec is None and scheduler_file is None:
-        return contextlib.nullcontext(None)
-    if spec is not None and scheduler_file is not None:
-        raise click.UsageError("give --dask or --dask-scheduler-file, not both")
-    from lterror.executors.dask import dask_client
-
-    return dask_client(spec, scheduler_file=scheduler_file)
 
 
 @click.command()
@@ -36,11 +25,7 @@ def _cluster(spec, scheduler_file):
 @click.option("--verify", is_flag=True,
               help="Decode every done run in full before resuming (by default its size and header are "
                    "checked); a damaged run is rendered again with its own seed.")
-@click.option("--dask", "dask_spec", metavar="local:K|ADDRESS", default=None,
-              help="Render on Dask: local:K starts a local cluster of K single-threaded worker processes; "
-                   "tcp://HOST:PORT connects to a running scheduler (docs/cluster.md).")
-@click.option("--dask-scheduler-file", type=click.Path(path_type=Path), default=None,
-              help="Connect to the Dask scheduler that wrote this file (dask scheduler --scheduler-file).")
+@dask_options
 @click.option("--journal", type=click.Choice(["auto", "wal", "delete"]), default="auto", show_default=True,
               help="The manifest's SQLite journal: auto uses the rollback journal (delete) on a network "
                    "file system, where WAL is unsafe.")
@@ -59,7 +44,7 @@ def generate(study_file, out, workers, no_progress, verify, dask_spec, dask_sche
     _workers(workers)
     study = load_study(study_file)
     out = out if out is not None else Path.cwd() / study.slug
-    with _cluster(dask_spec, dask_scheduler_file) as client:
+    with cluster(dask_spec, dask_scheduler_file) as client:
         summary = run(study, out=out, workers=workers, progress=not no_progress, verify=verify, client=client,
                       journal=journal)
     click.echo(summary.format())
