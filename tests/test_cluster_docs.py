@@ -19,11 +19,14 @@ def documented_config() -> str:
     return block.group(1)
 
 
-def test_the_documented_slurm_cluster_builds_a_one_core_one_thread_job_script():
+def test_the_documented_slurm_cluster_builds_a_one_core_one_thread_job_script(tmp_path):
     pytest.importorskip("dask_jobqueue")
     import dask
 
     code = documented_config()
+    # SLURMCluster creates its log directory at once: here, not the documented shared one
+    assert '"/shared/dask-logs"' in code
+    code = code.replace('"/shared/dask-logs"', repr(str(tmp_path / "logs")))
     namespace: dict = {}
     # the scheduler it starts listens on this machine's loopback only; nothing is submitted
     with dask.config.set({"jobqueue.slurm.scheduler-options": {"host": "127.0.0.1", "dashboard_address": None}}):
