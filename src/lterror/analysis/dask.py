@@ -27,9 +27,11 @@ Reference-less analyses need the mean of all runs before any error, so two passe
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import uuid
+from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -133,6 +135,9 @@ class DaskPasses:
     """
 
     def __init__(self, client, plan: Plan, *, keep: bool = True):
+        # a worker's working folder is not the client's: the runs by absolute paths
+        plan = dataclasses.replace(plan, runs=tuple(
+            r if r.array is not None else dataclasses.replace(r, path=Path(r.path).absolute()) for r in plan.runs))
         self.client = client
         self.plan = plan
         self.keep = keep and not plan.with_reference
