@@ -164,3 +164,18 @@ def test_a_hung_render_is_stopped_by_its_timeout_and_retried(tmp_path, client):
         rows = m.runs(algorithm="endless", status="failed")
         assert [r["attempts"] for r in rows] == [2, 2]
         assert {r["seed"] for r in rows} == {f["seed"] for f in summary.failed}
+
+
+@pytest.mark.slow
+def test_calibration_runs_on_every_worker_at_once(tmp_path, client):
+    """``target_seconds`` on the cluster: each measurement is one render on each of the 2 workers at
+    once (the runs' concurrency), and the runs then render at the calibrated spp."""
+    toml = _study(tmp_path, runs=2, spp=4)
+    toml.write_text(toml.read_text().replace("spp = 4\n", "target_seconds = 0.05\n"))
+    summary = generate(toml, out=tmp_path / "out", client=client, progress=False)
+    assert summary.ok, summary.format()
+    (cal,) = summary.calibrations
+    assert all(len(m["all"]) == 2 for m in cal["measurements"]), cal["measurements"]
+    with Manifest(tmp_path / "out") as m:
+        assert m.calibration("cornell", "pt")["workers"] == 2
+        assert {r["spp"] for r in m.runs()} == {cal["spp"]}
