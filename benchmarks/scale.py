@@ -16,6 +16,10 @@ Analysis
     (both ways of pass 2: keeping each chunk on its worker, and decoding twice), with the time of
     each pass. Goal with a reference: at most 1.2x the local time.
 
+Child process
+    What a render in a child process costs per run (how a Dask worker can stop a hung render):
+    tiny renders in this process against the same through a render host.
+
 Usage: ``python benchmarks/scale.py [--spp 64] [--runs 400] [--size 512] [--repeats 2] [--skip-generate]
 [--skip-analysis] [--data DIR]`` (``--data`` keeps the synthetic runs between invocations).
 """
@@ -157,6 +161,45 @@ def bench_analysis(args) -> None:
         print(f"  {label}: Dask / local = {best[label] / best['reference-less, local (2 threads)']:.2f}")
 
 
+def bench_child_cost(args) -> None:
+    """What rendering in a child process costs per run (the Dask worker's render host, which lets
+    a timeout kill a hung render): the same tiny renders (cornell 16x16, 1 spp, EXR written) in
+    this process, and through a render host; the difference per run."""
+    from lterror.executors.base import Job, Task
+    from lterror.executors.dask import _RenderHost
+    from lterror.io import write_exr
+    from lterror.render import get_backend
+    from lterror.study import parse_study
+
+    study = parse_study(STUDY.format(runs=2, spp=1).replace("[128, 128]", "[16, 16]"))
+    (scene, algorithm), = study.pairs()
+    job = Job(key="tiny", renderer=algorithm.renderer, scene=scene, algorithm=algorithm.options,
+              resolution=study.resolution_for(scene), threads=1)
+    n = args.child_runs
+    with tempfile.TemporaryDirectory() as tmp:
+        backend = get_backend(job.renderer)()
+        backend.prepare(scene.load(resolution=job.resolution), dict(job.algorithm), resolution=job.resolution,
+                        threads=1)
+        backend.warmup()
+        host = _RenderHost()
+        host.run(job, Task(job="tiny", seed=0, spp=1, out=None))  # load and warm up there too
+        best_in, best_host = float("inf"), float("inf")
+        for rep in range(args.repeats):
+            t0 = time.perf_counter()
+            for i in range(n):
+                write_exr(f"{tmp}/in-{i}.exr", backend.render(seed=i, spp=1).image, compression="none")
+            best_in = min(best_in, (time.perf_counter() - t0) / n)
+            t0 = time.perf_counter()
+            for i in range(n):
+                assert host.run(job, Task(job="tiny", seed=i, spp=1, out=f"{tmp}/host-{i}.exr")).ok
+            best_host = min(best_host, (time.perf_counter() - t0) / n)
+        host.close()
+        backend.close()
+    print(f"render in a child process (cornell 16x16, 1 spp, {n} runs, minimum of {args.repeats}): "
+          f"{best_in * 1e3:.2f} ms per run in this process, {best_host * 1e3:.2f} ms through the render host: "
+          f"{(best_host - best_in) * 1e3:+.2f} ms per run")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--spp", type=int, default=64)
@@ -168,7 +211,11 @@ def main() -> None:
     p.add_argument("--data", default=None, help="folder for the synthetic runs (kept)")
     p.add_argument("--skip-generate", action="store_true")
     p.add_argument("--skip-analysis", action="store_true")
+    p.add_argument("--child-runs", type=int, default=200, help="tiny renders for the child process's cost")
+    p.add_argument("--skip-child", action="store_true")
     args = p.parse_args()
+    if not args.skip_child:
+        bench_child_cost(args)
     if not args.skip_generate:
         bench_generate(args)
     if not args.skip_analysis:
