@@ -85,27 +85,6 @@ def _relative(records: list[dict], root: Path) -> list[dict]:
     return [{**r, "path": Path(r["path"]).relative_to(root).as_posix()} for r in records]
 
 
-#: the spread of the hosts' mean time per sample over which analyze_study warns
-HOST_SPEED_TOLERANCE = 0.10
-
-
-def mixed_host_speeds(rows: list[dict], tolerance: float = HOST_SPEED_TOLERANCE) -> str | None:
-    """The hosts' mean time per sample (``seconds / spp`` of their runs) where the slowest
-    exceeds the fastest by more than ``tolerance`` (a study rendered on a cluster of unequal
-    nodes), as ``"host: 1.23e-03 s (n runs), ..."``; None where they agree or there is one host."""
-    per_host: dict[str, list[float]] = {}
-    for r in rows:
-        if r.get("host") and r.get("spp") and r.get("seconds") is not None:
-            per_host.setdefault(str(r["host"]), []).append(float(r["seconds"]) / float(r["spp"]))
-    if len(per_host) < 2:
-        return None
-    mean = {h: sum(v) / len(v) for h, v in per_host.items()}
-    if max(mean.values()) <= (1 + tolerance) * min(mean.values()):
-        return None
-    return ", ".join(f"{h}: {mean[h]:.3g} s per sample ({len(per_host[h])} runs)"
-                     for h in sorted(mean, key=mean.get))
-
-
 #: the algorithm facts a backend records in each run's ``extra`` (RenderBackend.facts)
 FACT_KEYS = ("integrator", "sampler", "sampler_kind", "consistent_biased")
 
@@ -157,3 +136,22 @@ def _study_reference(manifest, root: Path, scene: str) -> Path | None:
     return None
 
 
+#: the spread of the hosts' mean time per sample over which analyze_study warns
+HOST_SPEED_TOLERANCE = 0.10
+
+
+def mixed_host_speeds(rows: list[dict], tolerance: float = HOST_SPEED_TOLERANCE) -> str | None:
+    """The hosts' mean time per sample (``seconds / spp`` of their runs) where the slowest
+    exceeds the fastest by more than ``tolerance`` (a study rendered on a cluster of unequal
+    nodes), as ``"host: 1.23e-03 s (n runs), ..."``; None where they agree or there is one host."""
+    per_host: dict[str, list[float]] = {}
+    for r in rows:
+        if r.get("host") and r.get("spp") and r.get("seconds") is not None:
+            per_host.setdefault(str(r["host"]), []).append(float(r["seconds"]) / float(r["spp"]))
+    if len(per_host) < 2:
+        return None
+    mean = {h: sum(v) / len(v) for h, v in per_host.items()}
+    if max(mean.values()) <= (1 + tolerance) * min(mean.values()):
+        return None
+    return ", ".join(f"{h}: {mean[h]:.3g} s per sample ({len(per_host[h])} runs)"
+                     for h in sorted(mean, key=mean.get))
