@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -57,37 +58,58 @@ def cluster(k: int):
         yield client
 
 
-def generate_seconds(root: Path, runs: int, spp: int, *, workers: int, client=None) -> float:
+def _cpu_seconds() -> float:
+    """This process's CPU seconds, with those of its children that have ended (the local workers,
+    a Dask worker's render processes)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def cpu_seconds(client=None) -> float:
+    """CPU seconds of this process (with the in-process scheduler) and of every Dask worker: a
+    measure of the work done that the machine's other load does not change much."""
+    return _cpu_seconds() + (sum(client.run(_cpu_seconds).values()) if client is not None else 0.0)
+
+
+def generate_seconds(root: Path, runs: int, spp: int, *, workers: int, client=None) -> tuple[float, float]:
+    """Wall and CPU seconds of one generate."""
     from lterror.runner import generate
 
     toml = root / f"study-{runs}.toml"
     toml.write_text(STUDY.format(runs=runs, spp=spp))
     out = Path(tempfile.mkdtemp(dir=root))
-    t0 = time.perf_counter()
+    c0, t0 = cpu_seconds(client), time.perf_counter()
     summary = generate(toml, out=out, workers=workers, client=client, progress=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, cpu_seconds(client) - c0
     assert summary.ok and summary.rendered == runs, summary.format()
-    return wall
+    return wall, cpu
 
 
 def bench_generate(args) -> None:
     sizes = (args.small, args.large)
     best: dict[tuple[str, int], float] = {}
+    cpu: dict[tuple[str, int], float] = {}
     with tempfile.TemporaryDirectory() as tmp, cluster(1) as c1, cluster(2) as c2:
         root = Path(tmp)
         configs = [("local", 1, None), ("local", 2, None), ("dask", 1, c1), ("dask", 2, c2)]
         for rep in range(args.repeats):
             for name, k, client in configs:
                 t = {n: generate_seconds(root, n, args.spp, workers=k, client=client) for n in sizes}
-                per_run = (t[sizes[1]] - t[sizes[0]]) / (sizes[1] - sizes[0])
+                per_run = (t[sizes[1]][0] - t[sizes[0]][0]) / (sizes[1] - sizes[0])
+                cpu_run = (t[sizes[1]][1] - t[sizes[0]][1]) / (sizes[1] - sizes[0])
                 best[(name, k)] = min(best.get((name, k), float("inf")), per_run)
-                print(f"  repeat {rep}: {name}:{k}: T({sizes[0]}) = {t[sizes[0]]:.2f} s, T({sizes[1]}) = "
-                      f"{t[sizes[1]]:.2f} s -> {per_run:.3f} s per run", flush=True)
+                cpu[(name, k)] = min(cpu.get((name, k), float("inf")), cpu_run)
+                print(f"  repeat {rep}: {name}:{k}: T({sizes[0]}) = {t[sizes[0]][0]:.2f} s, T({sizes[1]}) = "
+                      f"{t[sizes[1]][0]:.2f} s -> {per_run:.3f} s per run; CPU {cpu_run:.3f} s per run", flush=True)
     print("generation (cornell 128x128, Mitsuba path, %d spp, 1 thread per run): marginal seconds per run" % args.spp)
     for (name, k), s in best.items():
-        print(f"  {name}:{k}  {s:.3f} s per run  ({1 / s:.2f} runs/s)")
+        print(f"  {name}:{k}  {s:.3f} s per run  ({1 / s:.2f} runs/s); CPU {cpu[(name, k)]:.3f} s per run")
     for k in (1, 2):
         print(f"  Dask over local at {k} worker(s): {best[('dask', k)] / best[('local', k)] - 1:+.1%} per run (goal <= +5 %)")
+    for k in (1, 2):
+        extra = cpu[("dask", k)] - cpu[("local", k)]
+        print(f"  Dask's extra CPU per run at {k} worker(s): {extra * 1e3:+.1f} ms = "
+              f"{extra / cpu[('local', k)]:+.1%} of the local CPU per run")
     print(f"  Dask local:2 / local:1 throughput: {best[('dask', 1)] / best[('dask', 2)]:.2f}x (goal >= 1.8x); "
           f"local executor 2 / 1: {best[('local', 1)] / best[('local', 2)]:.2f}x")
 
@@ -138,6 +160,7 @@ def bench_analysis(args) -> None:
              ("reference-less, dask local:2, chunks kept on workers", dict(keep_on_workers=True), True),
              ("reference-less, dask local:2, decoded twice", dict(keep_on_workers=False), True)]
     best: dict[str, float] = {}
+    cpu: dict[str, float] = {}
     parts: dict[str, dict[str, float]] = {}
     with cluster(2) as client:
         # a running cluster's workers have imported lterror once: not a cost of each analysis
@@ -145,20 +168,23 @@ def bench_analysis(args) -> None:
         for rep in range(args.repeats):
             for label, opts, on_dask in cases:
                 timer.seconds = {}
-                t0 = time.perf_counter()
+                c0, t0 = cpu_seconds(client), time.perf_counter()
                 analyze(runs, **opts, **({"client": client} if on_dask else {}))
-                wall = time.perf_counter() - t0
-                print(f"  repeat {rep}: {label}: {wall:.2f} s", flush=True)
+                wall, used = time.perf_counter() - t0, cpu_seconds(client) - c0
+                print(f"  repeat {rep}: {label}: {wall:.2f} s, CPU {used:.2f} s", flush=True)
+                cpu[label] = min(cpu.get(label, float("inf")), used)
                 if wall < best.get(label, float("inf")):
                     best[label], parts[label] = wall, dict(timer.seconds)
     print(f"analysis of {args.runs} runs at {args.size}x{args.size} (minimum of {args.repeats}):")
     for label, _, _ in cases:
         breakdown = ", ".join(f"{k} {v:.2f} s" for k, v in parts[label].items())
-        print(f"  {label}: {best[label]:.2f} s ({breakdown})")
+        print(f"  {label}: {best[label]:.2f} s, CPU {cpu[label]:.2f} s ({breakdown})")
     ref_ratio = best["reference, dask local:2"] / best["reference, local (2 threads)"]
-    print(f"  with a reference: Dask / local = {ref_ratio:.2f} (goal <= 1.2)")
+    print(f"  with a reference: Dask / local = {ref_ratio:.2f} (goal <= 1.2); CPU Dask / local = "
+          f"{cpu['reference, dask local:2'] / cpu['reference, local (2 threads)']:.2f}")
     for label in ("reference-less, dask local:2, chunks kept on workers", "reference-less, dask local:2, decoded twice"):
-        print(f"  {label}: Dask / local = {best[label] / best['reference-less, local (2 threads)']:.2f}")
+        print(f"  {label}: Dask / local = {best[label] / best['reference-less, local (2 threads)']:.2f}; CPU "
+              f"{cpu[label] / cpu['reference-less, local (2 threads)']:.2f}")
 
 
 def bench_child_cost(args) -> None:

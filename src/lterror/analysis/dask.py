@@ -77,7 +77,34 @@ class _NoCache:
         pass
 
 
+_TUNED = False
+
+
+def _keep_heap() -> None:
+    """Let this worker's malloc reuse freed memory for the per-run arrays (once per process).
+
+    Dask's nanny starts workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which also turns off
+    glibc's adaptive mmap threshold: every array above 128 KB (a 256 x 256 plane, an image) is
+    then a fresh mapping whose pages fault in again for every run: twice the page faults of the
+    local analysis, measured. A 64 MB mmap threshold and a 128 MB trim threshold keep them in the
+    heap; nothing where the C library is not glibc."""
+    global _TUNED
+    if _TUNED:
+        return
+    _TUNED = True
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"))
+        libc.mallopt(-3, 64 << 20)  # M_MMAP_THRESHOLD
+        libc.mallopt(-1, 128 << 20)  # M_TRIM_THRESHOLD
+    except (OSError, AttributeError, TypeError):
+        pass
+
+
 def _decode(plan: Plan, indices: list[int], contexts, key: tuple[str, int] | None) -> Partial:
+    _keep_heap()
     if contexts is not None or key is None:
         return decode_chunk(plan, indices, contexts=contexts, cache=None if contexts is not None else _NoCache())
     cache = _ChunkCache(indices, (len(plan.planes), plan.region.height, plan.region.width))
@@ -87,6 +114,7 @@ def _decode(plan: Plan, indices: list[int], contexts, key: tuple[str, int] | Non
 
 
 def _errors(plan: Plan, indices: list[int], contexts, key: tuple[str, int] | None) -> Partial:
+    _keep_heap()
     with _CACHES_LOCK:
         cache = None if key is None else _CACHES.get(key)
     if cache is not None:
