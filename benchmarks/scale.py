@@ -53,7 +53,7 @@ spp = {spp}
 def cluster(k: int):
     from distributed import Client, LocalCluster
 
-    with LocalCluster(n_workers=k, threads_per_worker=1, processes=True, dashboard_address=None) as c, \
+    with LocalCluster(n_workers=k, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0") as c, \
             Client(c) as client:
         yield client
 

@@ -29,7 +29,7 @@ def test_the_documented_slurm_cluster_builds_a_one_core_one_thread_job_script(tm
     code = code.replace('"/shared/dask-logs"', repr(str(tmp_path / "logs")))
     namespace: dict = {}
     # the scheduler it starts listens on this machine's loopback only; nothing is submitted
-    with dask.config.set({"jobqueue.slurm.scheduler-options": {"host": "127.0.0.1", "dashboard_address": None}}):
+    with dask.config.set({"jobqueue.slurm.scheduler-options": {"host": "127.0.0.1", "dashboard_address": "127.0.0.1:0"}}):
         exec(compile(code, str(DOC), "exec"), namespace)
     cluster = namespace["cluster"]
     try:

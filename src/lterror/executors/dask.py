@@ -331,7 +331,7 @@ def dask_client(spec: str | None = None, *, scheduler_file: str | os.PathLike | 
             kind, value = parse_dask(spec)
             if kind == "local":
                 cluster = LocalCluster(n_workers=value, threads_per_worker=1, processes=True,
-                                       dashboard_address=None)
+                                       dashboard_address="127.0.0.1:0")
                 client = Client(cluster)
             else:
                 client = Client(value, timeout=timeout)
