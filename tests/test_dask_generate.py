@@ -179,3 +179,25 @@ def test_calibration_runs_on_every_worker_at_once(tmp_path, client):
     with Manifest(tmp_path / "out") as m:
         assert m.calibration("cornell", "pt")["workers"] == 2
         assert {r["spp"] for r in m.runs()} == {cal["spp"]}
+
+
+def test_a_worker_that_cannot_see_the_run_folder_fails_the_task_as_unreachable(tmp_path, client):
+    """A worker that joined after the start check and has no such folder: the task says so (the
+    runner then stops the study with that message) instead of losing the run."""
+    from lterror.executors import Job, Task
+    from lterror.executors.dask import DaskExecutor
+    from lterror.study import load_study
+
+    study = load_study(_study(tmp_path, runs=2, spp=1))
+    (scene, algorithm), = study.pairs()
+    ex = DaskExecutor(client)
+    try:
+        ex.check_folder(tmp_path)  # every worker sees tmp_path: no error
+        ex.register(Job(key="j", renderer="mitsuba", scene=scene, algorithm=algorithm.options,
+                        resolution=(16, 16), threads=1))
+        ex.submit(Task(job="j", seed=1, spp=1, out=str(tmp_path / "not-here" / "00000_seed1.exr")))
+        (outcome,) = list(ex.as_completed())
+    finally:
+        ex.close()
+    assert not outcome.ok and outcome.unreachable and "cannot see the study folder" in outcome.error
+    assert outcome.worker in client.nthreads()

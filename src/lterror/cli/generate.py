@@ -42,6 +42,9 @@ def generate(study_file, out, workers, no_progress, verify, dask_spec, dask_sche
     from lterror.study import load_study
 
     _workers(workers)
+    if workers is not None and (dask_spec is not None or dask_scheduler_file is not None):
+        raise click.UsageError("--workers is for this machine's worker processes; on Dask the cluster's "
+                               "worker threads are the workers (local:K for K of them)")
     study = load_study(study_file)
     out = out if out is not None else Path.cwd() / study.slug
     with cluster(dask_spec, dask_scheduler_file) as client:
