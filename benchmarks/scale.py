@@ -91,7 +91,8 @@ def bench_generate(args) -> None:
     cpu: dict[tuple[str, int], float] = {}
     with tempfile.TemporaryDirectory() as tmp, cluster(1) as c1, cluster(2) as c2:
         root = Path(tmp)
-        configs = [("local", 1, None), ("local", 2, None), ("dask", 1, c1), ("dask", 2, c2)]
+        configs = [c for c in [("local", 1, None), ("local", 2, None), ("dask", 1, c1), ("dask", 2, c2)]
+                   if f"{c[0]}:{c[1]}" in args.configs]
         for rep in range(args.repeats):
             for name, k, client in configs:
                 t = {n: generate_seconds(root, n, args.spp, workers=k, client=client) for n in sizes}
@@ -105,13 +106,19 @@ def bench_generate(args) -> None:
     for (name, k), s in best.items():
         print(f"  {name}:{k}  {s:.3f} s per run  ({1 / s:.2f} runs/s); CPU {cpu[(name, k)]:.3f} s per run")
     for k in (1, 2):
+        if ("local", k) not in best or ("dask", k) not in best:
+            continue
         print(f"  Dask over local at {k} worker(s): {best[('dask', k)] / best[('local', k)] - 1:+.1%} per run (goal <= +5 %)")
     for k in (1, 2):
+        if ("local", k) not in cpu or ("dask", k) not in cpu:
+            continue
         extra = cpu[("dask", k)] - cpu[("local", k)]
         print(f"  Dask's extra CPU per run at {k} worker(s): {extra * 1e3:+.1f} ms = "
               f"{extra / cpu[('local', k)]:+.1%} of the local CPU per run")
-    print(f"  Dask local:2 / local:1 throughput: {best[('dask', 1)] / best[('dask', 2)]:.2f}x (goal >= 1.8x); "
-          f"local executor 2 / 1: {best[('local', 1)] / best[('local', 2)]:.2f}x")
+    if ("dask", 1) in best and ("dask", 2) in best:
+        print(f"  Dask local:2 / local:1 throughput: {best[('dask', 1)] / best[('dask', 2)]:.2f}x (goal >= 1.8x)")
+    if ("local", 1) in best and ("local", 2) in best:
+        print(f"  local executor 2 / 1 workers: {best[('local', 1)] / best[('local', 2)]:.2f}x")
 
 
 class _Timer:
@@ -234,6 +241,8 @@ def main() -> None:
     p.add_argument("--runs", type=int, default=400)
     p.add_argument("--size", type=int, default=512)
     p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--configs", default="local:1,local:2,dask:1,dask:2",
+                   help="generation configurations to time (comma-separated)")
     p.add_argument("--data", default=None, help="folder for the synthetic runs (kept)")
     p.add_argument("--skip-generate", action="store_true")
     p.add_argument("--skip-analysis", action="store_true")
