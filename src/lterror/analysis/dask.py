@@ -1,7 +1,7 @@
 """The analysis on a Dask cluster: the kernel's chunk functions as tasks, merged in a tree.
 
-The runs are cut into contiguous chunks (about :data:`CHUNKS_PER_WORKER` per worker thread, so a
-slow node does not hold up the end); each chunk is one task calling
+The runs are cut into chunks (about :data:`CHUNKS_PER_WORKER` per worker thread, so a slow node
+does not hold up the end; see :func:`_chunks`); each chunk is one task calling
 :func:`~lterror.analysis.kernel.decode_chunk` on a worker, and the chunks' mergeable
 :class:`~lterror.analysis.kernel.Partial` states are combined pairwise by tasks on the workers
 (:meth:`Partial.merge`, a tree of depth log2(chunks)), so only the final state comes to the
@@ -36,7 +36,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from lterror.analysis.kernel import Partial, Plan, decode_chunk, error_chunk, open_cache
+from lterror.analysis.kernel import BIAS_GROUPS, Partial, Plan, decode_chunk, error_chunk, open_cache
 
 __all__ = ["CHUNKS_PER_WORKER", "DaskPasses"]
 
@@ -103,8 +103,26 @@ def _keep_heap() -> None:
         pass
 
 
+def _one_blas_thread(function):
+    """Run a task with BLAS on one thread, as the local analysis does (a worker has its own
+    threads; nanny-started workers have OPENBLAS_NUM_THREADS=1 already, others may not)."""
+    import functools
+
+    @functools.wraps(function)
+    def task(*args, **kwargs):
+        _keep_heap()
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:
+            return function(*args, **kwargs)
+        with threadpool_limits(limits=1, user_api="blas"):
+            return function(*args, **kwargs)
+
+    return task
+
+
+@_one_blas_thread
 def _decode(plan: Plan, indices: list[int], contexts, key: tuple[str, int] | None) -> Partial:
-    _keep_heap()
     if contexts is not None or key is None:
         return decode_chunk(plan, indices, contexts=contexts, cache=None if contexts is not None else _NoCache())
     cache = _ChunkCache(indices, (len(plan.planes), plan.region.height, plan.region.width))
@@ -113,8 +131,8 @@ def _decode(plan: Plan, indices: list[int], contexts, key: tuple[str, int] | Non
     return decode_chunk(plan, indices, contexts=None, cache=cache)
 
 
+@_one_blas_thread
 def _errors(plan: Plan, indices: list[int], contexts, key: tuple[str, int] | None) -> Partial:
-    _keep_heap()
     with _CACHES_LOCK:
         cache = None if key is None else _CACHES.get(key)
     if cache is not None:
@@ -149,8 +167,15 @@ def _drop(analysis: str) -> int:
 # client side
 
 
-def _chunks(indices: Sequence[int], pieces: int) -> list[list[int]]:
+def _chunks(indices: Sequence[int], pieces: int, *, with_reference: bool) -> list[list[int]]:
+    """``indices`` in about ``pieces`` chunks whose runs fill the accumulators' batches
+    (:func:`~lterror.analysis.kernel.batch_order`): with a reference, striped over a multiple of
+    the bias groups (a chunk's runs then share their group); without one, contiguous (a chunk's
+    runs then share their MSE-versus-N bins)."""
     indices = list(indices)
+    if with_reference:
+        stripes = BIAS_GROUPS * max(1, math.ceil(pieces / BIAS_GROUPS))
+        return [c for c in (indices[k::stripes] for k in range(stripes)) if c]
     size = max(1, math.ceil(len(indices) / max(1, pieces)))
     return [indices[k:k + size] for k in range(0, len(indices), size)]
 
@@ -172,7 +197,7 @@ class DaskPasses:
         self.id = uuid.uuid4().hex
         self._plan = client.scatter(plan, broadcast=True, hash=False)
         slots = max(1, sum(client.nthreads().values()))
-        self._chunks = _chunks(range(len(plan.runs)), CHUNKS_PER_WORKER * slots)
+        self._chunks = _chunks(range(len(plan.runs)), CHUNKS_PER_WORKER * slots, with_reference=plan.with_reference)
         self._where: dict[int, str] = {}  # chunk -> the worker holding its cache
 
     def _key(self, k: int) -> tuple[str, int] | None:
