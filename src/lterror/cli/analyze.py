@@ -88,7 +88,7 @@ def _reliability_notes(d, label: str) -> list[str]:
 @dask_options
 @click.option("--dask-decode-twice", is_flag=True,
               help="On Dask without a reference: decode every run again in the second pass instead of "
-                   "keeping each chunk's planes on its worker's disk (docs/cluster.md).")
+                   "keeping each chunk's planes on its worker (docs/cluster.md).")
 def analyze(runs, reference, relative, region, channels, spp, seconds, name, out, drop_nonfinite_runs,
             workers, cache_dir, dask_spec, dask_scheduler_file, dask_decode_twice):
     """Compute the error descriptor of an ensemble of short runs.
