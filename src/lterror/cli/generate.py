@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from lterror.cli._dask import cluster, dask_options
+
 
 def _workers(value):
     if value is not None and value < 1:
@@ -23,7 +25,11 @@ def _workers(value):
 @click.option("--verify", is_flag=True,
               help="Decode every done run in full before resuming (by default its size and header are "
                    "checked); a damaged run is rendered again with its own seed.")
-def generate(study_file, out, workers, no_progress, verify):
+@dask_options
+@click.option("--journal", type=click.Choice(["auto", "wal", "delete"]), default="auto", show_default=True,
+              help="The manifest's SQLite journal: auto uses the rollback journal (delete) on a network "
+                   "file system, where WAL is unsafe.")
+def generate(study_file, out, workers, no_progress, verify, dask_spec, dask_scheduler_file, journal):
     """Render a study's N short, independent runs per (scene, algorithm).
 
     Writes DIR/runs/<scene>/<algorithm>/<idx>_seed<seed>.exr and DIR/manifest.sqlite; resumes an
@@ -36,9 +42,14 @@ def generate(study_file, out, workers, no_progress, verify):
     from lterror.study import load_study
 
     _workers(workers)
+    if workers is not None and (dask_spec is not None or dask_scheduler_file is not None):
+        raise click.UsageError("--workers is for this machine's worker processes; on Dask the cluster's "
+                               "worker threads are the workers (local:K for K of them)")
     study = load_study(study_file)
     out = out if out is not None else Path.cwd() / study.slug
-    summary = run(study, out=out, workers=workers, progress=not no_progress, verify=verify)
+    with cluster(dask_spec, dask_scheduler_file) as client:
+        summary = run(study, out=out, workers=workers, progress=not no_progress, verify=verify, client=client,
+                      journal=journal)
     click.echo(summary.format())
     if summary.failed:
         raise SystemExit(1)
