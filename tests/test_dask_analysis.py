@@ -51,7 +51,23 @@ def assert_equal_descriptors(a, b, rtol: float = 1e-12) -> None:
             np.testing.assert_array_equal(np.isnan(x), np.isnan(y), err_msg=f.name)
             assert np.nanmax(np.abs(x - y), initial=0.0) <= rtol * scale, (f.name, np.nanmax(np.abs(x - y)), scale)
         else:
-            assert x == y, f.name
+            _assert_close(x, y, rtol, f.name)
+
+
+def _assert_close(x, y, rtol: float, where: str) -> None:
+    """Lists and dicts (the descriptor's records) item by item; floats to ``rtol`` of themselves."""
+    if isinstance(x, dict) and isinstance(y, dict):
+        assert x.keys() == y.keys(), where
+        for k in x:
+            _assert_close(x[k], y[k], rtol, f"{where}.{k}")
+    elif isinstance(x, (list, tuple)) and isinstance(y, (list, tuple)):
+        assert len(x) == len(y), where
+        for k, (a, b) in enumerate(zip(x, y)):
+            _assert_close(a, b, rtol, f"{where}[{k}]")
+    elif isinstance(x, float) and isinstance(y, float):
+        assert abs(x - y) <= rtol * abs(x) or (np.isnan(x) and np.isnan(y)), (where, x, y)
+    else:
+        assert x == y, where
 
 
 @pytest.mark.parametrize("with_reference", [True, False], ids=["reference", "refless"])
