@@ -66,6 +66,12 @@ def _assert_close(x, y, rtol: float, where: str) -> None:
             _assert_close(a, b, rtol, f"{where}[{k}]")
     elif isinstance(x, float) and isinstance(y, float):
         assert abs(x - y) <= rtol * abs(x) or (np.isnan(x) and np.isnan(y)), (where, x, y)
+    elif isinstance(x, np.ndarray) and x.dtype.kind == "f":
+        assert x.shape == y.shape, where
+        scale = np.nanmax(np.abs(x)) if np.isfinite(x).any() else 0.0
+        assert np.nanmax(np.abs(x - y), initial=0.0) <= rtol * scale, where
+    elif isinstance(x, np.ndarray):
+        np.testing.assert_array_equal(x, y, err_msg=where)
     else:
         assert x == y, where
 
