@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from lterror.cli._dask import cluster, dask_options
+
 from lterror.errors import InputError
 
 
@@ -90,8 +92,12 @@ def _reliability_notes(d, label: str) -> list[str]:
               help="Fold RUNS into this saved descriptor (NAME.json) without reading its old runs: they follow its "
                    "runs in order. Needs the same reference (by content), region, error kind, channels, size and "
                    "algorithm, and no run or seed it already has; the options not given are the descriptor's.")
+@dask_options
+@click.option("--dask-decode-twice", is_flag=True,
+              help="On Dask without a reference: decode every run again in the second pass instead of "
+                   "keeping each chunk's planes on its worker (docs/cluster.md).")
 def analyze(runs, reference, relative, region, channels, spp, seconds, name, out, drop_nonfinite_runs,
-            workers, cache_dir, tiles, add_to):
+            workers, cache_dir, tiles, add_to, dask_spec, dask_scheduler_file, dask_decode_twice):
     """Compute the error descriptor of an ensemble of short runs.
 
     RUNS is a folder of runs, the run files, or a study directory made by `lterror generate`
@@ -108,16 +114,22 @@ def analyze(runs, reference, relative, region, channels, spp, seconds, name, out
                    cache_dir=cache_dir)
     progress = sys.stderr.isatty()
     if add_to is not None:
+        if dask_spec is not None or dask_scheduler_file is not None:
+            raise click.UsageError("--add-to folds runs into a descriptor here; it does not take --dask")
         _add_to(add_to, list(runs), options, tiles=tiles, name=name, out=out, progress=progress)
         return
     options["tiles"] = tiles
-    if len(runs) == 1 and StudyDir(runs[0]).is_study():
-        if name is not None:
-            raise InputError(f"{runs[0]}: --name cannot be used for a whole study (names come from the study file)")
-        descriptors = analyze_study(runs[0], out=out, progress=progress, **options)
-        _print_summary(descriptors, out or StudyDir(runs[0]).descriptors)
-        return
-    desc = run_analysis(list(runs), name=name, out=out, progress=progress, **options)
+    study = len(runs) == 1 and StudyDir(runs[0]).is_study()
+    if study and name is not None:
+        raise InputError(f"{runs[0]}: --name cannot be used for a whole study (names come from the study file)")
+    with cluster(dask_spec, dask_scheduler_file) as client:
+        if client is not None:
+            options.update(client=client, keep_on_workers=not dask_decode_twice)
+        if study:
+            descriptors = analyze_study(runs[0], out=out, progress=progress, **options)
+            _print_summary(descriptors, out or StudyDir(runs[0]).descriptors)
+            return
+        desc = run_analysis(list(runs), name=name, out=out, progress=progress, **options)
     _print_summary([desc], out)
 
 
