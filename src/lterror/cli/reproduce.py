@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from lterror.cli._dask import cluster, dask_options
+
 
 @click.command()
 @click.option("--quick", "mode", flag_value="quick", help="Tiny sizes, only the robust findings (a few minutes).")
@@ -17,13 +19,14 @@ import click
               help="Output folder (default: ./lterror-reproduce-<mode>). Re-running on it resumes.")
 @click.option("--workers", type=int, default=None, help="Worker processes per study (default: fill the cores).")
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
-def reproduce(mode, only, out, workers, no_progress):
+@dask_options
+def reproduce(mode, only, out, workers, no_progress, dask_spec, dask_scheduler_file):
     """Run the experiments of Celarek et al. (EGSR 2019) and check the paper's findings.
 
     Writes one study directory (with its report) per study, OUT/index.html with the table of
     findings (measured value, interval, threshold, verdict) linking them, and OUT/findings.json;
-    prints the table. The default size takes about 40 minutes on 2 cores. Exit status 1 when a
-    finding failed.
+    prints the table. The default size takes about 40 minutes on 2 cores; with --dask the studies
+    are rendered on a Dask cluster (docs/cluster.md). Exit status 1 when a finding failed.
     """
     from rich.console import Console
 
@@ -32,8 +35,12 @@ def reproduce(mode, only, out, workers, no_progress):
 
     if workers is not None and workers < 1:
         raise click.BadParameter("give at least 1 worker", param_hint="--workers")
-    outcome = run(mode=mode or "default", only=list(only) or None, out=out, workers=workers,
-                  progress=not no_progress)
+    if workers is not None and (dask_spec is not None or dask_scheduler_file is not None):
+        raise click.UsageError("--workers is for this machine's worker processes; on Dask the cluster's "
+                               "worker threads are the workers (local:K for K of them)")
+    with cluster(dask_spec, dask_scheduler_file) as client:
+        outcome = run(mode=mode or "default", only=list(only) or None, out=out, workers=workers,
+                      progress=not no_progress, client=client)
     Console(width=160).print(findings_table(outcome.findings))
     click.echo(f"summary: {outcome.index}\nfindings: {outcome.json}")
     if outcome.failed:
