@@ -65,7 +65,7 @@ def winner_figure(a, b, *, fdr: float = 0.05, result=None):
                              Patch(color=SECOND, label=plain(f"{b.name} better")),
                              Patch(facecolor="#bbbbbb", label="no evidence")],
                     loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=3, fontsize=7, frameon=False)
-        ratio = np.log2(np.exp(np.asarray(r.log_ratio, dtype=np.float64)))
+        ratio = np.asarray(r.log_ratio, dtype=np.float64) / np.log(2.0)  # log2 of the variance ratio
         finite = ratio[np.isfinite(ratio)]
         top = float(np.percentile(np.abs(finite), 99)) if finite.size else 1.0
         top = top if top > 0 else 1.0
