@@ -83,10 +83,20 @@ def _rfft2(x: np.ndarray, *, workers: int = 1, out: np.ndarray | None = None) ->
 
         f = scipy.fft.rfft2(x, workers=workers)
         if out is None:
-            return f
+            return np.ascontiguousarray(f)
+        out[...] = f
+        return out
+    if out is None or not _FFT_OUT:
+        f = np.fft.rfft2(x)
+        if out is None:
+            return np.ascontiguousarray(f)  # numpy 1.26 may return a strided array
         out[...] = f
         return out
     return np.fft.rfft2(x, out=out)
+
+
+#: numpy's FFT writes into a given buffer from numpy 2.0 on (numpy 1.26 is what bpy 4.5 pins)
+_FFT_OUT = np.lib.NumpyVersion(np.__version__) >= "2.0.0"
 
 
 def _fold_to_half(rows: np.ndarray, cols: np.ndarray, height: int, width: int) -> np.ndarray:
