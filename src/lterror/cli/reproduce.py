@@ -25,7 +25,7 @@ def reproduce(mode, only, out, workers, no_progress, dask_spec, dask_scheduler_f
 
     Writes one study directory (with its report) per study, OUT/index.html with the table of
     findings (measured value, interval, threshold, verdict) linking them, and OUT/findings.json;
-    prints the table. The default size takes about 40 minutes on 2 cores; with --dask the studies
+    prints the table. The default size takes about 90 minutes on 2 cores; with --dask the studies
     are rendered on a Dask cluster (docs/cluster.md). Exit status 1 when a finding failed.
     """
     from rich.console import Console

@@ -262,7 +262,7 @@ EXPERIMENTS = {e.name: e for e in (
                {"quick": 0, "default": 0.1, "full": 1}, _chains),
     Experiment("biased_consistent", "Biased but consistent: vertex merging at T and 16T on ajar",
                "where the time-normalised 16T ensemble mean lies above the T one, that range converges slower "
-               "than 1/T", {"quick": 0, "default": 6, "full": 600}, _biased_consistent),
+               "than 1/T", {"quick": 0, "default": 45, "full": 6000}, _biased_consistent),
     Experiment("mse_vs_n", "MSE versus N",
                "the proxy follows sigma^2/N while the naive MSE of one run wanders",
                {"quick": 0.3, "default": 2, "full": 120}, _mse_vs_n),

@@ -156,7 +156,7 @@ def reproduce(*, mode: str = "default", only: Iterable[str] | None = None, out: 
     ----------
     mode : {"quick", "default", "full"}
         ``quick``: tiny sizes and only the robust findings (the test suite runs it); ``default``:
-        128x128, N = 40 (about 40 minutes on 2 cores); ``full``: the paper's sizes (512x512,
+        128x128, N = 40 (about 90 minutes on 2 cores); ``full``: the paper's sizes (512x512,
         N = 4000, about 10 s per run: a cluster's work).
     only : iterable of str, optional
         Experiment names (:data:`lterror.reproduce.EXPERIMENTS`) to run; default: those of the mode.
