@@ -73,6 +73,8 @@ def test_wider_tail_sees_fireflies():
 
 
 def test_means_agree_and_an_offset_that_does_not(white):
+    from lterror.report.compare import agreement_notes, image_mean_z
+
     other = _ensemble(WHITE, 40, name="other", seed=5)
     assert checks.means_agree("e", "s", other, white).verdict == PASS
     biased = _ensemble(WHITE, 40, name="biased", seed=6, offset=0.3)
@@ -82,8 +84,11 @@ def test_means_agree_and_an_offset_that_does_not(white):
     # image mean over 1024 pixels and 40 runs sees it at about 10 standard errors
     slight = _ensemble(WHITE, 40, name="slight", seed=7, offset=0.02 * float(WHITE.mean_image().mean()))
     f = checks.means_agree("e", "s", slight, white)
-    assert f.measured < 0.25 and f.verdict == FAIL and abs(checks.image_mean_z(slight, white)) > 4.5
-    assert abs(checks.image_mean_z(other, white)) < 3  # two unbiased ensembles: |z| > 3 once in 370
+    assert f.measured < 0.25 and f.verdict == FAIL and abs(image_mean_z(slight, white)) > 4.5
+    assert abs(image_mean_z(other, white)) < 3  # two unbiased ensembles: |z| > 3 once in 370
+    # the report says so too (its agreement notes)
+    (note,) = agreement_notes([slight, white])
+    assert "image means of slight and pt differ by" in note and agreement_notes([other, white]) == []
 
 
 def test_large_steps_ordered_at_and_below_the_run_threshold():

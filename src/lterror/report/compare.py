@@ -275,6 +275,48 @@ def mean_disagreement(a, b) -> float | None:
     return float(np.mean(np.abs(ya - yb) > threshold * np.sqrt(sa + sb)))
 
 
+#: the image means of two ensembles disagree beyond this many standard errors (|z| > 4.5: a false
+#: failure about 7e-6 for normal run means, about 6e-5 for Student t with 39 degrees of freedom)
+IMAGE_MEAN_Z = 4.5
+
+
+def image_mean_z(a, b) -> float | None:
+    """The difference of two ensembles' mean image means over the region, in standard errors.
+
+    One run's region mean has variance ``mean_n (DC_n / (P^2 tau spp_n)) - bias^2``: the DC term
+    of each run's spectrum (``ese_runs[:, 0]``, METHOD.md 3.9-10) is ``tau spp_n (sum_p E_n)^2``
+    over the region's ``P`` pixels, and with a reference the squared mean error of the ensemble
+    is taken off (without one the runs' errors are about their own mean already). The standard
+    error of an ensemble's mean is that over ``N``. None where not comparable (relative error,
+    other regions, no per-run spectra).
+    """
+    from lterror.ensemble import plane
+    from lterror.report._runs import region_slice
+
+    if a.error != "absolute" or b.error != "absolute" or a.region != b.region:
+        return None
+    if getattr(a, "ese_runs", None) is None or getattr(b, "ese_runs", None) is None:
+        return None
+
+    def mean_and_se2(d):
+        img = np.asarray(d.mean_image)
+        rows, cols = region_slice(d, img.shape)
+        y = plane(img[rows, cols], d.channel or "Y")
+        pixels = y.size
+        spp = np.array([float(r["spp"]) for r in d.runs]) if len(d.runs or []) == int(d.n) else float(d.mean_spp)
+        dc = np.asarray(d.ese_runs, dtype=np.float64)[:, 0] / (pixels ** 2 * float(d.time_per_sample) * spp)
+        second = float(dc.mean())
+        if str(d.reference) != "mean" and d.bias2 is not None:
+            second -= float(np.mean(np.asarray(d.bias_image))) ** 2 if getattr(d, "bias_image", None) is not None \
+                else 0.0
+        n = int(d.n)
+        return float(y.mean()), max(second, 0.0) * n / max(n - 1, 1) / n
+
+    ma, sa = mean_and_se2(a)
+    mb, sb = mean_and_se2(b)
+    return float((ma - mb) / np.sqrt(sa + sb)) if sa + sb > 0 else None
+
+
 def agreement_notes(descriptors: Sequence) -> list[str]:
     """Warnings for pairs of algorithms whose mean images disagree (see :func:`mean_disagreement`)."""
     notes = []
@@ -282,6 +324,13 @@ def agreement_notes(descriptors: Sequence) -> list[str]:
     for i in range(len(ds)):
         for j in range(i + 1, len(ds)):
             share = mean_disagreement(ds[i], ds[j])
+            z = image_mean_z(ds[i], ds[j]) if share is not None and share <= DISAGREEMENT_SHARE else None
+            if z is not None and abs(z) > IMAGE_MEAN_Z:
+                notes.append(
+                    f"The image means of {ds[i].name} and {ds[j].name} differ by {abs(z):.1f} standard errors "
+                    f"(more than {IMAGE_MEAN_Z:g}), although few pixels differ one by one: a small bias over the "
+                    "whole image (one is biased, or they render different light paths), so their mse values are "
+                    "not a like-for-like comparison.")
             if share is not None and share > DISAGREEMENT_SHARE:
                 notes.append(
                     f"The mean images of {ds[i].name} and {ds[j].name} differ significantly (per-pixel "

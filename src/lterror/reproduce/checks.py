@@ -69,56 +69,15 @@ def not_checked(experiment: str, finding: str, threshold: str, why: str) -> Find
     return Finding(experiment, finding, None, None, threshold, NOT_CHECKED, why)
 
 
-#: the image means of two ensembles disagree beyond this many standard errors (|z| > 4.5: a false
-#: failure about 7e-6 for normal run means, about 6e-5 for Student t with 39 degrees of freedom)
-IMAGE_MEAN_Z = 4.5
-
-
-def image_mean_z(a, b) -> float | None:
-    """The difference of two ensembles' mean image means over the region, in standard errors.
-
-    One run's region mean has variance ``mean_n (DC_n / (P^2 tau spp_n)) - bias^2``: the DC term
-    of each run's spectrum (``ese_runs[:, 0]``, METHOD.md 3.9-10) is ``tau spp_n (sum_p E_n)^2``
-    over the region's ``P`` pixels, and with a reference the squared mean error of the ensemble
-    is taken off (without one the runs' errors are about their own mean already). The standard
-    error of an ensemble's mean is that over ``N``. None where not comparable (relative error,
-    other regions, no per-run spectra).
-    """
-    from lterror.ensemble import plane
-    from lterror.report._runs import region_slice
-
-    if a.error != "absolute" or b.error != "absolute" or a.region != b.region:
-        return None
-    if getattr(a, "ese_runs", None) is None or getattr(b, "ese_runs", None) is None:
-        return None
-
-    def mean_and_se2(d):
-        img = np.asarray(d.mean_image)
-        rows, cols = region_slice(d, img.shape)
-        y = plane(img[rows, cols], d.channel or "Y")
-        pixels = y.size
-        spp = np.array([float(r["spp"]) for r in d.runs]) if len(d.runs or []) == int(d.n) else float(d.mean_spp)
-        dc = np.asarray(d.ese_runs, dtype=np.float64)[:, 0] / (pixels ** 2 * float(d.time_per_sample) * spp)
-        second = float(dc.mean())
-        if str(d.reference) != "mean" and d.bias2 is not None:
-            second -= float(np.mean(np.asarray(d.bias_image))) ** 2 if getattr(d, "bias_image", None) is not None \
-                else 0.0
-        n = int(d.n)
-        return float(y.mean()), max(second, 0.0) * n / max(n - 1, 1) / n
-
-    ma, sa = mean_and_se2(a)
-    mb, sb = mean_and_se2(b)
-    return float((ma - mb) / np.sqrt(sa + sb)) if sa + sb > 0 else None
-
-
 def means_agree(experiment: str, scene: str, a, b) -> Finding:
     """The two algorithms' mean images agree within their noise (the precondition of comparing
     their error): the share of region pixels whose means differ significantly
-    (:func:`lterror.report.compare.mean_disagreement`, per pixel p < 0.01) is at most
+    (:func:`lterror.report.compare.mean_disagreement`, per pixel p < 0.05) is at most
     :data:`~lterror.report.compare.DISAGREEMENT_SHARE`, and the image means differ by at most
-    :data:`IMAGE_MEAN_Z` standard errors (:func:`image_mean_z`: the per-pixel share has little
-    power against a small bias spread over the whole image)."""
-    from lterror.report.compare import DISAGREEMENT_SHARE, mean_disagreement
+    :data:`~lterror.report.compare.IMAGE_MEAN_Z` standard errors
+    (:func:`~lterror.report.compare.image_mean_z`: the per-pixel share has little power against a
+    small bias spread over the whole image)."""
+    from lterror.report.compare import DISAGREEMENT_SHARE, IMAGE_MEAN_Z, image_mean_z, mean_disagreement
 
     share = mean_disagreement(a, b)
     what = f"{scene}: the mean images of {a.name} and {b.name} agree"
