@@ -122,15 +122,45 @@ def false_failures(args) -> None:
               f"over {seeds} seeds")
 
 
+def gate(args) -> None:
+    """The image-mean test of the mean-agreement gate (report.compare.image_mean_z) under the null:
+    two independent unbiased ensembles of N runs; the spread of z (1 if calibrated) and the share
+    of |z| > 4.5, reference-less and with the reference, white noise and fireflies."""
+    from lterror.report.compare import IMAGE_MEAN_Z, image_mean_z
+
+    for case in ("white", "fireflies"):
+        model = CASES[case]
+        for with_ref in (True, False):
+            zs = []
+            for t in range(args.trials):
+                a = _ensemble_ref(model, args.runs, 30_000 + t, with_ref, "a")
+                b = _ensemble_ref(model, args.runs, 40_000 + t, with_ref, "b")
+                zs.append(image_mean_z(a, b))
+            z = np.array(zs, dtype=np.float64)
+            alarm = float(np.mean(np.abs(z) > IMAGE_MEAN_Z))
+            print(f"image-mean gate, {case}, {'reference' if with_ref else 'reference-less'}: sd of z {z.std():.3f}, "
+                  f"|z| > {IMAGE_MEAN_Z:g} in {alarm:.4f} of {args.trials} pairs", flush=True)
+
+
+def _ensemble_ref(model, n, seed, with_ref, name):
+    runs = [model.sample(seed * 100_000 + i, 4) for i in range(n)]
+    secs = [model.run_seconds(seed * 100_000 + i, 4) for i in range(n)]
+    return lterror.analyze(runs, reference=model.mean_image() if with_ref else None, spp=4, seconds=secs, name=name,
+                           workers=1)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--trials", type=int, default=400)
     ap.add_argument("--pool", type=int, default=4000)
     ap.add_argument("--runs", type=int, default=40)
+    ap.add_argument("--only-gate", action="store_true", help="only the image-mean gate under the null")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    coverage(args)
-    false_failures(args)
+    if not args.only_gate:
+        coverage(args)
+        false_failures(args)
+    gate(args)
     print(f"wall {time.perf_counter() - t0:.0f} s")
 
 
