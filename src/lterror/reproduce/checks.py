@@ -195,17 +195,19 @@ def integrand_proxy(experiment: str, curves, ns: Sequence[int], *, factor: float
 
 
 def lower_total_error(experiment: str, scene: str, better, worse) -> Finding:
-    """``better``'s error at equal spp (image units: m_n / (tau spp_n)) below ``worse``'s: the
-    ratio's 95 % interval (bootstrap-t, :func:`lterror.report.compare.ratio_interval`) below 1."""
+    """``better``'s error at equal spp below ``worse``'s: the image MSE times the run's spp,
+    ``m_n / tau`` (constant over spp for independent samples, and fair where a sampler rounds its
+    budget up), compared by the ratio's 95 % interval (bootstrap-t,
+    :func:`lterror.report.compare.ratio_interval`) below 1."""
     from lterror.report.compare import ratio_interval
 
-    def image_units(d):
-        spp = np.array([float(r["spp"]) for r in d.runs]) if d.runs else float(d.mean_spp)
-        return np.asarray(d.mse_per_run, dtype=np.float64) / (float(d.time_per_sample) * spp)
+    def per_sample(d):
+        return np.asarray(d.mse_per_run, dtype=np.float64) / float(d.time_per_sample)
 
-    ratio, lo, hi = ratio_interval(image_units(better), image_units(worse))
+    ratio, lo, hi = ratio_interval(per_sample(better), per_sample(worse))
     return Finding(experiment, f"{scene}: {better.name}'s MSE at equal spp over {worse.name}'s", ratio, (lo, hi),
-                   "interval below 1", PASS if hi < 1.0 else FAIL)
+                   "interval below 1", PASS if hi < 1.0 else FAIL,
+                   f"{better.mean_spp:.3g} and {worse.mean_spp:.3g} spp; compared per sample (MSE x spp)")
 
 
 def convergence_ratio(experiment: str, scene: str, short, long, *, factor: float) -> list[Finding]:
@@ -264,6 +266,8 @@ def ladder_rates(experiment: str, scene: str, rungs: Sequence, *, time: str = "s
         out.append(Finding(experiment, f"{scene}: {fit.algorithm}, {band} band: alpha (P ~ T^-alpha, T in {time})",
                            f.alpha, f.alpha_ci95, "reported (1: converges as 1/T)", MEASURED, f.verdict(band)))
     for band, f in ((fit.parts or {}).get("bias2") or {}).items():
+        power = ", ".join(f"{p:.3g}" for p in f.power)
         out.append(Finding(experiment, f"{scene}: {fit.algorithm}, {band} band: alpha of the squared bias",
-                           f.alpha, f.alpha_ci95, "reported", MEASURED))
+                           f.alpha, f.alpha_ci95, "reported", MEASURED,
+                           f"its power per rung (image units, shortest first): {power}"))
     return out

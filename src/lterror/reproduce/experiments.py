@@ -235,16 +235,22 @@ def _mse_vs_n(ctx) -> list[Finding]:
 def _samplers(ctx) -> list[Finding]:
     mode = ctx.mode
     budget = f"spp = {mode.pt_spp}"
+    out = []
     # against a rendered reference: a low-discrepancy sampler's runs may share structure across
     # seeds, which the mean of the runs would hide (reference-less error is relative to that mean)
     ref = {"name": "cornell", "reference": {"algorithm": "independent", "spp": mode.reference_spp, "runs": 8}}
-    ds = ctx.study("samplers-cornell", study_text(
-        "Samplers at equal spp on cornell", seed=3, runs=mode.runs, size=mode.size, scenes=[ref],
-        algorithms=[_mitsuba_pt(mode, 6, budget, name="independent"),
-                    _mitsuba_pt(mode, 6, budget, sampler="ldsampler", name="ldsampler")]))
-    indep, ld = ds["independent"], ds["ldsampler"]
-    return [ctx.soft(checks.is_flat("samplers", "cornell", indep)), ctx.soft(checks.is_flat("samplers", "cornell", ld)),
-            checks.lower_total_error("samplers", "cornell", ld, indep)]
+    for folder, sampler in (("samplers-cornell", "ldsampler"), ("samplers-orthogonal-cornell", "orthogonal")):
+        title = "Samplers at equal spp on cornell" + ("" if sampler == "ldsampler" else f" ({sampler})")
+        ds = ctx.study(folder, study_text(
+            title, seed=3 if sampler == "ldsampler" else 5, runs=mode.runs, size=mode.size, scenes=[ref],
+            algorithms=[_mitsuba_pt(mode, 6, budget, name="independent"),
+                        _mitsuba_pt(mode, 6, budget, sampler=sampler, name=sampler)]))
+        indep, other = ds["independent"], ds[sampler]
+        if sampler == "ldsampler":
+            out.append(ctx.soft(checks.is_flat("samplers", "cornell", indep)))
+        out += [ctx.soft(checks.is_flat("samplers", "cornell", other)),
+                checks.lower_total_error("samplers", "cornell", other, indep)]
+    return out
 
 
 EXPERIMENTS = {e.name: e for e in (
@@ -269,7 +275,7 @@ EXPERIMENTS = {e.name: e for e in (
     Experiment("paper_scenes", "The paper's bottle and bathroom: PT against PSSMLT",
                "MLT's local exploration pays where light arrives after several bounces or through nested "
                "dielectrics", {"quick": 0, "default": 6, "full": 1500}, _paper_scenes),
-    Experiment("samplers", "Samplers at equal spp: independent against ldsampler",
+    Experiment("samplers", "Samplers at equal spp: independent against ldsampler and orthogonal",
                "a low-discrepancy sampler lowers the error at all frequencies; both are white",
                {"quick": 0.3, "default": 1, "full": 60}, _samplers),
 )}
