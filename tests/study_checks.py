@@ -105,7 +105,8 @@ def check_complete(out: Path, *, algorithms: tuple[str, ...], runs: int, study_s
         assert all(r["seed"] == derive_seed(study_seed, pos, r["idx"]) for r in mine)
     assert len({r["seed"] for r in rows}) == len(rows) == runs * len(algorithms)
     files = sorted(p for p in (out / "runs").rglob("*") if p.is_file())
-    assert sorted(p.relative_to(out).as_posix() for p in files) == sorted(r["path"] for r in rows)
+    on_disk, recorded = sorted(p.relative_to(out).as_posix() for p in files), sorted(r["path"] for r in rows)
+    assert on_disk == recorded, (sorted(set(on_disk) - set(recorded)), sorted(set(recorded) - set(on_disk)))
     assert not list(out.rglob("*.partial"))
     for p in files:
         assert read_image(p).shape == shape

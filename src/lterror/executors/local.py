@@ -182,8 +182,11 @@ class _WorkerState:
 
 
 def _stop_on_signal(state: _WorkerState) -> None:
+    from lterror.io.atomic import remove_open_partials
+
     signal.sigwait(_STOP_SIGNALS)
     state.abort()
+    remove_open_partials()  # a run being written when the parent died leaves no partial file behind
     os._exit(_STOPPED)
 
 

@@ -24,6 +24,20 @@ _TEMP_NAME = re.compile(r"\..+\.(\d+)-[0-9a-f]{8}" + re.escape(TEMP_SUFFIX))
 _CREATE = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
 
 
+#: the temporary files this process is writing now: a process stopped by a signal mid-write
+#: (a worker whose parent died) removes them before it exits (remove_open_partials)
+_OPEN: set[Path] = set()
+
+
+def remove_open_partials() -> None:
+    """Remove the temporary files this process is writing (for a process about to ``os._exit``,
+    which skips the ``finally`` that would): a resumed study then finds no partial file whose
+    writer died after its sweep."""
+    for tmp in list(_OPEN):
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+
+
 def temp_name_for(path: Path) -> Path:
     return path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}{TEMP_SUFFIX}")
 
@@ -38,8 +52,9 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = temp_name_for(target)
-    os.close(os.open(tmp, _CREATE, 0o666))
+    _OPEN.add(tmp)
     try:
+        os.close(os.open(tmp, _CREATE, 0o666))
         yield tmp
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
@@ -48,6 +63,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+    finally:
+        _OPEN.discard(tmp)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
