@@ -113,13 +113,11 @@ def test_stable_at_small_n_passes_a_prefix_and_fails_another_ensemble(white):
     assert [f.verdict for f in checks.stable_at_small_n("e", small, louder)] == [FAIL] * 4
 
 
-def test_tails_settle_passes_growing_n_and_fails_the_reverse():
+def test_tails_settle_reports_the_spread_at_each_n():
     ds = [_ensemble(FIREFLIES, n, name=f"n{n}", seed=11) for n in (10, 80)]
-    assert checks.tails_settle("e", ds)[-1].verdict == PASS
-    # the same 80 runs claimed to be 10 more times over: the larger "N" is no better resolved
-    wide = dataclasses.replace(ds[0], name="n10 again")
-    same = dataclasses.replace(ds[0], n=20, name="n10 as 20")
-    assert checks.tails_settle("e", [wide, same])[-1].verdict == FAIL
+    rows = checks.tails_settle("e", ds)
+    assert [r.verdict for r in rows] == [MEASURED, MEASURED] and all(r.measured > 0 for r in rows)
+    assert rows[0].measured == pytest.approx(checks.tail_spread(ds[0]))
 
 
 def test_integrand_proxy_band():

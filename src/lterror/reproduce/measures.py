@@ -194,9 +194,10 @@ def _band_stat(band: str, bins: int) -> Callable[[np.ndarray, np.ndarray], np.nd
 
 
 def band_power(desc, band: str, *, confidence: float = 0.95, seed: int = 0,
-               resamples: int = RESAMPLES) -> Measured:
+               resamples: int = RESAMPLES, per_sample: bool = False) -> Measured:
     """The ESE mean averaged over the ``"low"``, ``"mid"`` or ``"high"`` third of the bins r >= 1
-    (time normalised, METHOD.md 3.4), with its interval.
+    (time normalised, METHOD.md 3.4; with ``per_sample`` divided by tau: per sample of the run's
+    budget instead of per second), with its interval.
 
     It is the mean over runs of each run's band power, so its interval is that of a mean of
     independent values (with a reference; without one they are exchangeable through the mean):
@@ -207,9 +208,12 @@ def band_power(desc, band: str, *, confidence: float = 0.95, seed: int = 0,
 
     spectra = _spectra(desc)
     per_run = _band_stat(band, spectra.shape[1])(spectra, None)
-    # the descriptor's tau is itself measured on the runs: for the interval each run is normalised
-    # by its own t_n / spp_n, so that the spread of the times is in the values resampled
-    own = per_run * _tau_factor(desc, np.arange(per_run.size)[:, None])
+    if per_sample:  # per sample, not per second: divided by tau, the timing's noise is out
+        per_run = per_run / float(desc.time_per_sample)
+        own = per_run
+    else:  # the descriptor's tau is itself measured on the runs: for the interval each run is
+        # normalised by its own t_n / spp_n, so that the spread of the times is in the values resampled
+        own = per_run * _tau_factor(desc, np.arange(per_run.size)[:, None])
     lo, hi = mean_interval(own, confidence=confidence, resamples=resamples, seed=seed)
     return Measured(float(per_run.mean()), float(lo), float(hi), confidence)
 
