@@ -80,6 +80,8 @@ def test_means_agree_and_an_offset_that_does_not(white):
     biased = _ensemble(WHITE, 40, name="biased", seed=6, offset=0.3)
     f = checks.means_agree("e", "s", biased, white)
     assert f.verdict == FAIL and f.measured > 0.9
+    reported = checks.means_agree("e", "s", biased, white, disagreement_is_finding=True)
+    assert reported.verdict == MEASURED and "not compared" in reported.note
     # a bias of 2 % of the image mean: per pixel within the noise (few pixels differ), but the
     # image mean over 1024 pixels and 40 runs sees it at about 10 standard errors
     slight = _ensemble(WHITE, 40, name="slight", seed=7, offset=0.02 * float(WHITE.mean_image().mean()))

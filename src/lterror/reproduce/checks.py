@@ -69,14 +69,16 @@ def not_checked(experiment: str, finding: str, threshold: str, why: str) -> Find
     return Finding(experiment, finding, None, None, threshold, NOT_CHECKED, why)
 
 
-def means_agree(experiment: str, scene: str, a, b) -> Finding:
+def means_agree(experiment: str, scene: str, a, b, *, disagreement_is_finding: bool = False) -> Finding:
     """The two algorithms' mean images agree within their noise (the precondition of comparing
     their error): the share of region pixels whose means differ significantly
     (:func:`lterror.report.compare.mean_disagreement`, per pixel p < 0.05) is at most
     :data:`~lterror.report.compare.DISAGREEMENT_SHARE`, and the image means differ by at most
     :data:`~lterror.report.compare.IMAGE_MEAN_Z` standard errors
     (:func:`~lterror.report.compare.image_mean_z`: the per-pixel share has little power against a
-    small bias spread over the whole image)."""
+    small bias spread over the whole image). With ``disagreement_is_finding`` (an algorithm that
+    may be biased at short budgets, such as PSSMLT's start-up), a disagreement is a reported row,
+    not a failure: the finding is then the disagreement, and its error is not compared."""
     from lterror.report.compare import DISAGREEMENT_SHARE, IMAGE_MEAN_Z, image_mean_z, mean_disagreement
 
     share = mean_disagreement(a, b)
@@ -90,7 +92,8 @@ def means_agree(experiment: str, scene: str, a, b) -> Finding:
     if not ok:
         note += ("; " if note else "") + ("the means differ: one is biased at this budget (e.g. a Markov chain's "
                                           "start-up), so its error is not compared")
-    return Finding(experiment, what, share, None, threshold, PASS if ok else FAIL, note)
+    verdict = PASS if ok else (MEASURED if disagreement_is_finding else FAIL)
+    return Finding(experiment, what, share, None, threshold, verdict, note)
 
 
 def is_flat(experiment: str, scene: str, desc, *, limits: tuple[float, float] = FLAT_RANGE) -> Finding:

@@ -114,7 +114,10 @@ def _pt_vs_pssmlt(ctx) -> list[Finding]:
             algorithms=[_lux_pt(mode, 8), _lux_pssmlt(mode, 8), _mitsuba_pt(mode, 8)]), tiles=4)
         pt, mlt, mi = ds["lux pt"], ds["lux pssmlt"], ds["mitsuba pt"]
         out += [ctx.soft(checks.is_flat("pt_vs_pssmlt", scene, pt)), ctx.soft(checks.is_flat("pt_vs_pssmlt", scene, mi))]
-        gate = checks.means_agree("pt_vs_pssmlt", scene, mlt, pt)
+        # the two renderers' path tracers must agree (a check); PSSMLT may not at this budget (its
+        # disagreement is then the finding, and its error is not compared)
+        out.append(checks.means_agree("pt_vs_pssmlt", scene, mi, pt))
+        gate = checks.means_agree("pt_vs_pssmlt", scene, mlt, pt, disagreement_is_finding=True)
         out.append(gate)
         compared = [(checks.more_low_frequency, f"{scene}: {mlt.name}'s low/high ratio over {pt.name}'s",
                      f">= {checks.MLT_LOW_FREQUENCY_GAIN:g}")]
@@ -140,7 +143,7 @@ def _paper_scenes(ctx) -> list[Finding]:
             algorithms=[_lux_pt(mode, 12), _lux_pssmlt(mode, 12)]))
         pt, mlt = ds["lux pt"], ds["lux pssmlt"]
         out.append(ctx.soft(checks.is_flat("paper_scenes", scene, pt)))
-        gate = checks.means_agree("paper_scenes", scene, mlt, pt)
+        gate = checks.means_agree("paper_scenes", scene, mlt, pt, disagreement_is_finding=True)
         out.append(gate)
         if gate.verdict == checks.PASS:
             low = checks.more_low_frequency("paper_scenes", scene, mlt, pt)
