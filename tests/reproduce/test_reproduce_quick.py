@@ -55,3 +55,14 @@ def test_unknown_experiment_and_mode_are_clear_errors(tmp_path):
 
     with pytest.raises(InputError, match="mode 'huge' is not one of quick, default, full"):
         reproduce(mode="huge", out=tmp_path / "y")
+
+
+def test_a_folder_with_a_file_of_its_own_names_is_refused(tmp_path):
+    """Nothing of the user's is overwritten: an index.html that reproduce did not write stops it
+    before anything is rendered, with the file named."""
+    from lterror.errors import InputError
+
+    (tmp_path / "index.html").write_text("mine")
+    with pytest.raises(InputError, match="index.html: exists and was not written by `lterror reproduce`"):
+        reproduce(mode="quick", out=tmp_path, log=lambda line: None)
+    assert (tmp_path / "index.html").read_text() == "mine" and not (tmp_path / ".lterror-reproduce-out.json").exists()

@@ -137,6 +137,24 @@ def _analysed(root: Path, stamp: Path, state: dict) -> list | None:
         return None
 
 
+#: what reproduce writes at the top of its folder, and its record of having written them
+OWN_FILES = ("index.html", "findings.json", "mse_vs_n/integrand.png")
+RECORD = ".lterror-reproduce-out.json"
+
+
+def _claim(out: Path) -> None:
+    """Refuse a folder holding a file at one of reproduce's names that reproduce did not write (no
+    record of it there): nothing of the user's is overwritten. Then record the folder as ours."""
+    from lterror.io.atomic import atomic_write_text
+
+    if not (out / RECORD).is_file():
+        foreign = [name for name in OWN_FILES if (out / name).exists()]
+        if foreign:
+            raise InputError(f"{out / foreign[0]}: exists and was not written by `lterror reproduce`; choose "
+                             "another --out folder (or move the file away)")
+        atomic_write_text(out / RECORD, json.dumps({"written_by": "lterror reproduce", "files": list(OWN_FILES)}))
+
+
 def _done_pairs(manifest) -> list[dict]:
     """One row per (scene, algorithm or rung) with finished runs, in the study's order."""
     seen, out = set(), []
@@ -188,6 +206,7 @@ def reproduce(*, mode: str = "default", only: Iterable[str] | None = None, out: 
         names.insert(names.index("chains"), "pt_vs_pssmlt")  # its ensembles are that experiment's ajar study
     out_dir = Path(out if out is not None else f"{DEFAULT_OUT}-{mode}").resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
+    _claim(out_dir)
     say = log or (lambda line: print(line, file=sys.stderr, flush=True))
     ctx = _Context(out_dir, m, workers=workers, progress=progress, client=client)
     findings, seconds = [], {}
