@@ -15,7 +15,7 @@ shared), and the CPU time (user + system) of the same runs is printed beside it.
 from the kernel's rusage of each process; reference-less, the cache is subtracted where it lives
 in memory (its size and place are printed).
 
-    python benchmarks/analyze.py [--runs 400] [--size 512] [--workers 2] [--repeat 3]
+    python benchmarks/analyze.py [--runs 400] [--size 512] [--workers 2] [--repeat 3] [--numpy]
     python benchmarks/analyze.py --memory 100,400,1600        # peak RSS against N
     python benchmarks/analyze.py --runs 4000 --size 256 --data /tmp/lterror-bench --remove-data
     python benchmarks/analyze.py --report --runs 400 --size 128        # lterror report, 4 x 400 runs
@@ -128,19 +128,27 @@ def _walls(results: list[dict]) -> str:
 
 
 def compare(folder: Path, ref: Path, args, n: int) -> None:
+    from lterror import native
+
     env_bound = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    env_numpy = dict(os.environ, LTERROR_NO_KERNEL="1")
     with tempfile.TemporaryDirectory(prefix="lterror-bench-out-") as tmp:
         cmds = contenders(folder, ref, args.workers, Path(tmp))
+        if args.numpy:  # the same commands on the numpy passes, for the kernel's share
+            cmds["reference-numpy"] = cmds["reference"]
+            cmds["refless-numpy"] = cmds["refless"]
+        envs = {"bound": env_bound, "reference-numpy": env_numpy, "refless-numpy": env_numpy}
         results: dict[str, list[dict]] = {k: [] for k in cmds}
         for _ in range(args.repeat):
             for key, cmd in cmds.items():
-                results[key].append(run(cmd, env_bound if key == "bound" else None))
+                results[key].append(run(cmd, envs.get(key)))
     best = {k: min(v, key=lambda r: r["wall"]) for k, v in results.items()}
     cpu = {k: min(r["cpu"] for r in v) for k, v in results.items()}
     b = best["bound"]
     nbytes, place = cache_facts(n, args.size)
     print(f"workers {args.workers}; {args.repeat} alternating repeats, each contender a fresh process timed "
-          f"from outside (imports included); minimum wall time, minimum CPU time (user + system)")
+          f"from outside (imports included); minimum wall time, minimum CPU time (user + system); "
+          f"lterror runs its {native.describe()}")
     print(f"  bound (decode + rfft2 of the luminance): {b['wall']:6.2f} s  ({1e3 * b['wall'] / n:.2f} ms/run)"
           f"  cpu {cpu['bound']:6.2f} s  peak RSS {b['rss']:.0f} MB"
           f"  (all: {_walls(results['bound'])})")
@@ -157,6 +165,11 @@ def compare(folder: Path, ref: Path, args, n: int) -> None:
                      f"(cache {nbytes / 1e9:.2f} GB, {place})")
         print(line + f"  (all: {_walls(results[key])})")
         verdicts.append(ratio <= goal)
+    for key, what in (("reference-numpy", "with a reference, numpy passes"), ("refless-numpy", "reference-less, numpy passes")):
+        if key in best:
+            r = best[key]
+            print(f"  {what + ':':39s} {r['wall']:6.2f} s  ratio {r['wall'] / b['wall']:.2f}  cpu {cpu[key]:6.2f} s "
+                  f"(ratio {cpu[key] / cpu['bound']:.2f})  (all: {_walls(results[key])})")
     print(f"  targets met: {'yes' if all(verdicts) else 'NO'}")
 
 
@@ -218,6 +231,8 @@ def main() -> None:
     ap.add_argument("--memory", default=None, help="comma-separated N: peak RSS at each instead of the timing")
     ap.add_argument("--report", action="store_true",
                     help="time `lterror report` of 4 algorithms x --runs runs at --size instead")
+    ap.add_argument("--numpy", action="store_true",
+                    help="also time both analyses on the numpy passes (LTERROR_NO_KERNEL=1)")
     ap.add_argument("--remove-data", action="store_true", help="delete --data afterwards (the 4000-run set is 2.4 GB)")
     args = ap.parse_args()
 

@@ -9,7 +9,8 @@ here="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$here"
 
 stamp="$venv/.lterror-installed"
-if [ -f "$stamp" ] && [ "$stamp" -nt pyproject.toml ] && [ "$stamp" -nt scripts/setup-cycles.sh ]; then
+if [ -f "$stamp" ] && [ "$stamp" -nt pyproject.toml ] && [ "$stamp" -nt scripts/setup-cycles.sh ] \
+    && [ "$stamp" -nt src/lterror/_kernel.c ] && [ "$stamp" -nt setup.py ]; then
     exit 0
 fi
 python3 -m venv "$venv"

@@ -29,7 +29,9 @@ if [ "${#need[@]}" -gt 0 ]; then
 fi
 
 stamp="$venv/.lterror-installed"
-if [ -f "$stamp" ] && [ "$stamp" -nt pyproject.toml ] && [ "$stamp" -nt scripts/setup.sh ]; then
+# the fused kernel (src/lterror/_kernel.c) is compiled by the editable install: rebuilt when it changes
+if [ -f "$stamp" ] && [ "$stamp" -nt pyproject.toml ] && [ "$stamp" -nt scripts/setup.sh ] \
+    && [ "$stamp" -nt src/lterror/_kernel.c ] && [ "$stamp" -nt setup.py ] && compgen -G "src/lterror/_kernel*.so" >/dev/null; then
     exit 0
 fi
 python3 -m venv "$venv"

@@ -173,9 +173,6 @@ def saved(example, tmp_path) -> Path:
 def test_truncated_npz(saved):
     data = saved.with_suffix(".npz").read_bytes()
     saved.with_suffix(".npz").write_bytes(data[: len(data) // 2])
-    meta = json.loads(saved.read_text())
-    del meta["npz_sha256"]  # a descriptor of before the hash: the decode itself must fail cleanly
-    saved.write_text(json.dumps(meta))
     _fails("plot", "ese", saved, "--out", saved.parent / "f.png", match=["pt.npz", "truncated or corrupt"])
 
 
@@ -276,3 +273,20 @@ def test_descriptors_of_the_flat_naming_are_replaced_not_doubled(example, tmp_pa
     assert not legacy.exists() and not legacy.with_suffix(".npz").exists()
     assert foreign.read_text() == '{"mine": 1}'
     assert (study / "descriptors" / "box" / "pt.json").is_file()
+
+
+def test_a_descriptor_saved_with_the_npz_hash_still_loads_and_is_checked(saved):
+    """Descriptors of before the commit token pair their files by the NPZ's SHA-256: they load,
+    and a replaced NPZ is still refused."""
+    import hashlib
+
+    npz = saved.with_suffix(".npz")
+    meta = json.loads(saved.read_text())
+    del meta["npz_token"]
+    meta["npz_sha256"] = hashlib.sha256(npz.read_bytes()).hexdigest()
+    saved.write_text(json.dumps(meta))
+    assert lterror.load(saved).n == json.loads(saved.read_text())["n"]
+    meta["npz_sha256"] = "0" * 64
+    saved.write_text(json.dumps(meta))
+    with pytest.raises(InputError, match="does not match pt.json"):
+        lterror.load(saved)

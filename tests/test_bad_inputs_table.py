@@ -167,7 +167,7 @@ ROWS = [
     Row("--out over another ensemble's descriptor", ["analyze", "ex/runs", "--name", "PT", "--out", "desc"],
         ("pt.json", "would overwrite it"), out="desc"),
     # damaged or edited descriptors
-    Row("a truncated NPZ", ["plot", "ese", "desc/pt.json", "--out", "f.png"], ("pt.npz", "does not match"),
+    Row("a truncated NPZ", ["plot", "ese", "desc/pt.json", "--out", "f.png"], ("pt.npz", "truncated or corrupt"),
         setup=_truncate("desc/pt.npz", 300)),
     Row("a zero-byte NPZ", ["report", "desc", "--out", "rep"], ("pt.npz",), setup=_truncate("desc/pt.npz", 0),
         out="rep"),

@@ -116,6 +116,7 @@ def test_add_to_equals_the_full_analysis(example, tmp_path):
     full, full_meta = _npz_json(tmp_path / "full")
     grown, grown_meta = _npz_json(tmp_path / "grown")
     assert sorted(full) == sorted(grown) and any(k.startswith("state_") for k in full)
+    assert full.pop("commit_token") != grown.pop("commit_token")  # each save's own
     for key, x in full.items():
         y = grown[key]
         assert x.shape == y.shape, key
@@ -125,6 +126,22 @@ def test_add_to_equals_the_full_analysis(example, tmp_path):
     for key in ("mse", "mse_ci95", "bias2_ci95", "mse_corrected", "tail_index", "label", "anisotropy"):
         assert json.dumps(grown_meta[key])[:12] == json.dumps(full_meta[key])[:12], key
     assert grown_meta["mse_ci95"] == pytest.approx(full_meta["mse_ci95"], rel=1e-12)
+
+
+def test_add_to_twice_keeps_the_curves_and_the_state_compact(example, tmp_path):
+    """The curve sums are kept as one plane up to the last bin plus the points before it: grown
+    twice (40, 52, 64 runs), the curves equal the full analysis's and the state holds one bin."""
+    _, files, ref = example
+    lterror.analyze(files, reference=ref, name="ex", out=tmp_path / "full")
+    lterror.analyze(files[:40], reference=ref, name="ex", out=tmp_path / "grown")
+    add_runs(tmp_path / "grown" / "ex.json", files[40:52])
+    add_runs(tmp_path / "grown" / "ex.json", files[52:])
+    full, _ = _npz_json(tmp_path / "full")
+    grown, _ = _npz_json(tmp_path / "grown")
+    assert grown["state_bin_sum_d"].shape[0] == 1 and len(grown["state_curve_k"]) == len(full["mse_vs_n_k"]) - 1
+    for key in ("mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_n_naive", "state_bin_sum_d", "state_curve_proxy"):
+        scale = np.max(np.abs(full[key]))
+        np.testing.assert_allclose(grown[key], full[key], rtol=0, atol=1e-12 * scale, err_msg=key)
 
 
 def test_add_to_refuses_every_mismatch(example, tmp_path):

@@ -39,8 +39,11 @@ def test_float64_runs_and_reference_stay_float64():
     spp, seconds = np.array([4.0, 4, 8, 8, 4, 4]), np.array([1.0, 1.1, 2.0, 2.2, 0.9, 1.0])
     d = lterror.analyze(list(runs), reference=ref, spp=spp, seconds=seconds, region="full")
     want = _replica(runs, ref, spp, seconds)
-    assert d.mse == pytest.approx(want["mse"], rel=1e-12)
-    np.testing.assert_allclose(d.mse_per_run, want["mse_per_run"], rtol=1e-12)
+    # the float64 limit here: one ulp of Y (1.1e-13 at 1e3) is 1e-10 of the noise, and numpy's own
+    # luminance of one run differs by that ulp in 1/8 of the pixels between `run @ w` and
+    # `runs @ w` (BLAS kernels by shape); float32 anywhere would be off by 1e-4
+    assert d.mse == pytest.approx(want["mse"], rel=1e-10)
+    np.testing.assert_allclose(d.mse_per_run, want["mse_per_run"], rtol=1e-10)
     assert d.variance_combined == pytest.approx(want["variance_combined"], rel=1e-12)
     # bias2 is a difference of two nearly equal terms (here 1e-10 of 1e-7): compared on their scale
     assert d.bias2 == pytest.approx(want["bias2"], abs=1e-9 * want["variance_combined"])

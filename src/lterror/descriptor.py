@@ -12,6 +12,7 @@ import io
 import json
 import math
 import os
+import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from lterror.errors import InputError
-from lterror.io.atomic import atomic_write_bytes, atomic_write_text
+from lterror.io.atomic import atomic_path, atomic_write_text
 
 #: arrays of the NPZ, in the order of METHOD.md section 6
 ARRAY_KEYS = ("frequency", "ese_mean", "ese_bands", "sdpp", "covariance", "mse_per_run", "mean_image")
@@ -31,6 +32,8 @@ OPTIONAL_ARRAY_KEYS = ("ese_mean_ci95", "mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_
 #: prefix of the NPZ names holding the accumulators' state, from which ``--add-to`` grows a
 #: descriptor (:mod:`lterror.analysis.grow`)
 STATE_PREFIX = "state_"
+#: the NPZ entry that holds the token of the JSON that commits it (the JSON's "npz_token")
+TOKEN_KEY = "commit_token"
 #: scalars stored in both the NPZ and the JSON
 SCALAR_KEYS = ("n", "mse", "mse_variance", "rmse", "rmse_std", "time_per_sample", "mean_spp",
                "expected_mse_combined", "bias2")
@@ -347,23 +350,24 @@ class Descriptor:
         stem = stem or self.file_stem
         jpath, npath = out / f"{stem}.json", out / f"{stem}.npz"
         self._check_target(jpath, npath)
-        buf = io.BytesIO()
         arrays = {k: np.asarray(getattr(self, k)) for k in ARRAY_KEYS}
         arrays.update({k: np.asarray(getattr(self, k)) for k in OPTIONAL_ARRAY_KEYS if getattr(self, k) is not None})
         scalars = {k: np.float64(np.nan if getattr(self, k) is None else getattr(self, k))
                    for k in SCALAR_KEYS if k != "n"}
         arrays.update({STATE_PREFIX + k: np.asarray(v) for k, v in (self.state or {}).items()})
-        np.savez(buf, n=np.int64(self.n), **scalars, **arrays)
-        data = buf.getvalue()
+        # the commit record pairs the two files by a token in both (a hash of the ~100 MB NPZ cost
+        # 0.1 s per save and per load; the zip's CRC-32s already catch a damaged file)
+        token = secrets.token_hex(16)
         record = self.to_json_dict()
-        record["npz_sha256"] = hashlib.sha256(data).hexdigest()
+        record["npz_token"] = token
         try:
             text = json.dumps(record, indent=1, allow_nan=False) + "\n"
         except ValueError as exc:  # a non-finite value that should never have got this far
             raise InputError(f"{jpath}: the descriptor holds a non-finite value ({exc}); check the runs "
                              "and the reference for NaN or Inf pixels") from None
         try:
-            atomic_write_bytes(npath, data)
+            with atomic_path(npath) as tmp, open(tmp, "wb") as fh:
+                np.savez(fh, n=np.int64(self.n), **scalars, **arrays, **{TOKEN_KEY: np.array(token)})
             atomic_write_text(jpath, text)
         except OSError as exc:
             raise InputError(f"{exc.filename or jpath}: cannot write the descriptor ({exc.strerror or exc}); "
@@ -490,16 +494,20 @@ def load(path: str | os.PathLike) -> Descriptor:
     if version > FORMAT_VERSION:
         raise InputError(f"{jpath}: written in descriptor format {version}, newer than this lterror's "
                          f"({FORMAT_VERSION}); upgrade lterror (pip install -U lterror) to read it")
-    digest = meta.get("npz_sha256")
+    mismatch = InputError(f"{npath}: does not match {jpath.name} (the save was interrupted, or one of the two "
+                          f"files was replaced); {again}")
+    digest = meta.get("npz_sha256")  # the commit record of descriptors saved before the token
     if digest is not None and hashlib.sha256(raw).hexdigest() != digest:
-        raise InputError(f"{npath}: does not match {jpath.name} (the save was interrupted, or one of the two "
-                         f"files was replaced); {again}")
+        raise mismatch
     try:
         with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
     except Exception as exc:  # noqa: BLE001 - zipfile, numpy and EOF errors of a damaged file
         raise InputError(f"{npath}: cannot read the descriptor's arrays ({type(exc).__name__}: {exc}); "
                          f"the file is truncated or corrupt; {again}") from None
+    token = arrays.pop(TOKEN_KEY, None)
+    if "npz_token" in meta and (token is None or str(token) != meta["npz_token"]):
+        raise mismatch
     missing = [k for k in ARRAY_KEYS + SCALAR_KEYS if k not in arrays]
     if missing:
         raise InputError(f"{npath}: not an lterror descriptor (missing arrays {', '.join(missing)}); {again}")

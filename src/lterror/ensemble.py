@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lterror.spectrum import SpectrumOperator
+from lterror import native
+from lterror.spectrum import SpectrumOperator, _rfft2
 
 #: luminance weights of METHOD.md 3.1 (Rec. 709 primaries, as in the authors' code)
 LUMINANCE_WEIGHTS = np.array([0.212671, 0.715160, 0.072169], dtype=np.float64)
@@ -57,6 +58,37 @@ def planar_luminance(planes: np.ndarray, *, out: np.ndarray) -> np.ndarray:
         return out
     np.matmul(LUMINANCE_WEIGHTS, planes[:3].reshape(3, -1), out=out.reshape(-1))
     return out
+
+
+def _weighted_plane(planes, weights, origin: tuple[int, int], shape: tuple[int, int],
+                    frame_sum: bool) -> tuple[np.ndarray, float]:
+    """numpy: ``sum_c weights[c] planes[c]`` in float64, its ``shape`` region at ``origin`` and the
+    sum over the region (or the whole frame with ``frame_sum``)."""
+    top, left = origin
+    rows, cols = slice(top, top + shape[0]), slice(left, left + shape[1])
+    source = planes if frame_sum else [p[rows, cols] for p in planes]
+    y = np.zeros(source[0].shape)
+    for w, p in zip(weights, source):
+        y += w * p.astype(np.float64) if w != 1.0 else p
+    region = y[rows, cols] if frame_sum else y
+    return np.ascontiguousarray(region), float(y.sum())
+
+
+def weighted_plane_into(planes, weights, out: np.ndarray, *, origin: tuple[int, int] = (0, 0),
+                        frame_sum: bool = False) -> float:
+    """``out`` (float64, the region's ``(h, w)``) = ``sum_c weights[c] planes[c]`` cropped at
+    ``origin``; returns its sum over the region, or over the whole frame with ``frame_sum`` (the
+    analysis's finite check of a run, before it is counted). One fused pass with
+    :mod:`lterror.native`'s kernel."""
+    kernel = native.kernel
+    if kernel is None:
+        region, total = _weighted_plane(planes, weights, origin, out.shape, frame_sum)
+        out[...] = region
+        return total
+    height, width = planes[0].shape
+    total, _, _ = kernel.luminance_errors(planes, weights, height, width, origin[0], origin[1], None, None, None,
+                                          False, out, None, frame_sum)
+    return total
 
 
 def plane(image: np.ndarray, channel: str) -> np.ndarray:
@@ -95,6 +127,25 @@ class MeanAccumulator:
             self.total = np.zeros(self._layout(), dtype=np.float64)
         np.add(self.total, image, out=self.total)
         self.count += 1
+
+    def add_batch(self, runs) -> None:
+        """Add runs given as channel planes (``planar=True``): a sequence of runs, each a
+        sequence of float32 or float64 ``(H, W)`` planes, added in order (with the kernel, the
+        sum is read and written once per call instead of once per run)."""
+        if not runs:
+            return
+        if not self.planar:
+            raise ValueError("MeanAccumulator.add_batch: needs planar=True")
+        if self.total is None:
+            self.total = np.zeros(self._layout(), dtype=np.float64)
+        kernel = native.kernel
+        if kernel is not None and len(runs) <= 64:
+            kernel.add_planes(self.total, runs)
+        else:
+            for planes in runs:
+                for c, p in enumerate(planes):
+                    np.add(self.total[c], p, out=self.total[c])
+        self.count += len(runs)
 
     def merge(self, other: "MeanAccumulator") -> "MeanAccumulator":
         if other.total is not None:
@@ -217,6 +268,8 @@ class _Batch:
         self.sums = np.empty((2, *shape))
         self.spectrum = np.empty((shape[0], shape[1] // 2 + 1), dtype=np.complex128)
         self.power = np.empty(self.spectrum.shape)
+        #: the fused kernel's layout (squares: w d, shifted: w (d - D)) or numpy's, fixed per batch
+        self.native = native.kernel is not None
         self.runs: list[tuple[int, float, float, float]] = []  # (index, spp, mu, q)
 
 
@@ -270,6 +323,10 @@ class ErrorAccumulator:
     bin_sum_d: dict[int, np.ndarray] = field(default_factory=dict)
     bin_q: dict[int, float] = field(default_factory=dict)
     bin_count: dict[int, int] = field(default_factory=dict)
+    #: the curve points of bins before the first one in ``bin_sum_d`` (k, proxy, naive), where that
+    #: one holds the sums of all runs up to its end (an accumulator restored from a descriptor's
+    #: compact state, :meth:`compact_curves`); None otherwise
+    curve_prefix: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     run_mse: dict[int, float] = field(default_factory=dict)
     run_spectrum: dict[int, np.ndarray] = field(default_factory=dict)
     #: issue 15: sum_n e_n^4 per pixel, sum_n |rfft2(e_n)|^2 (the half plane), the tiles' radial
@@ -317,11 +374,63 @@ class ErrorAccumulator:
         With ``x = w (Y_n - Y_ref)`` the error is ``e = sqrt(spp) x``, so ``e**2 = spp x**2`` and
         ``|FFT(e)|**2 = spp |FFT(x)|**2``: the scale enters as one factor where it is needed.
         """
-        ctx = self.context
+        self.add_planes(index, (region,), (1.0,), spp)
+
+    def add_planes(self, index: int, planes, weights, spp: float, *, origin: tuple[int, int] = (0, 0),
+                   frame_sum: bool = False) -> float:
+        """Accumulate run ``index`` given its channel planes: its plane is ``sum_c weights[c]
+        planes[c]`` (float32 or float64 ``(H, W)`` planes; the luminance with
+        :data:`LUMINANCE_WEIGHTS`), cropped to the reference's size at ``origin`` (top, left).
+
+        Returns the sum of that plane over the region, or over the whole frame with
+        ``frame_sum``; a run whose sum is not finite (a NaN or Inf pixel) is not added. With
+        :mod:`lterror.native`'s kernel, the luminance, the error, its mean square, the shifted
+        difference and its square are one pass over the pixels; else the numpy code of
+        :meth:`_add_numpy`.
+        """
         if self.sum_e2 is None:
             self._allocate()
         if index in self.run_mse:
             raise ValueError(f"ErrorAccumulator.add: run {index} counted twice")
+        batch = self._batch()
+        if not batch.native:
+            plane, total = _weighted_plane(planes, weights, origin, self.context.reference.shape, frame_sum)
+            if math.isfinite(total):
+                self._add_numpy(index, plane, spp)
+            return total
+        ctx = self.context
+        row = len(batch.runs)
+        # w d, and w (d - D) for relative errors (absolute ones have x = d: the batch's sums take
+        # d - D from x and the shift, with no stack of s to write and read back)
+        x = batch.squares[row]
+        s = None if ctx.inverse is None else batch.shifted[row]
+        first = self.shift_d is None
+        shift = np.empty_like(ctx.reference) if first else self.shift_d
+        height, width = planes[0].shape
+        total, sum_x2, q = native.kernel.luminance_errors(
+            planes, weights, height, width, origin[0], origin[1], ctx.reference, ctx.inverse, shift, first, x, s,
+            frame_sum)
+        if not math.isfinite(total):
+            return total
+        if first:
+            self.shift_d = shift
+        mu = spp * sum_x2 / x.size
+        self.run_mse[index] = mu
+        if self.shift is None:
+            self.shift = mu
+        spectrum = _rfft2(x, out=batch.spectrum)
+        self.run_spectrum[index] = ctx.operator.radial_power(spectrum, scale=spp, sum_power=self.sum_power,
+                                                             power=batch.power)
+        if self.tiles is not None:
+            self.sum_tiles += spp * self.tiles.radial_averages(x)
+        batch.runs.append((index, spp, mu, q))
+        if len(batch.runs) == BATCH:
+            self.flush()
+        return total
+
+    def _add_numpy(self, index: int, region: np.ndarray, spp: float) -> None:
+        """:meth:`add` in numpy operations (the reference for the fused kernel)."""
+        ctx = self.context
         batch = self._batch()
         row = len(batch.runs)
         d, sq = batch.shifted[row], batch.squares[row]
@@ -330,8 +439,11 @@ class ErrorAccumulator:
             x = np.multiply(d, ctx.inverse, out=sq)
         else:
             x = d
-        self.run_spectrum[index] = ctx.operator.radial_average(x, out=batch.spectrum, power=batch.power, scale=spp)
-        self._add_where(x, batch.power, spp)
+        spectrum = _rfft2(x, out=batch.spectrum)
+        self.run_spectrum[index] = ctx.operator.radial_power(spectrum, scale=spp, sum_power=self.sum_power,
+                                                             power=batch.power)
+        if self.tiles is not None:
+            self.sum_tiles += spp * self.tiles.radial_averages(x)
         np.multiply(x, x, out=sq)
         mu = spp * float(sq.sum()) / sq.size
         self.run_mse[index] = mu
@@ -347,11 +459,50 @@ class ErrorAccumulator:
         if len(batch.runs) == BATCH:
             self.flush()
 
+    def _cells(self, batch: "_Batch") -> dict[tuple[int, int], list[int]]:
+        """The batch's rows by (bias group, curve bin) cell (-1: none)."""
+        cells: dict[tuple[int, int], list[int]] = {}
+        for row, (index, *_) in enumerate(batch.runs):
+            cell = (index % self.groups if self.groups else -1, curve_bin(index) if self.curves else -1)
+            cells.setdefault(cell, []).append(row)
+        return cells
+
     def flush(self) -> None:
         """Fold the pending batch into the sums (see the class docstring)."""
         batch = self.__dict__.get("_pending")
         if batch is None or not batch.runs:
             return
+        if not batch.native:
+            return self._flush_numpy(batch)
+        spp = [spp for _, spp, _, _ in batch.runs]
+        coef = [spp * (mu - self.shift) for _, spp, mu, _ in batch.runs]
+        q = [q for *_, q in batch.runs]
+        self.sum_q += math.fsum(q)
+        cells = self._cells(batch)
+        targets = []
+        for (g, b), rows in cells.items():
+            into, q_cell = [], math.fsum(q[r] for r in rows)
+            if self.sum_d is not None:
+                into.append(self.sum_d)
+            if g >= 0:
+                into.append(self.group_sum_d[g])
+                self.group_q[g] += q_cell
+                self.group_count[g] += len(rows)
+            if b >= 0:
+                if b not in self.bin_sum_d:
+                    self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = np.zeros_like(self.shift_d), 0.0, 0
+                into.append(self.bin_sum_d[b])
+                self.bin_q[b] += q_cell
+                self.bin_count[b] += len(rows)
+            targets.append(into)
+        k = len(batch.runs)
+        shifted = None if self.context.inverse is None else list(batch.shifted[:k])
+        native.kernel.accumulate_errors(list(batch.squares[:k]), shifted, self.shift_d, spp, coef, self.sum_e2,
+                                        self.sum_e2_mu, self.sum_e4, self.sum_dd, list(cells.values()), targets)
+        batch.runs.clear()
+
+    def _flush_numpy(self, batch: "_Batch") -> None:
+        """:meth:`flush` in numpy matrix products (the reference for the fused kernel)."""
         k = len(batch.runs)
         pixels = batch.squares[0].size
         squares = batch.squares[:k].reshape(k, pixels)
@@ -365,10 +516,7 @@ class ErrorAccumulator:
         self._flush_where(squares, shifted, weights[0], both[0])
         q = np.array([q for *_, q in batch.runs])
         self.sum_q += float(q.sum())
-        cells: dict[tuple[int, int], list[int]] = {}
-        for row, (index, *_) in enumerate(batch.runs):
-            cell = (index % self.groups if self.groups else -1, curve_bin(index) if self.curves else -1)
-            cells.setdefault(cell, []).append(row)
+        cells = self._cells(batch)
         if len(cells) == 1 and k == 1:
             cell_sums = shifted
         else:
@@ -394,14 +542,6 @@ class ErrorAccumulator:
                     self.bin_q[b] += q_cell
                     self.bin_count[b] += len(rows)
         batch.runs.clear()
-
-    def _add_where(self, x: np.ndarray, power: np.ndarray, spp: float) -> None:
-        """Issue 15's per-run sums: ``power`` holds ``|rfft2(x)|^2`` (``e = sqrt(spp) x``), and the
-        tiles' radial spectra of ``x``."""
-        power *= spp
-        self.sum_power += power
-        if self.tiles is not None:
-            self.sum_tiles += spp * self.tiles.radial_averages(x)
 
     def _flush_where(self, squares: np.ndarray, shifted: np.ndarray, spp: np.ndarray, row: np.ndarray) -> None:
         """Issue 15's per-batch sums, after the squares ``x_n^2`` are folded in (their stack and the
@@ -466,6 +606,10 @@ class ErrorAccumulator:
                 self.bin_count[b] += other.bin_count[b]
             else:
                 self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = moved_d, moved_q, other.bin_count[b]
+        if other.curve_prefix is not None:
+            if self.curve_prefix is not None:
+                raise ValueError("ErrorAccumulator.merge: both accumulators hold a grown ensemble's curve prefix")
+            self.curve_prefix = other.curve_prefix
         self.run_mse.update(other.run_mse)
         self.run_spectrum.update(other.run_spectrum)
         return self
@@ -525,7 +669,8 @@ class ErrorAccumulator:
         shift = self._shift_w(self.shift_d)
         s1 = np.zeros_like(self.shift_d)
         q, k = 0.0, 0
-        ks, proxy, naive = [], [], []
+        ks, proxy, naive = ([list(a) for a in self.curve_prefix] if self.curve_prefix is not None
+                            else ([], [], []))
         for b in sorted(self.bin_sum_d):
             s1 += self.bin_sum_d[b]
             q += self.bin_q[b]
@@ -538,6 +683,22 @@ class ErrorAccumulator:
             naive.append(float(np.vdot(bias, bias)) / pixels)
         return {"mse_vs_n_k": np.array(ks, dtype=np.float64), "mse_vs_n_proxy": np.array(proxy),
                 "mse_vs_n_naive": np.array(naive)}
+
+    def compact_curves(self) -> tuple[int, np.ndarray, float, int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The curve sums in the form a descriptor keeps them: the last bin, the sums of all runs
+        up to its end (one plane, its q and count) and the points of the bins before it (which
+        no run added later can change: a grown ensemble's runs come after these). Bins of 2
+        log2(N) planes become one."""
+        self.flush()
+        bins = sorted(self.bin_sum_d)
+        total = np.zeros_like(self.shift_d)
+        for b in bins:
+            total += self.bin_sum_d[b]
+        curves = self._curves()
+        # one point per bin with 2 or more runs up to its end: the last point is the last bin's
+        prefix = tuple(np.asarray(curves[key][:-1]) for key in ("mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_n_naive"))
+        return (bins[-1], total, math.fsum(self.bin_q[b] for b in bins), sum(self.bin_count[b] for b in bins),
+                prefix)
 
     def _total_d(self) -> np.ndarray:
         """``sum_n w (d_n - D)`` over all runs: kept as such, or (so that a run costs one array

@@ -19,10 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
+from lterror import native
+
 # scipy.sparse is imported where an operator is built: `lterror --help` and the report need none
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SpectrumOperator:
     """The radial-average operator for one analysis-region size.
 
@@ -30,9 +32,11 @@ class SpectrumOperator:
     ----------
     height, width : int
         Size of the error images the operator applies to.
-    matrix : scipy.sparse.csr_matrix
-        ``(bins, height * (width // 2 + 1))``: maps the flattened half power spectrum
-        ``|rfft2(E)|**2`` to the radial average.
+    csr : tuple of numpy.ndarray
+        The operator ``A`` as CSR arrays ``(indptr, indices, data)`` (int64, int64, float64) of a
+        ``(bins, height * (width // 2 + 1))`` matrix that maps the flattened half power spectrum
+        ``|rfft2(E)|**2`` to the radial average (:attr:`matrix` is the same as a
+        ``scipy.sparse.csr_matrix``, built on first use: the analysis needs no scipy.sparse).
     frequency : numpy.ndarray
         Centre of each bin in cycles per pixel.
     mode : str
@@ -42,13 +46,35 @@ class SpectrumOperator:
 
     height: int
     width: int
-    matrix: "scipy.sparse.csr_matrix"
+    csr: tuple
     frequency: np.ndarray
     mode: str
 
     @property
     def bins(self) -> int:
-        return self.matrix.shape[0]
+        return len(self.csr[0]) - 1
+
+    @functools.cached_property
+    def matrix(self) -> "scipy.sparse.csr_matrix":
+        import scipy.sparse
+
+        indptr, indices, data = self.csr
+        return scipy.sparse.csr_matrix((data, indices, indptr), shape=(self.bins, self.height * (self.width // 2 + 1)))
+
+    @functools.cached_property
+    def csc(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The matrix by columns: ``colptr`` (int32, one more than the half spectrum's entries),
+        ``rows`` (int32 bins) and ``data`` (float64), each column's entries in increasing bin order
+        (what the fused radial average reads: one pass over the spectrum)."""
+        indptr, indices, data = self.csr
+        m = self.height * (self.width // 2 + 1)
+        rows = np.repeat(np.arange(self.bins, dtype=np.int32), np.diff(indptr))
+        order = np.argsort(indices, kind="stable")  # by column, bins increasing within one
+        colptr = np.zeros(m + 1, dtype=np.int64)
+        np.cumsum(np.bincount(indices, minlength=m), out=colptr[1:])
+        if colptr[-1] > np.iinfo(np.int32).max:
+            raise ValueError(f"SpectrumOperator.csc: {colptr[-1]} entries do not fit int32 indices")
+        return colptr.astype(np.int32), rows[order], np.ascontiguousarray(data[order])
 
     def power_spectrum(self, error: np.ndarray, *, workers: int = 1) -> np.ndarray:
         """Half power spectrum ``|rfft2(error)|**2`` (unnormalised), float64, flattened
@@ -67,13 +93,39 @@ class SpectrumOperator:
         the interleaved values, with twice the matrix entries).
         """
         f = _rfft2(error, workers=workers, out=out)
-        v = f.view(np.float64).ravel()
+        return self.radial_power(f, scale=scale, power=power)
+
+    def radial_power(self, spectrum: np.ndarray, *, scale: float = 1.0, sum_power: np.ndarray | None = None,
+                     power: np.ndarray | None = None) -> np.ndarray:
+        """``scale * A |F|**2`` for a half spectrum ``F`` (complex128, C-contiguous, as ``rfft2``
+        gives; overwritten on the numpy path) and this operator's matrix ``A``; with ``sum_power``
+        (float64, ``F``'s shape) also ``sum_power += scale |F|**2``.
+
+        ``power`` is an optional float64 buffer of ``F``'s shape for ``|F|**2`` (numpy path). With
+        :mod:`lterror.native`'s kernel this is one pass over ``F`` through the matrix's columns
+        (:attr:`csc`), without temporaries; else numpy: the real and imaginary parts squared in place and
+        added by two strided reads, then one sparse product.
+        """
+        kernel = native.kernel
+        if kernel is not None:
+            colptr, rows, data = self.csc
+            a = np.empty(self.bins)
+            kernel.radial_power(spectrum.view(np.float64), float(scale), colptr, rows, data, a, sum_power)
+            return a
+        v = spectrum.view(np.float64).ravel()
         np.square(v, out=v)
         p = np.add(v[0::2], v[1::2], out=None if power is None else power.reshape(-1))
         a = self.matrix @ p
         if scale != 1.0:
             a *= scale
+        if sum_power is not None:
+            sum_power += (p * scale if scale != 1.0 else p).reshape(sum_power.shape)
         return a
+
+def _csr_arrays(m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A scipy CSR matrix's arrays in the types the fused radial average reads."""
+    return (np.ascontiguousarray(m.indptr, dtype=np.int64), np.ascontiguousarray(m.indices, dtype=np.int64),
+            np.ascontiguousarray(m.data, dtype=np.float64))
 
 
 def _rfft2(x: np.ndarray, *, workers: int = 1, out: np.ndarray | None = None) -> np.ndarray:
@@ -117,14 +169,16 @@ def _cache_dir() -> Path:
     return Path(base) / "lterror"
 
 
-def _cached_matrix(key: str, build) -> "scipy.sparse.csr_matrix":
-    """A fixed operator matrix from the disk cache, built and stored (atomically) on first use."""
-    import scipy.sparse
-
+def _cached_matrix(key: str, build) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A fixed operator's CSR arrays from the disk cache (no scipy import), built (a scipy matrix)
+    and stored atomically on first use."""
     path = _cache_dir() / f"{key}-v{_CACHE_VERSION}.npz"
     with contextlib.suppress(OSError, ValueError, KeyError):
         with np.load(path, allow_pickle=False) as z:
-            return scipy.sparse.csr_matrix((z["data"], z["indices"], z["indptr"]), shape=tuple(z["shape"]))
+            indptr, indices, data = (np.ascontiguousarray(z[k], dtype=t) for k, t in
+                                     (("indptr", np.int64), ("indices", np.int64), ("data", np.float64)))
+            if len(indptr) == int(z["shape"][0]) + 1 and indptr[-1] == len(indices) == len(data):
+                return indptr, indices, data
     m = build()
     with contextlib.suppress(OSError):  # a read-only home only costs the rebuild next time
         import io
@@ -134,7 +188,7 @@ def _cached_matrix(key: str, build) -> "scipy.sparse.csr_matrix":
         buf = io.BytesIO()
         np.savez(buf, data=m.data, indices=m.indices, indptr=m.indptr, shape=np.array(m.shape))
         atomic_write_bytes(path, buf.getvalue())
-    return m
+    return _csr_arrays(m)
 
 
 @functools.lru_cache(maxsize=8)
@@ -213,7 +267,7 @@ def annular_operator(height: int, width: int) -> SpectrumOperator:
     idx = _fold_to_half(rows, cols, h, w)
     m = scipy.sparse.coo_matrix((1.0 / counts[b], (b, idx)), shape=(n_bins, h * (w // 2 + 1))).tocsr()
     m.sum_duplicates()
-    return SpectrumOperator(h, w, m, np.arange(n_bins) / big, "annular")
+    return SpectrumOperator(h, w, _csr_arrays(m), np.arange(n_bins) / big, "annular")
 
 
 def full_plane(half: np.ndarray, height: int, width: int) -> np.ndarray:

@@ -6,9 +6,9 @@ holds ``8 x planes x region pixels x N`` bytes (0.84 GB for 400 runs of 512 x 51
 
 Two places, one interface (``write``, ``read``, ``close``, ``where``, ``nbytes``):
 
-- :class:`MemoryCache`: an anonymous shared mapping advised ``MADV_HUGEPAGE``. Touching fresh
-  memory costs the kernel a page fault per page: 2 MB transparent huge pages make that 512 times
-  fewer faults than 4 KB pages (measured on the 2-core VM: 0.16 s instead of 2.5 s for 838 MB).
+- :class:`MemoryCache`: an anonymous private mapping, advised ``MADV_HUGEPAGE`` where a probe
+  of its first pages finds transparent huge pages faster to touch than 4 KB pages (which one is
+  depends on the machine, :func:`_prefer_huge_pages`).
 - :class:`FileCache`: a temporary file with its blocks allocated up front, written with
   ``pwrite`` and read back memory-mapped one slot at a time, so resident memory does not grow
   with N. It pickles (by path), so that worker processes on the same machine can share it.
@@ -23,6 +23,8 @@ import contextlib
 import mmap
 import os
 import tempfile
+import threading
+import time
 from typing import Sequence
 
 import numpy as np
@@ -84,8 +86,76 @@ class Cache:
         self.close()
 
 
+#: the memory cache is made resident in chunks of this many bytes, each just before its first use
+CHUNK_BYTES = 32 << 20
+#: 4 KB pages in use switch back to huge pages when those were this much faster, and back again
+SWITCH_RATIO = 1.5
+
+
+class _Residency:
+    """Makes a :class:`MemoryCache` resident chunk by chunk, each in transparent huge pages or
+    in 4 KB pages, whichever was faster to touch so far.
+
+    What fresh memory costs depends on the machine and on what it did just before: on the 2-core
+    VM touching 838 MB took 1.6 s in huge pages and 0.28 s in 4 KB pages in one process, and 0.10 s
+    against 0.27 s in the next (a guest whose freed memory the host had backed already). So each
+    chunk is advised one way and touched (one write per 4 KB page) before a slot in it is
+    written, and the time per byte of each way steers the next chunk: the first two chunks try
+    both, then the faster one is used until it becomes :data:`SWITCH_RATIO` times slower than
+    the other's last chunk."""
+
+    def __init__(self, mapping: mmap.mmap, nbytes: int):
+        self.mapping, self.nbytes = mapping, nbytes
+        self.lock = threading.Lock()
+        self.ready: set[int] = set()
+        self.rate = {True: None, False: None}  # seconds per byte, huge pages or not
+        self.can_advise = hasattr(mmap, "MADV_HUGEPAGE")
+        self.used = {True: 0, False: 0}  # chunks of each kind, for `where`
+
+    def _choice(self) -> bool:
+        huge, small = self.rate[True], self.rate[False]
+        if not self.can_advise:
+            return False
+        if huge is None:
+            return True
+        if small is None:
+            return False
+        return huge * SWITCH_RATIO < small if self._last is False else huge < small * SWITCH_RATIO
+
+    def ensure(self, start: int, stop: int) -> None:
+        """Make bytes ``[start, stop)`` resident."""
+        first, last = start // CHUNK_BYTES, (stop - 1) // CHUNK_BYTES
+        if all(c in self.ready for c in range(first, last + 1)):
+            return
+        with self.lock:
+            for c in range(first, last + 1):
+                if c not in self.ready:
+                    self._touch(c)
+                    self.ready.add(c)
+
+    _last = None
+
+    def _touch(self, chunk: int) -> None:
+        begin = chunk * CHUNK_BYTES
+        end = min(self.nbytes, begin + CHUNK_BYTES)
+        huge = self._choice()
+        if huge:
+            try:
+                self.mapping.madvise(mmap.MADV_HUGEPAGE, begin, end - begin)
+            except OSError:
+                self.can_advise, huge = False, False
+        pages = np.frombuffer(self.mapping, dtype=np.uint8, count=end - begin, offset=begin)
+        t = time.perf_counter()
+        pages[::4096] = 0
+        self.rate[huge] = (time.perf_counter() - t) / (end - begin)
+        self._last = huge
+        self.used[huge] += 1
+        del pages
+
+
 class MemoryCache(Cache):
-    """The cache in anonymous memory advised as transparent huge pages (see the module docstring).
+    """The cache in anonymous memory, made resident chunk by chunk in huge or 4 KB pages
+    (:class:`_Residency`).
 
     Threads of this process share it; it cannot be sent to another process (pickling it raises
     ``TypeError``: use a :class:`FileCache` there)."""
@@ -94,23 +164,28 @@ class MemoryCache(Cache):
         self.n, self.shape = int(n), tuple(int(s) for s in shape)
         self.slot_bytes = int(np.prod(self.shape)) * 8
         self._map = mmap.mmap(-1, max(1, self.nbytes), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
-        self.huge_pages = False
-        with contextlib.suppress(AttributeError, OSError):  # not on every kernel or platform
-            self._map.madvise(mmap.MADV_HUGEPAGE)
-            self.huge_pages = True
+        self._residency = _Residency(self._map, max(1, self.nbytes))
         self._array = np.frombuffer(self._map, dtype=np.float64, count=self.nbytes // 8).reshape(
             (self.n, *self.shape))
 
     @property
     def where(self) -> str:
-        return f"{_gigabytes(self.nbytes)} in memory" + (" (huge pages)" if self.huge_pages else "")
+        used = self._residency.used
+        huge = f" ({used[True]} of {sum(used.values())} chunks in huge pages)" if used[True] else ""
+        return f"{_gigabytes(self.nbytes)} in memory" + huge
+
+    @property
+    def huge_pages(self) -> bool:
+        """Whether any of the cache is in transparent huge pages."""
+        return bool(self._residency.used[True])
 
     def slot(self, index: int) -> np.ndarray:
         """Run ``index``'s slot itself, writable: a pass may compute its planes straight into it."""
+        self._residency.ensure(index * self.slot_bytes, (index + 1) * self.slot_bytes)
         return self._array[index]
 
     def write(self, index: int, planes: Sequence[np.ndarray]) -> None:
-        slot = self._array[index]
+        slot = self.slot(index)
         for c, p in enumerate(planes):
             dest = slot[c]
             if not (isinstance(p, np.ndarray) and p.ctypes.data == dest.ctypes.data
@@ -198,7 +273,7 @@ def in_memory(nbytes: int, directory: str | os.PathLike | None = None) -> bool:
 def planned_place(nbytes: int, directory: str | os.PathLike | None = None) -> str:
     """Where :func:`open_cache` would keep a cache of ``nbytes``, in words (for a benchmark)."""
     if in_memory(nbytes, directory):
-        return "in memory" + (" (huge pages)" if hasattr(mmap, "MADV_HUGEPAGE") else "")
+        return "in memory"
     return f"in a file in {directory or tempfile.gettempdir()}"
 
 

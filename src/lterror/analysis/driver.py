@@ -324,7 +324,8 @@ def finish(plan: Plan, total, run_list: Sequence[Run], kept: Sequence[int], *, n
            extremes: dict | None = None) -> Descriptor:
     """The descriptor (with its channel descriptors) from the merged state ``total`` of the runs
     ``kept`` of ``run_list`` (also what ``--add-to`` finishes with, :mod:`lterror.analysis.grow`);
-    ``extremes`` replaces the best, median and worst runs' error images where given."""
+    ``extremes`` replaces the best, median and worst runs' error images where given. ``total`` is
+    consumed: the descriptor's state shares its sums."""
     from lterror.analysis.grow import reference_digest, state_arrays
     from lterror.maps import anisotropy
 
@@ -362,6 +363,6 @@ def finish(plan: Plan, total, run_list: Sequence[Run], kept: Sequence[int], *, n
             **({"tile_ese": res.tile_ese, "tile_frequency": plan.tiles.frequency.copy(), "tiles": plan.tiles.tiles}
                if res.tile_ese is not None else {}),
             **({"bias_image": res.bias_image, "bias_se": res.bias_se} if reference is not None else {}),
-            state=None if reference is None else state_arrays(total, ch),
+            state=None if reference is None else state_arrays(total, ch, copy=False),
         )
     return descs["Y"]

@@ -51,10 +51,11 @@ def reference_digest(reference) -> str | None:
 _ARRAYS = ("sum_e2", "sum_e2_mu", "shift_d", "sum_d", "group_sum_d", "group_q", "group_count", "sum_e4",
            "sum_power", "sum_tiles", "sum_dd")
 
-def state_arrays(total, channel: str) -> dict[str, np.ndarray]:
+def state_arrays(total, channel: str, *, copy: bool = True) -> dict[str, np.ndarray]:
     """The state of ``total`` (a :class:`lterror.analysis.kernel.Partial`) for one channel's NPZ: its
     error accumulator's sums and per-run values (by run index), and on the Y channel the mean image's
-    sum and the runs' luminance sums and non-finite counts."""
+    sum and the runs' luminance sums and non-finite counts. With ``copy=False`` the sums are
+    shared with ``total`` (for a caller that is done with it: 70 MB at 512^2 and N = 400)."""
     acc = total.errors[channel]
     index = sorted(acc.run_mse)
     st = {"run_index": np.array(index, dtype=np.int64), "run_mse": np.array([acc.run_mse[i] for i in index]),
@@ -66,10 +67,10 @@ def state_arrays(total, channel: str) -> dict[str, np.ndarray]:
         if value is not None:
             st[key] = value
     if acc.bin_sum_d:
-        bins = sorted(acc.bin_sum_d)
-        st.update(bin_index=np.array(bins, dtype=np.int64), bin_sum_d=np.stack([acc.bin_sum_d[b] for b in bins]),
-                  bin_q=np.array([acc.bin_q[b] for b in bins]),
-                  bin_count=np.array([acc.bin_count[b] for b in bins], dtype=np.int64))
+        # the curves compactly: the runs' sums up to the last bin's end and the points before it
+        last, total_d, total_q, count, (k, proxy, naive) = acc.compact_curves()
+        st.update(bin_index=np.array([last], dtype=np.int64), bin_sum_d=total_d[None], bin_q=np.array([total_q]),
+                  bin_count=np.array([count], dtype=np.int64), curve_k=k, curve_proxy=proxy, curve_naive=naive)
     if channel == "Y":
         sums = sorted(total.sums)
         bad = sorted(total.nonfinite)
@@ -78,7 +79,7 @@ def state_arrays(total, channel: str) -> dict[str, np.ndarray]:
                   luminance_index=np.array(sums, dtype=np.int64), luminance_sum=np.array([total.sums[i] for i in sums]),
                   nonfinite_index=np.array(bad, dtype=np.int64),
                   nonfinite_count=np.array([total.nonfinite[i] for i in bad], dtype=np.int64))
-    return {k: np.array(v) for k, v in st.items()}  # copies: the descriptor does not share the sums
+    return {k: np.array(v) if copy else np.asarray(v) for k, v in st.items()}
 
 
 def _restore_accumulator(st: dict, context, tiles):
@@ -94,6 +95,8 @@ def _restore_accumulator(st: dict, context, tiles):
             b = int(b)
             acc.bin_sum_d[b], acc.bin_q[b], acc.bin_count[b] = (np.array(st["bin_sum_d"][j]), float(st["bin_q"][j]),
                                                                 int(st["bin_count"][j]))
+    if "curve_k" in st:  # the compact form (older descriptors keep every bin)
+        acc.curve_prefix = tuple(np.array(st[key], dtype=np.float64) for key in ("curve_k", "curve_proxy", "curve_naive"))
     for j, i in enumerate(st["run_index"]):
         acc.run_mse[int(i)] = float(st["run_mse"][j])
         acc.run_spectrum[int(i)] = np.array(st["run_spectrum"][j])

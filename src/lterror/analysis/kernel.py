@@ -26,8 +26,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from lterror.analysis.cache import Cache, FileCache, MemoryCache, open_cache
-from lterror.ensemble import (ErrorAccumulator, ErrorContext, MeanAccumulator, curve_bin, luminance,
-                              planar_luminance)
+from lterror.ensemble import (BATCH, LUMINANCE_WEIGHTS, ErrorAccumulator, ErrorContext, MeanAccumulator,
+                              curve_bin, weighted_plane_into)
 from lterror.errors import InputError
 from lterror.io.images import EXR_SUFFIXES
 from lterror.io.runsets import Run
@@ -154,58 +154,67 @@ def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Erro
     """Pass 1 over the runs ``indices``: decode each once; with ``contexts`` (a reference) add its
     errors (in :func:`batch_order`), else write its region planes to ``cache``.
 
-    The pixels become float64 once. OpenEXR runs are decoded as channel planes
-    (:func:`read_planes`), their luminance one product of the weights with the planes; other runs
-    (arrays, .npy, PFM, HDR) are taken as ``(H, W, C)`` with :func:`lterror.ensemble.luminance`.
-    The mean image is summed plane by plane either way."""
+    OpenEXR runs are decoded as channel planes (:func:`read_planes`), other runs (arrays, .npy,
+    PFM, HDR) split into planes; float32 and float64 planes are used as they are, half floats
+    widened to float32 (exactly). From the planes, one pass (:mod:`lterror.native`'s kernel, else
+    numpy) makes the luminance, its sum over the frame (the finite check, before the run counts)
+    and, with a reference, the error and everything the accumulator needs per pixel; without one
+    the luminance goes straight into the run's cache slot where the cache is memory. The mean
+    image adds the planes in float64, :data:`~lterror.ensemble.BATCH` runs at a time."""
     height, width, n_channels = plan.shape
-    rows, cols = plan.region.rows, plan.region.cols
+    region = plan.region
+    origin = (region.top, region.left)
     part = Partial(MeanAccumulator(plan.shape, planar=True),
                    errors={} if contexts is None else plan.accumulators(contexts))
-    planar = np.empty((n_channels, height, width))  # float64 buffers, once per chunk
-    interleaved = None
-    full = plan.region.height == height and plan.region.width == width
-    # the luminance goes straight into the run's cache slot where the slot is memory and the
-    # region is the whole frame (no copy); else into this buffer
-    direct = contexts is None and full and isinstance(cache, MemoryCache)
-    buffer = None if direct else np.empty((height, width))
+    buffer = None if isinstance(cache, MemoryCache) else np.empty(region.size)
     if contexts is not None:
         indices = batch_order(indices, groups=BIAS_GROUPS if plan.with_reference else 0, curves=True)
+    pending: list[list[np.ndarray]] = []  # decoded runs not yet in the mean (at most BATCH)
     for i in indices:
         run = plan.runs[i]
-        lum = cache.slot(i)[0] if direct else buffer
-        planes = None if i == 0 and plan.first is not None else read_planes(run)
-        if planes is not None:
-            _check_shape(plan, run, (*planes[0].shape, len(planes)), planes)
-            for c, p in enumerate(planes):
-                np.copyto(planar[c], p)
-            planar_luminance(planar, out=lum)
-            pixels = planar
+        planes = _planes(plan, run, i)
+        lum = planes[:1] if len(planes) == 1 else planes[:3]
+        weights = (1.0,) if len(planes) == 1 else LUMINANCE_WEIGHTS
+        if contexts is not None:
+            total = part.errors["Y"].add_planes(i, lum, weights, run.spp, origin=origin, frame_sum=True)
         else:
-            img = plan.first if i == 0 and plan.first is not None else run.read()
-            _check_shape(plan, run, img.shape)
-            if interleaved is None:
-                interleaved = np.empty(plan.shape)
-            np.copyto(interleaved, img)
-            luminance(interleaved, out=lum)
-            pixels = np.moveaxis(interleaved, -1, 0)
+            out = cache.slot(i)[0] if buffer is None else buffer
+            total = weighted_plane_into(lum, weights, out, origin=origin, frame_sum=True)
         # any NaN or Inf pixel in any channel makes the luminance sum non-finite (all weights are
         # positive)
-        total_lum = float(lum.sum())
-        if not math.isfinite(total_lum):
-            part.nonfinite[i] = int(np.count_nonzero(~np.isfinite(pixels).all(axis=0)))
+        if not math.isfinite(total):
+            finite = np.logical_and.reduce([np.isfinite(p) for p in planes])
+            part.nonfinite[i] = int(np.count_nonzero(~finite))
             progress()
             continue
-        part.sums[i] = total_lum
-        part.mean.add(pixels)
-        region_planes = [lum[rows, cols]] + [pixels["RGB".index(ch), rows, cols] for ch in plan.planes[1:]]
+        part.sums[i] = total
+        extra = [planes["RGB".index(ch)] for ch in plan.planes[1:]]
         if contexts is not None:
-            for ch, p in zip(plan.planes, region_planes):
-                part.errors[ch].add(i, p, run.spp)
+            for ch, p in zip(plan.planes[1:], extra):
+                part.errors[ch].add_planes(i, (p,), (1.0,), run.spp, origin=origin)
         else:
-            cache.write(i, region_planes)
+            cache.write(i, [out] + [np.asarray(p[region.rows, region.cols], dtype=np.float64) for p in extra])
+        pending.append(planes)
+        if len(pending) == BATCH:
+            part.mean.add_batch(pending)
+            pending = []
         progress()
+    part.mean.add_batch(pending)
     return part
+
+
+def _planes(plan: Plan, run: Run, index: int) -> list[np.ndarray]:
+    """Run ``index``'s channel planes ``(H, W)``, float32 or float64, checked against the plan's
+    shape (fresh arrays: the mean keeps them until its batch is added)."""
+    planes = None if index == 0 and plan.first is not None else read_planes(run)
+    if planes is not None:
+        _check_shape(plan, run, (*planes[0].shape, len(planes)), planes)
+    else:
+        img = plan.first if index == 0 and plan.first is not None else run.read()
+        _check_shape(plan, run, img.shape)
+        planes = [img[..., c] for c in range(img.shape[-1])]
+    return [np.ascontiguousarray(p, dtype=p.dtype if p.dtype in (np.float32, np.float64) else np.float32)
+            for p in planes]
 
 
 def _check_shape(plan: Plan, run: Run, shape: tuple[int, ...], planes: Sequence[np.ndarray] = ()) -> None:
