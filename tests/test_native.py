@@ -106,6 +106,15 @@ def test_the_fused_radial_average_gives_the_sparse_product(op, numpy_only):
     np.testing.assert_allclose(fused, plain, rtol=1e-13)
     np.testing.assert_allclose(sums[0], sums[1], rtol=1e-15)
     np.testing.assert_allclose(plain, 3.0 * (op.matrix @ np.abs(spectrum.ravel()) ** 2), rtol=1e-12)
+    numpy_only(False)  # a batch of spectra at once: each row its own radial average, one sum of powers
+    batch = np.stack([_rfft2(rng.normal(size=(op.height, op.width))) for _ in range(5)])
+    total = np.zeros(spectrum.shape)
+    rows = op.radial_powers(batch.copy(), [1.0, 2.0, 3.0, 4.0, 5.0], sum_power=total)
+    for k in range(5):
+        power = np.abs(batch[k].ravel()) ** 2
+        np.testing.assert_allclose(rows[k], (k + 1) * (op.matrix @ power), rtol=1e-12)
+    np.testing.assert_allclose(total.ravel(), sum((k + 1) * np.abs(batch[k].ravel()) ** 2 for k in range(5)),
+                               rtol=1e-13)
 
 
 @needs_kernel
@@ -150,7 +159,10 @@ def test_the_kernel_refuses_what_it_cannot_take():
     bad = rows.copy()
     bad[0] = 99
     with pytest.raises(ValueError, match="out of range"):
-        kernel.radial_power(np.zeros((4, 3), complex).view(np.float64), 1.0, colptr, bad, data, np.empty(2), None)
+        kernel.radial_power([np.zeros((4, 3), complex).view(np.float64)], [1.0], colptr, bad, data, np.empty(2), None)
+    with pytest.raises(ValueError, match="K x bins"):
+        kernel.radial_power([np.zeros((4, 3), complex).view(np.float64)] * 2, [1.0, 1.0], colptr, rows, data,
+                            np.empty(3), None)
 
 
 @pytest.fixture(scope="module")

@@ -354,28 +354,68 @@ done:
     return result;
 }
 
-/* radial_power(spectrum, scale, colptr, rows, data, out, sum_power) -> None
+/* radial_power(spectra, scales, colptr, rows, data, out, sum_power) -> None
  *
- * spectrum: the half spectrum rfft2 gives, as float64 pairs (re, im), m entries, with power
- * p_j = re_j^2 + im_j^2. out (bins) = scale * A p for the radial-average operator A by columns
- * (CSC: colptr int32 m + 1, rows int32 < bins, data float64); with sum_power (m float64):
- * sum_power += scale * p. One pass over the spectrum: each entry's power goes straight to its
- * bins, into four copies of them in turn (neighbouring entries share a bin: one copy would make
- * every add wait for the one before). */
+ * spectra: K half spectra as rfft2 gives them, each as float64 pairs (re, im), m entries, with
+ * powers p_kj = re^2 + im^2. out (K x bins) row k = scales[k] * A p_k for the radial-average
+ * operator A by columns (CSC: colptr int32 m + 1, rows int32 < bins, data float64); with sum_power
+ * (m float64): sum_power += sum_k scales[k] p_k. One pass over the K spectra together, so the
+ * operator and sum_power are read once per batch; each run's bins come in two copies used in
+ * turn (neighbouring entries share a bin: one copy would make each add wait for the one before). */
+#define LANES 2
+HOT static void radial_pass(Py_ssize_t K, Py_ssize_t m, Py_ssize_t bins, const double *const *F, const double *scale,
+                            const int *CP, const int *RW, const double *D, double *lanes, double *SP) {
+    double p[MAX_BATCH];
+    for (Py_ssize_t j = 0; j < m; j++) {
+        double sp = 0.0;
+        for (Py_ssize_t k = 0; k < K; k++) {
+            const double re = F[k][2 * j], im = F[k][2 * j + 1];
+            p[k] = re * re + im * im;
+            sp += scale[k] * p[k];
+        }
+        if (SP) SP[j] += sp;
+        double *lane = lanes + (j & (LANES - 1)) * K * bins;
+        for (int e = CP[j]; e < CP[j + 1]; e++) {
+            const double d = D[e];
+            double *to = lane + RW[e];
+            for (Py_ssize_t k = 0; k < K; k++) to[k * bins] += d * p[k];
+        }
+    }
+}
+
 static PyObject *radial_power(PyObject *self, PyObject *args) {
-    PyObject *f_obj, *cp_obj, *rw_obj, *dt_obj, *out_obj, *sp_obj;
-    double scale;
-    if (!PyArg_ParseTuple(args, "OdOOOOO", &f_obj, &scale, &cp_obj, &rw_obj, &dt_obj, &out_obj, &sp_obj))
+    PyObject *f_obj, *sc_obj, *cp_obj, *rw_obj, *dt_obj, *out_obj, *sp_obj;
+    if (!PyArg_ParseTuple(args, "OOOOOOO", &f_obj, &sc_obj, &cp_obj, &rw_obj, &dt_obj, &out_obj, &sp_obj))
         return NULL;
-    Buf f = {0}, dt = {0}, out = {0}, sp = {0};
+    Buf f[MAX_BATCH], dt = {0}, out = {0}, sp = {0};
+    memset(f, 0, sizeof(f));
     Py_buffer cp = {0}, rw = {0};
     int have_cp = 0, have_rw = 0;
-    double *lanes = NULL;
-    PyObject *result = NULL;
-    if (take(f_obj, &f, 0, 0, 0, "spectrum") < 0) goto done;
-    Py_ssize_t m = f.view.len / 16;
+    double *lanes = NULL, scale[MAX_BATCH];
+    const double *F[MAX_BATCH];
+    PyObject *result = NULL, *fs = NULL, *scs = NULL;
+    Py_ssize_t K = 0, m = 0;
+    if (!(fs = PySequence_Fast(f_obj, "spectra must be a sequence")) ||
+        !(scs = PySequence_Fast(sc_obj, "scales must be a sequence")))
+        goto done;
+    K = PySequence_Fast_GET_SIZE(fs);
+    if (K < 1 || K > MAX_BATCH || PySequence_Fast_GET_SIZE(scs) != K) {
+        PyErr_SetString(PyExc_ValueError, "lterror._kernel.radial_power: 1 to 64 spectra and one scale each");
+        goto done;
+    }
+    for (Py_ssize_t k = 0; k < K; k++) {
+        if (take(PySequence_Fast_GET_ITEM(fs, k), &f[k], 0, 0, k ? 2 * m : 0, "a spectrum") < 0) goto done;
+        if (k == 0) m = f[0].view.len / 16;
+        F[k] = DATA(f[k]);
+        scale[k] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(scs, k));
+        if (PyErr_Occurred()) goto done;
+    }
     if (take(out_obj, &out, 1, 0, 0, "out") < 0) goto done;
-    Py_ssize_t bins = out.view.len / 8;
+    Py_ssize_t bins = out.view.len / 8 / K;
+    if (bins * K * 8 != out.view.len) {
+        PyErr_SetString(PyExc_ValueError, "lterror._kernel.radial_power: out must hold K x bins values");
+        goto done;
+    }
     if (PyObject_GetBuffer(cp_obj, &cp, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) goto done;
     have_cp = 1;
     if (PyObject_GetBuffer(rw_obj, &rw, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) goto done;
@@ -396,38 +436,38 @@ static PyObject *radial_power(PyObject *self, PyObject *args) {
             PyErr_SetString(PyExc_ValueError, "lterror._kernel.radial_power: colptr is not increasing");
             goto done;
         }
-    for (Py_ssize_t k = 0; k < nnz; k++)
-        if (RW[k] < 0 || RW[k] >= bins) {
+    for (Py_ssize_t e = 0; e < nnz; e++)
+        if (RW[e] < 0 || RW[e] >= bins) {
             PyErr_SetString(PyExc_ValueError, "lterror._kernel.radial_power: a bin index is out of range");
             goto done;
         }
-    lanes = (double *)calloc(4 * (size_t)bins, sizeof(double));
+    lanes = (double *)calloc((size_t)LANES * (size_t)K * (size_t)bins, sizeof(double));
     if (!lanes) {
         PyErr_NoMemory();
         goto done;
     }
     Py_BEGIN_ALLOW_THREADS
-    const double *restrict F = DATA(f), *restrict D = DATA(dt);
-    double *restrict O = DATA(out), *restrict SP = sp.taken ? DATA(sp) : NULL;
-    for (Py_ssize_t j = 0; j < m; j++) {
-        const double p = F[2 * j] * F[2 * j] + F[2 * j + 1] * F[2 * j + 1];
-        if (SP) SP[j] += scale * p;
-        double *restrict lane = lanes + (j & 3) * bins;
-        for (int k = CP[j]; k < CP[j + 1]; k++) lane[RW[k]] += D[k] * p;
-    }
-    for (Py_ssize_t b = 0; b < bins; b++)
-        O[b] = scale * ((lanes[b] + lanes[bins + b]) + (lanes[2 * bins + b] + lanes[3 * bins + b]));
+    radial_pass(K, m, bins, F, scale, CP, RW, DATA(dt), lanes, sp.taken ? DATA(sp) : NULL);
+    double *O = DATA(out);
+    for (Py_ssize_t k = 0; k < K; k++)
+        for (Py_ssize_t b = 0; b < bins; b++) {
+            double t = 0.0;
+            for (int l = 0; l < LANES; l++) t += lanes[(l * K + k) * bins + b];
+            O[k * bins + b] = scale[k] * t;
+        }
     Py_END_ALLOW_THREADS
     Py_INCREF(Py_None);
     result = Py_None;
 done:
     free(lanes);
-    release(&f);
+    for (Py_ssize_t k = 0; k < MAX_BATCH; k++) release(&f[k]);
     release(&dt);
     release(&out);
     release(&sp);
     if (have_cp) PyBuffer_Release(&cp);
     if (have_rw) PyBuffer_Release(&rw);
+    Py_XDECREF(fs);
+    Py_XDECREF(scs);
     return result;
 }
 
@@ -437,6 +477,7 @@ typedef struct {
     double a[MAX_BATCH], b[MAX_BATCH];
     Buf *X, *S, *e2, *e2mu, *e4, *dd, *shb;
     Buf (*T)[MAX_TARGETS];
+    double *q; /* K: sum_pixels s_k^2 out, or NULL */
 } AccArgs;
 
 /* The pass of accumulate_errors (see there). */
@@ -453,7 +494,7 @@ HOT static void acc_pass(const AccArgs *A) {
         sp[k] = need_s && !from_shift ? DATA(S[k]) : NULL;
     }
     const double *D = from_shift ? DATA(shb) : NULL;
-    double sbuf[256];
+    double sbuf[256], qk[MAX_BATCH] = {0};
     double *E2 = DATA(e2), *E2M = DATA(e2mu), *E4 = DATA(e4), *DD = dd.taken ? DATA(dd) : NULL;
     /* tiles of pixels: the batch's partial sums of a tile stay in L1 between the runs */
     enum { TILE = 256 };
@@ -479,6 +520,12 @@ HOT static void acc_pass(const AccArgs *A) {
                     for (Py_ssize_t i = 0; i < len; i++) sbuf[i] = x[i] - D[p0 + i];
                 if (DD)
                     for (Py_ssize_t i = 0; i < len; i++) sdd[i] += s[i] * s[i];
+                if (A->q) {
+                    double t = 0.0;
+#pragma omp simd reduction(+ : t)
+                    for (Py_ssize_t i = 0; i < len; i++) t += s[i] * s[i];
+                    qk[k] += t;
+                }
                 const int c = cell_of[k];
                 if (c >= 0 && n_targets[c]) {
                     double *acc = cs[c];
@@ -499,9 +546,12 @@ HOT static void acc_pass(const AccArgs *A) {
                 for (Py_ssize_t i = 0; i < len; i++) tp[i] += cs[c][i];
             }
     }
+    if (A->q)
+        for (Py_ssize_t k = 0; k < K; k++) A->q[k] = qk[k];
 }
 
-/* accumulate_errors(xs, ss, shift, spp, coef, sum_e2, sum_e2_mu, sum_e4, sum_dd, cells, targets) -> None
+/* accumulate_errors(xs, ss, shift, spp, coef, sum_e2, sum_e2_mu, sum_e4, sum_dd, cells, targets[, want_q])
+ *   -> None, or with want_q (ss None, shift given) the K values q_k = sum_pixels s_k^2
  *
  * A batch of K runs' error planes x_k and shifted differences s_k (n float64 each). ss None and
  * shift given: s_k = x_k - shift (absolute errors, where x is d itself: the same numbers, without a
@@ -514,8 +564,9 @@ HOT static void acc_pass(const AccArgs *A) {
 static PyObject *accumulate_errors(PyObject *self, PyObject *args) {
     PyObject *xs_obj, *ss_obj, *shift_obj, *spp_obj, *coef_obj, *e2_obj, *e2mu_obj, *e4_obj, *dd_obj, *cells_obj,
         *tg_obj;
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOO", &xs_obj, &ss_obj, &shift_obj, &spp_obj, &coef_obj, &e2_obj,
-                          &e2mu_obj, &e4_obj, &dd_obj, &cells_obj, &tg_obj))
+    int want_q = 0;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOO|p", &xs_obj, &ss_obj, &shift_obj, &spp_obj, &coef_obj, &e2_obj,
+                          &e2mu_obj, &e4_obj, &dd_obj, &cells_obj, &tg_obj, &want_q))
         return NULL;
     PyObject *xs = NULL, *ss = NULL, *spp = NULL, *coef = NULL, *cells = NULL, *tgs = NULL, *result = NULL;
     Buf X[MAX_BATCH], S[MAX_BATCH], e2 = {0}, e2mu = {0}, e4 = {0}, dd = {0}, shb = {0};
@@ -592,6 +643,13 @@ static PyObject *accumulate_errors(PyObject *self, PyObject *args) {
         if (n_targets[c]) need_s = 1;
     }
     int from_shift = 0;
+    if (want_q) {
+        if (ss_obj != Py_None || !shb.taken) {
+            PyErr_SetString(PyExc_ValueError, "lterror._kernel.accumulate_errors: want_q needs shift and ss = None");
+            goto done;
+        }
+        need_s = 1;
+    }
     if (need_s && ss_obj == Py_None) {
         if (!shb.taken) {
             PyErr_SetString(PyExc_ValueError, "lterror._kernel.accumulate_errors: ss or shift is needed for targets or sum_dd");
@@ -608,7 +666,9 @@ static PyObject *accumulate_errors(PyObject *self, PyObject *args) {
             if (take(PySequence_Fast_GET_ITEM(ss, k), &S[k], 0, 0, n, "an s plane") < 0) goto done;
     }
 
-    AccArgs args_ = {K, n, n_cells, need_s, from_shift, {0}, {0}, {0}, {0}, X, S, &e2, &e2mu, &e4, &dd, &shb, T};
+    double q_out[MAX_BATCH];
+    AccArgs args_ = {K, n, n_cells, need_s, from_shift, {0}, {0}, {0}, {0}, X, S, &e2, &e2mu, &e4, &dd, &shb, T,
+                     want_q ? q_out : NULL};
     for (Py_ssize_t k = 0; k < K; k++) {
         args_.cell_of[k] = cell_of[k];
         args_.a[k] = a[k];
@@ -618,8 +678,21 @@ static PyObject *accumulate_errors(PyObject *self, PyObject *args) {
     Py_BEGIN_ALLOW_THREADS
     acc_pass(&args_);
     Py_END_ALLOW_THREADS
-    Py_INCREF(Py_None);
-    result = Py_None;
+    if (want_q) {
+        result = PyTuple_New(K);
+        if (!result) goto done;
+        for (Py_ssize_t k = 0; k < K; k++) {
+            PyObject *v = PyFloat_FromDouble(q_out[k]);
+            if (!v) {
+                Py_CLEAR(result);
+                goto done;
+            }
+            PyTuple_SET_ITEM(result, k, v);
+        }
+    } else {
+        Py_INCREF(Py_None);
+        result = Py_None;
+    }
 done:
     for (Py_ssize_t k = 0; k < MAX_BATCH; k++) {
         release(&X[k]);
@@ -646,9 +719,9 @@ static PyMethodDef methods[] = {
      "s_out, frame_sum) -> (frame_total, sum_x2, q): a run's luminance, error and shifted difference in one pass"},
     {"add_planes", add_planes, METH_VARARGS, "add_planes(total, runs): total += each run's planes"},
     {"radial_power", radial_power, METH_VARARGS,
-     "radial_power(spectrum, scale, colptr, rows, data, out, sum_power): the radial average of |F|^2"},
+     "radial_power(spectra, scales, colptr, rows, data, out, sum_power): the radial averages of |F_k|^2"},
     {"accumulate_errors", accumulate_errors, METH_VARARGS,
-     "accumulate_errors(xs, ss, shift, spp, coef, sum_e2, sum_e2_mu, sum_e4, sum_dd, cells, targets): a batch's sums"},
+     "accumulate_errors(xs, ss, shift, spp, coef, sum_e2, sum_e2_mu, sum_e4, sum_dd, cells, targets[, want_q]): a batch's sums"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -268,8 +268,11 @@ class _Batch:
         self.sums = np.empty((2, *shape))
         self.spectrum = np.empty((shape[0], shape[1] // 2 + 1), dtype=np.complex128)
         self.power = np.empty(self.spectrum.shape)
-        #: the fused kernel's layout (squares: w d, shifted: w (d - D)) or numpy's, fixed per batch
+        #: the fused kernel's layout (squares: w d, shifted: w (d - D), a half spectrum per run) or
+        #: numpy's, fixed per batch
         self.native = native.kernel is not None
+        if self.native:
+            self.spectra = np.empty((BATCH, *self.spectrum.shape), dtype=np.complex128)
         self.runs: list[tuple[int, float, float, float]] = []  # (index, spp, mu, q)
 
 
@@ -400,12 +403,14 @@ class ErrorAccumulator:
             return total
         ctx = self.context
         row = len(batch.runs)
-        # w d, and w (d - D) for relative errors (absolute ones have x = d: the batch's sums take
-        # d - D from x and the shift, with no stack of s to write and read back)
+        # w d, and w (d - D) for relative errors. Absolute ones have x = d: the batch's pass takes
+        # d - D (and its square sum q) from x and the shift, so this pass neither writes a stack
+        # of s nor reads the shift, but for the first run, whose d becomes the shift
         x = batch.squares[row]
-        s = None if ctx.inverse is None else batch.shifted[row]
+        relative = ctx.inverse is not None
+        s = batch.shifted[row] if relative else None
         first = self.shift_d is None
-        shift = np.empty_like(ctx.reference) if first else self.shift_d
+        shift = np.empty_like(ctx.reference) if first else (self.shift_d if relative else None)
         height, width = planes[0].shape
         total, sum_x2, q = native.kernel.luminance_errors(
             planes, weights, height, width, origin[0], origin[1], ctx.reference, ctx.inverse, shift, first, x, s,
@@ -418,12 +423,10 @@ class ErrorAccumulator:
         self.run_mse[index] = mu
         if self.shift is None:
             self.shift = mu
-        spectrum = _rfft2(x, out=batch.spectrum)
-        self.run_spectrum[index] = ctx.operator.radial_power(spectrum, scale=spp, sum_power=self.sum_power,
-                                                             power=batch.power)
+        _rfft2(x, out=batch.spectra[row])  # its radial average is taken with the batch's
         if self.tiles is not None:
             self.sum_tiles += spp * self.tiles.radial_averages(x)
-        batch.runs.append((index, spp, mu, q))
+        batch.runs.append((index, spp, mu, q))  # absolute errors: q is the batch pass's
         if len(batch.runs) == BATCH:
             self.flush()
         return total
@@ -474,31 +477,39 @@ class ErrorAccumulator:
             return
         if not batch.native:
             return self._flush_numpy(batch)
+        k = len(batch.runs)
         spp = [spp for _, spp, _, _ in batch.runs]
         coef = [spp * (mu - self.shift) for _, spp, mu, _ in batch.runs]
-        q = [q for *_, q in batch.runs]
-        self.sum_q += math.fsum(q)
+        spectra = self.context.operator.radial_powers(batch.spectra[:k], spp, sum_power=self.sum_power)
+        for row, (index, *_) in enumerate(batch.runs):
+            self.run_spectrum[index] = spectra[row]
         cells = self._cells(batch)
         targets = []
-        for (g, b), rows in cells.items():
-            into, q_cell = [], math.fsum(q[r] for r in rows)
+        for (g, b) in cells:
+            into = []
             if self.sum_d is not None:
                 into.append(self.sum_d)
             if g >= 0:
                 into.append(self.group_sum_d[g])
-                self.group_q[g] += q_cell
-                self.group_count[g] += len(rows)
             if b >= 0:
                 if b not in self.bin_sum_d:
                     self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = np.zeros_like(self.shift_d), 0.0, 0
                 into.append(self.bin_sum_d[b])
+            targets.append(into)
+        absolute = self.context.inverse is None
+        qs = native.kernel.accumulate_errors(
+            list(batch.squares[:k]), None if absolute else list(batch.shifted[:k]), self.shift_d, spp, coef,
+            self.sum_e2, self.sum_e2_mu, self.sum_e4, self.sum_dd, list(cells.values()), targets, absolute)
+        q = list(qs) if absolute else [q for *_, q in batch.runs]
+        self.sum_q += math.fsum(q)
+        for (g, b), rows in cells.items():
+            q_cell = math.fsum(q[r] for r in rows)
+            if g >= 0:
+                self.group_q[g] += q_cell
+                self.group_count[g] += len(rows)
+            if b >= 0:
                 self.bin_q[b] += q_cell
                 self.bin_count[b] += len(rows)
-            targets.append(into)
-        k = len(batch.runs)
-        shifted = None if self.context.inverse is None else list(batch.shifted[:k])
-        native.kernel.accumulate_errors(list(batch.squares[:k]), shifted, self.shift_d, spp, coef, self.sum_e2,
-                                        self.sum_e2_mu, self.sum_e4, self.sum_dd, list(cells.values()), targets)
         batch.runs.clear()
 
     def _flush_numpy(self, batch: "_Batch") -> None:

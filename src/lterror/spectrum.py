@@ -61,6 +61,20 @@ class SpectrumOperator:
         indptr, indices, data = self.csr
         return scipy.sparse.csr_matrix((data, indices, indptr), shape=(self.bins, self.height * (self.width // 2 + 1)))
 
+    def radial_powers(self, spectra, scales, *, sum_power: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`radial_power` of ``K`` half spectra at once (a sequence of complex128 arrays, or a
+        ``(K, height, width // 2 + 1)`` array), ``scales`` one per spectrum: ``(K, bins)``. With the
+        kernel the matrix and ``sum_power`` are read once for all ``K`` (the analysis passes a
+        batch of runs)."""
+        kernel = native.kernel
+        if kernel is None:
+            return np.stack([self.radial_power(f, scale=c, sum_power=sum_power) for f, c in zip(spectra, scales)])
+        colptr, rows, data = self.csc
+        out = np.empty((len(spectra), self.bins))
+        kernel.radial_power([f.view(np.float64) for f in spectra], [float(c) for c in scales], colptr, rows, data,
+                            out, sum_power)
+        return out
+
     @functools.cached_property
     def csc(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The matrix by columns: ``colptr`` (int32, one more than the half spectrum's entries),
@@ -106,12 +120,8 @@ class SpectrumOperator:
         (:attr:`csc`), without temporaries; else numpy: the real and imaginary parts squared in place and
         added by two strided reads, then one sparse product.
         """
-        kernel = native.kernel
-        if kernel is not None:
-            colptr, rows, data = self.csc
-            a = np.empty(self.bins)
-            kernel.radial_power(spectrum.view(np.float64), float(scale), colptr, rows, data, a, sum_power)
-            return a
+        if native.kernel is not None:
+            return self.radial_powers(spectrum[None], [scale], sum_power=sum_power)[0]
         v = spectrum.view(np.float64).ravel()
         np.square(v, out=v)
         p = np.add(v[0::2], v[1::2], out=None if power is None else power.reshape(-1))

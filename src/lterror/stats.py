@@ -99,8 +99,10 @@ def _resampled_moments(x: np.ndarray, rng: np.random.Generator, resamples: int):
     for start in range(0, resamples, chunk):
         k = min(chunk, resamples - start)
         xb = x[rng.integers(0, n, (k, n))]
-        means[start:start + k] = xb.mean(axis=1)
-        ses[start:start + k] = xb.std(axis=1, ddof=1) / np.sqrt(n)
+        m = xb.sum(axis=1) / n
+        xb -= m[:, None]  # centred in place: the sum of squares is one pass (std makes four)
+        means[start:start + k] = m
+        ses[start:start + k] = np.sqrt(np.einsum("ij,ij->i", xb, xb) / (n - 1)) / np.sqrt(n)
     return means, ses
 
 
@@ -296,9 +298,12 @@ def column_mean_intervals(x: np.ndarray, *, confidence: float = 0.95, resamples:
         t = (m1 - mean) / se_b
     t[~np.isfinite(t)] = np.nan
     alpha = (1.0 - confidence) / 2.0
-    with warnings.catch_warnings():  # a constant column (no spread in any resample) is all NaN
-        warnings.simplefilter("ignore", RuntimeWarning)
-        t_low, t_high = np.nanquantile(t, [alpha, 1.0 - alpha], axis=0)
+    if np.isnan(t).any():
+        with warnings.catch_warnings():  # a constant column (no spread in any resample) is all NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            t_low, t_high = np.nanquantile(t, [alpha, 1.0 - alpha], axis=0)
+    else:  # the same quantiles, without nanquantile's copies
+        t_low, t_high = np.quantile(t, [alpha, 1.0 - alpha], axis=0)
     t_low, t_high = np.nan_to_num(t_low), np.nan_to_num(t_high)
     low = np.where(se > 0, np.maximum(mean - t_high * se, 0.0), mean)
     high = np.where(se > 0, mean - t_low * se, mean)

@@ -93,64 +93,64 @@ SWITCH_RATIO = 1.5
 
 
 class _Residency:
-    """Makes a :class:`MemoryCache` resident chunk by chunk, each in transparent huge pages or
-    in 4 KB pages, whichever was faster to touch so far.
+    """Makes a :class:`MemoryCache` resident slot by slot, each chunk of :data:`CHUNK_BYTES` in
+    transparent huge pages or in 4 KB pages, whichever was faster to touch so far.
 
     What fresh memory costs depends on the machine and on what it did just before: on the 2-core
     VM touching 838 MB took 1.6 s in huge pages and 0.28 s in 4 KB pages in one process, and 0.10 s
-    against 0.27 s in the next (a guest whose freed memory the host had backed already). So each
-    chunk is advised one way and touched (one write per 4 KB page) before a slot in it is
-    written, and the time per byte of each way steers the next chunk: the first two chunks try
-    both, then the faster one is used until it becomes :data:`SWITCH_RATIO` times slower than
-    the other's last chunk."""
+    against 0.27 s in the next (a guest whose freed memory the host had backed already). So a
+    chunk is advised one way when its first slot is asked for, and each slot is touched (one
+    write per 4 KB page) by the thread that writes it, timed: the first two chunks try both ways,
+    then the faster one is used until it becomes :data:`SWITCH_RATIO` times slower than the
+    other's last measurement. Threads touch their own slots at the same time (only the advice
+    and the bookkeeping take a lock)."""
 
     def __init__(self, mapping: mmap.mmap, nbytes: int):
         self.mapping, self.nbytes = mapping, nbytes
         self.lock = threading.Lock()
-        self.ready: set[int] = set()
-        self.rate = {True: None, False: None}  # seconds per byte, huge pages or not
+        self.kind: dict[int, bool] = {}  # chunk -> advised as huge pages
+        self.rate = {True: None, False: None}  # seconds per byte of the last touch of each kind
         self.can_advise = hasattr(mmap, "MADV_HUGEPAGE")
         self.used = {True: 0, False: 0}  # chunks of each kind, for `where`
+        self._last: bool | None = None
 
     def _choice(self) -> bool:
         huge, small = self.rate[True], self.rate[False]
-        if not self.can_advise:
+        if not self.can_advise or self.used[True] and huge is None:
             return False
         if huge is None:
             return True
         if small is None:
             return False
-        return huge * SWITCH_RATIO < small if self._last is False else huge < small * SWITCH_RATIO
+        if self._last is False:
+            return huge * SWITCH_RATIO < small
+        return huge < small * SWITCH_RATIO
 
-    def ensure(self, start: int, stop: int) -> None:
-        """Make bytes ``[start, stop)`` resident."""
-        first, last = start // CHUNK_BYTES, (stop - 1) // CHUNK_BYTES
-        if all(c in self.ready for c in range(first, last + 1)):
-            return
-        with self.lock:
-            for c in range(first, last + 1):
-                if c not in self.ready:
-                    self._touch(c)
-                    self.ready.add(c)
-
-    _last = None
-
-    def _touch(self, chunk: int) -> None:
+    def _advise(self, chunk: int) -> bool:
         begin = chunk * CHUNK_BYTES
-        end = min(self.nbytes, begin + CHUNK_BYTES)
         huge = self._choice()
         if huge:
             try:
-                self.mapping.madvise(mmap.MADV_HUGEPAGE, begin, end - begin)
+                self.mapping.madvise(mmap.MADV_HUGEPAGE, begin, min(self.nbytes, begin + CHUNK_BYTES) - begin)
             except OSError:
                 self.can_advise, huge = False, False
-        pages = np.frombuffer(self.mapping, dtype=np.uint8, count=end - begin, offset=begin)
+        self.kind[chunk] = self._last = huge
+        self.used[huge] += 1
+        return huge
+
+    def ensure(self, start: int, stop: int) -> None:
+        """Make bytes ``[start, stop)`` (one slot) resident."""
+        chunks = range(start // CHUNK_BYTES, (stop - 1) // CHUNK_BYTES + 1)
+        with self.lock:
+            kinds = [self.kind[c] if c in self.kind else self._advise(c) for c in chunks]
+        pages = np.frombuffer(self.mapping, dtype=np.uint8, count=stop - start, offset=start)
         t = time.perf_counter()
         pages[::4096] = 0
-        self.rate[huge] = (time.perf_counter() - t) / (end - begin)
-        self._last = huge
-        self.used[huge] += 1
+        elapsed = time.perf_counter() - t
         del pages
+        if len(set(kinds)) == 1:
+            with self.lock:
+                self.rate[kinds[0]] = elapsed / (stop - start)
 
 
 class MemoryCache(Cache):
@@ -165,6 +165,7 @@ class MemoryCache(Cache):
         self.slot_bytes = int(np.prod(self.shape)) * 8
         self._map = mmap.mmap(-1, max(1, self.nbytes), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
         self._residency = _Residency(self._map, max(1, self.nbytes))
+        self._resident: set[int] = set()  # slots touched (each is written by one thread)
         self._array = np.frombuffer(self._map, dtype=np.float64, count=self.nbytes // 8).reshape(
             (self.n, *self.shape))
 
@@ -180,8 +181,11 @@ class MemoryCache(Cache):
         return bool(self._residency.used[True])
 
     def slot(self, index: int) -> np.ndarray:
-        """Run ``index``'s slot itself, writable: a pass may compute its planes straight into it."""
-        self._residency.ensure(index * self.slot_bytes, (index + 1) * self.slot_bytes)
+        """Run ``index``'s slot itself, writable: a pass may compute its planes straight into it
+        (made resident on first use)."""
+        if index not in self._resident:
+            self._residency.ensure(index * self.slot_bytes, (index + 1) * self.slot_bytes)
+            self._resident.add(index)
         return self._array[index]
 
     def write(self, index: int, planes: Sequence[np.ndarray]) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
 
 import numpy as np
@@ -345,16 +346,20 @@ def finish(plan: Plan, total, run_list: Sequence[Run], kept: Sequence[int], *, n
         inputs=len(run_list),
     )
     descs = {}
+    # the intervals (bootstraps) on a second thread while this one makes the spectra and images:
+    # both are numpy work that releases the GIL, and the other core idles otherwise
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lterror-statistics")
     for ch in planes[1:] + planes[:1]:  # the channels first: the Y descriptor holds them
         res = total.errors[ch].finalize(tau)
+        stats = pool.submit(statistics, res, with_reference=reference is not None, spp=[r.spp for r in kept_runs],
+                            noise=None if ref_noise is None else noise_share(ref_noise[ch], ref_planes[ch], relative,
+                                                                              tau, mean_spp))
+        spectra = mean_error_spectra(plan, contexts[ch], total.errors[ch], kept, mean_image, ch, tau, mean_spp)
         descs[ch] = Descriptor(
             name=name, n=res.n, mse=res.mse, mse_variance=res.mse_variance, rmse=res.rmse,
             rmse_std=res.rmse_std, ese_mean=res.ese_mean, ese_bands=res.ese_bands, sdpp=res.sdpp,
             covariance=res.covariance, mse_per_run=res.mse_per_run, channel=ch, **common,
-            **statistics(res, with_reference=reference is not None, spp=[r.spp for r in kept_runs],
-                          noise=None if ref_noise is None else noise_share(ref_noise[ch], ref_planes[ch], relative,
-                                                                            tau, mean_spp)),
-            **mean_error_spectra(plan, contexts[ch], total.errors[ch], kept, mean_image, ch, tau, mean_spp),
+            **spectra,
             **((extremes if extremes is not None else
                 run_errors(kept_runs, res.mse_per_run, contexts[ch], (rows, cols), ch, tau, cached=cached_y))
                if ch == "Y" else {}),
@@ -364,5 +369,7 @@ def finish(plan: Plan, total, run_list: Sequence[Run], kept: Sequence[int], *, n
                if res.tile_ese is not None else {}),
             **({"bias_image": res.bias_image, "bias_se": res.bias_se} if reference is not None else {}),
             state=None if reference is None else state_arrays(total, ch, copy=False),
+            **stats.result(),
         )
+    pool.shutdown()
     return descs["Y"]

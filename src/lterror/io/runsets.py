@@ -68,7 +68,8 @@ def collect_run_paths(inputs: str | os.PathLike | Sequence[str | os.PathLike], *
     """The run images named by ``inputs`` (files, or folders whose images are taken), in path order."""
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
-    excluded = {Path(p).resolve() for p in exclude}
+    resolve = _Resolver()
+    excluded = {resolve(Path(p)) for p in exclude}
     paths: list[Path] = []
     for item in inputs:
         p = Path(item)
@@ -91,12 +92,33 @@ def collect_run_paths(inputs: str | os.PathLike | Sequence[str | os.PathLike], *
             paths.append(p)
         else:
             raise InputError(f"{p}: no such file or folder")
-    paths = [q for q in paths if q.resolve() not in excluded]
+    paths = [q for q in paths if resolve(q) not in excluded]
     return sorted(paths, key=lambda q: str(q))
 
 
-def _read_runset_manifest(folder: Path) -> dict[Path, dict]:
+class _Resolver:
+    """``Path.resolve()`` of many files in few folders: each folder is resolved once, and a file
+    itself only if it is a symbolic link (one lstat instead of one per path component; 1600
+    resolves took 30 ms of a 400-run analysis)."""
+
+    def __init__(self):
+        self.folders: dict[Path, Path] = {}
+
+    def folder(self, folder: Path) -> Path:
+        real = self.folders.get(folder)
+        if real is None:
+            real = self.folders[folder] = folder.resolve()
+        return real
+
+    def __call__(self, path: Path) -> Path:
+        if path.name in ("", ".", "..") or path.is_symlink():
+            return path.resolve()
+        return self.folder(path.parent) / path.name
+
+
+def _read_runset_manifest(folder: Path, resolve: _Resolver | None = None) -> dict[Path, dict]:
     """Rows of a manifest.csv / manifest.jsonl in ``folder``, keyed by resolved path."""
+    resolve = resolve or _Resolver()
     rows: dict[Path, dict] = {}
     for fname in RUNSET_MANIFESTS:
         mpath = folder / fname
@@ -114,7 +136,7 @@ def _read_runset_manifest(folder: Path) -> dict[Path, dict]:
             if "path" not in rec:
                 raise InputError(f"{mpath}: row {i} has no 'path'; columns are path,spp,seconds,seed")
             target = Path(rec["path"])
-            target = (target if target.is_absolute() else folder / target).resolve()
+            target = resolve(target if target.is_absolute() else folder / target)
             entry = {"source": str(mpath)}
             for key, conv in (("spp", float), ("seconds", float), ("seed", int)):
                 val = rec.get(key)
@@ -127,7 +149,7 @@ def _read_runset_manifest(folder: Path) -> dict[Path, dict]:
     return rows
 
 
-def _study_rows(folder: Path) -> dict[Path, dict]:
+def _study_rows(folder: Path, resolve: _Resolver | None = None) -> dict[Path, dict]:
     """Done runs of the study manifest above ``folder``, keyed by resolved path."""
     try:
         from lterror.manifest import Manifest, find_study_manifest
@@ -137,9 +159,10 @@ def _study_rows(folder: Path) -> dict[Path, dict]:
     if mpath is None:
         return {}
     root = Path(mpath).parent
+    resolve = resolve or _Resolver()
     rows = {}
     for rec in Manifest(mpath).runs(status="done"):
-        target = (root / rec["path"]).resolve()
+        target = resolve(root / rec["path"])
         rows[target] = {"source": str(mpath), "spp": float(rec["spp"]), "seconds": float(rec["seconds"]),
                         "seed": None if rec.get("seed") is None else int(rec["seed"])}
     return rows
@@ -148,14 +171,15 @@ def _study_rows(folder: Path) -> dict[Path, dict]:
 def resolve_runs(paths: Sequence[Path], *, spp: float | None = None, seconds: float | None = None) -> list[Run]:
     """Attach ``spp``, ``seconds`` and ``seed`` to each run path from the available sources."""
     folders: dict[Path, tuple[dict, dict]] = {}
+    resolve = _Resolver()
     runs = []
     missing: dict[str, list[Path]] = {"spp": [], "seconds": []}
     for p in paths:
-        folder = p.parent.resolve()
+        folder = resolve.folder(p.parent)
         if folder not in folders:
-            folders[folder] = (_study_rows(folder), _read_runset_manifest(folder))
+            folders[folder] = (_study_rows(folder, resolve), _read_runset_manifest(folder, resolve))
         study, local = folders[folder]
-        key = p.resolve()
+        key = resolve(p)
         sources: list[tuple[str, dict]] = []
         for rows in (study, local):
             if key in rows:
