@@ -50,16 +50,6 @@ def luminance(image: np.ndarray, *, out: np.ndarray | None = None) -> np.ndarray
     return np.matmul(img[..., :3], LUMINANCE_WEIGHTS, out=out)
 
 
-def planar_luminance(planes: np.ndarray, *, out: np.ndarray) -> np.ndarray:
-    """:func:`luminance` of float64 channel planes ``(C, H, W)`` (C = 3, or 1: its own luminance)
-    into ``out`` (float64 ``(H, W)``, contiguous): one product of the weights with the planes."""
-    if planes.shape[0] == 1:
-        out[...] = planes[0]
-        return out
-    np.matmul(LUMINANCE_WEIGHTS, planes[:3].reshape(3, -1), out=out.reshape(-1))
-    return out
-
-
 def _weighted_plane(planes, weights, origin: tuple[int, int], shape: tuple[int, int],
                     frame_sum: bool) -> tuple[np.ndarray, float]:
     """numpy: ``sum_c weights[c] planes[c]`` in float64, its ``shape`` region at ``origin`` and the
@@ -296,12 +286,20 @@ class ErrorAccumulator:
     ``mu_n = mean(e_n**2)`` and the radial average of ``|FFT(e_n)|**2``, keyed by the run's index
     in the input order.
 
-    Runs are taken in batches of :data:`BATCH`: per run, ``w d`` (its FFT, radial average and
-    mean square), its square and ``w (d - D)`` go into rows of two reused stacks; per batch, one
-    matrix product adds the squares into both shifted sums (weights ``spp_n`` and
-    ``spp_n (mu_n - K)``), and one more adds the shifted rows into their groups and bins (a 0/1
-    matrix of the batch's (group, bin) cells): the accumulators are read and written once per
-    batch instead of twice per run. The batch is folded in before any merge, pickle or result.
+    Runs are taken in batches of :data:`BATCH`, so that the per-pixel sums are read and written
+    once per batch instead of twice per run; the batch is folded in before any merge, pickle or
+    result. With :mod:`lterror.native`'s kernel (the default where it is built): per run one pass
+    makes the luminance, ``w d`` (into a row of a stack), its mean square and, for relative
+    errors, ``w (d - D)`` and its square sum ``q_n``; its FFT goes into a row of a stack of
+    spectra; per batch one pass over the spectra gives every run's radial average and the summed
+    power, and one pass over the pixels adds the batch's squares, fourth powers and shifted
+    differences (for absolute errors ``d - D`` and ``q_n`` are taken there from ``x`` and the
+    shift) into every sum. With numpy (:meth:`_add_numpy`, :meth:`_flush_numpy`, the reference
+    the kernel is tested against): per run ``w d`` (its FFT, radial average and mean square), its
+    square and ``w (d - D)`` go into rows of two reused stacks; per batch, one matrix product adds
+    the squares into both shifted sums (weights ``spp_n`` and ``spp_n (mu_n - K)``), and one more
+    adds the shifted rows into their groups and bins (a 0/1 matrix of the batch's (group, bin)
+    cells).
     """
 
     context: ErrorContext

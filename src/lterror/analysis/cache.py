@@ -6,9 +6,9 @@ holds ``8 x planes x region pixels x N`` bytes (0.84 GB for 400 runs of 512 x 51
 
 Two places, one interface (``write``, ``read``, ``close``, ``where``, ``nbytes``):
 
-- :class:`MemoryCache`: an anonymous private mapping, advised ``MADV_HUGEPAGE`` where a probe
-  of its first pages finds transparent huge pages faster to touch than 4 KB pages (which one is
-  depends on the machine, :func:`_prefer_huge_pages`).
+- :class:`MemoryCache`: an anonymous private mapping, made resident slot by slot, each chunk in
+  transparent huge pages or 4 KB pages, whichever was faster to touch so far (which one is depends
+  on the machine and its history: :class:`_Residency`).
 - :class:`FileCache`: a temporary file with its blocks allocated up front, written with
   ``pwrite`` and read back memory-mapped one slot at a time, so resident memory does not grow
   with N. It pickles (by path), so that worker processes on the same machine can share it.
@@ -88,7 +88,7 @@ class Cache:
 
 #: the memory cache is made resident in chunks of this many bytes, each just before its first use
 CHUNK_BYTES = 32 << 20
-#: 4 KB pages in use switch back to huge pages when those were this much faster, and back again
+#: the page size in use changes when the other one was this much faster to touch
 SWITCH_RATIO = 1.5
 
 
@@ -109,7 +109,10 @@ class _Residency:
         self.mapping, self.nbytes = mapping, nbytes
         self.lock = threading.Lock()
         self.kind: dict[int, bool] = {}  # chunk -> advised as huge pages
-        self.rate = {True: None, False: None}  # seconds per byte of the last touch of each kind
+        # seconds per byte of each kind, over its last CHUNK_BYTES touched: a huge page's fault is
+        # paid by the first slot that touches it, so one slot's time says little
+        self.window: dict[bool, list[tuple[float, int]]] = {True: [], False: []}
+        self.rate = {True: None, False: None}
         self.can_advise = hasattr(mmap, "MADV_HUGEPAGE")
         self.used = {True: 0, False: 0}  # chunks of each kind, for `where`
         self._last: bool | None = None
@@ -150,7 +153,11 @@ class _Residency:
         del pages
         if len(set(kinds)) == 1:
             with self.lock:
-                self.rate[kinds[0]] = elapsed / (stop - start)
+                window = self.window[kinds[0]]
+                window.append((elapsed, stop - start))
+                while sum(b for _, b in window[1:]) >= CHUNK_BYTES:
+                    window.pop(0)
+                self.rate[kinds[0]] = sum(t for t, _ in window) / sum(b for _, b in window)
 
 
 class MemoryCache(Cache):

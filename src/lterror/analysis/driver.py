@@ -3,7 +3,7 @@
 Each run is decoded exactly once. With a reference the analysis is a single pass. Without one, the
 reference is the mean of the runs, which is only known after all runs have been seen: pass 1
 decodes every run, adds it to the mean and stores its float64 analysis-region planes (lossless) in
-a temporary cache (memory in huge pages, or a file: :mod:`lterror.analysis.cache`); pass 2
+a temporary cache (memory, or a file: :mod:`lterror.analysis.cache`); pass 2
 computes the errors from the cache. The passes are the kernel's chunk
 functions (:mod:`lterror.analysis.kernel`), scheduled by a :class:`~lterror.analysis.kernel.ThreadDriver`
 and merged. Memory is independent of the number of runs except for the per-run MSEs and radial
@@ -180,7 +180,7 @@ def analyze(
         Show a progress bar.
     cache_dir : path, optional
         Put the reference-less mode's cache (8 bytes per region pixel, plane and run) in a
-        temporary file in this folder. Without it the cache is kept in memory (huge pages) when it
+        temporary file in this folder. Without it the cache is kept in memory when it
         takes at most a quarter of the available memory, else in a file in the system's
         temporary folder (:func:`lterror.analysis.cache.open_cache`).
     tiles : int, optional

@@ -1,19 +1,20 @@
 """The analysis kernel: plain functions from (a chunk of runs, the analysis plan) to a mergeable
 partial state, and a driver that only schedules chunks and merges them.
 
-Pass 1 (:func:`decode_chunk`) decodes each run of its chunk once: the float64 pixels go into the
-mean image, their luminance sum into the finite check (and the identical-run check); with a
-reference, their errors go into the error accumulators at once; without one, their region planes
-go to a :class:`~lterror.analysis.cache.Cache` for pass 2 (:func:`error_chunk`), which needs the
-mean of all runs as the reference. Both return a :class:`Partial`; partial states merge in any
+Pass 1 (:func:`decode_chunk`) decodes each run of its chunk once: its planes are added (in
+float64) into the mean image, their luminance sum goes into the finite check (and the
+identical-run check); with a reference, their errors go into the error accumulators at once;
+without one, their region planes go to a :class:`~lterror.analysis.cache.Cache` for pass 2
+(:func:`error_chunk`), which needs the mean of all runs as the reference. Both return a :class:`Partial`; partial states merge in any
 order with the same numbers up to float rounding, so a chunk can run on a thread
 (:class:`ThreadDriver`, the default) or elsewhere (a :class:`Plan`, a :class:`Partial` and a
 :class:`~lterror.analysis.cache.FileCache` pickle).
 
-The chunk functions make BLAS calls per run (the luminance, dot products, the batches' matrix
-products): call them with BLAS on one thread (:func:`single_threaded_blas`, as ``analyze``
-does; Dask's workers set ``OPENBLAS_NUM_THREADS=1`` themselves), or OpenBLAS's own threads spin
-against the driver's.
+The per-run arithmetic is :mod:`lterror.native`'s fused passes where the extension is built, else
+numpy's. The numpy passes make BLAS calls per run (dot products, the batches' matrix products), and
+the statistics make some either way: call the chunk functions with BLAS on one thread
+(:func:`single_threaded_blas`, as ``analyze`` does; Dask's workers set ``OPENBLAS_NUM_THREADS=1``
+themselves), or OpenBLAS's own threads spin against the driver's.
 """
 
 from __future__ import annotations
