@@ -331,6 +331,7 @@ class TileSpectra:
         k, th, tw = self.tiles, self.tile_height, self.tile_width
         # the tiles as axes 1 and 3 of a 4-d view: one FFT call over them, no copy by hand
         f = np.fft.rfftn(np.asarray(error)[: k * th, : k * tw].reshape(k, th, k, tw), axes=(1, 3))
+        f = np.ascontiguousarray(f)  # numpy 1.26 returns it strided (no copy on numpy 2)
         v = f.view(np.float64)
         np.square(v, out=v)
         power = (v[..., 0::2] + v[..., 1::2]).transpose(0, 2, 1, 3).reshape(k * k, -1)
