@@ -3,7 +3,7 @@
 ``lterror._kernel`` holds the analysis's fused per-run passes (src/lterror/_kernel.c). It uses
 only the Python C API and the buffer protocol (no numpy headers to build against). It is optional:
 without a C compiler lterror installs anyway and runs the numpy code the kernel is tested against,
-about 1.4 times slower (docs/analysis.md); ``tests/test_native.py`` fails where it was not built.
+about 1.3 times slower (docs/analysis.md); ``tests/test_native.py`` fails where it was not built.
 """
 
 from setuptools import Extension, setup

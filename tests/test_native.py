@@ -22,7 +22,7 @@ needs_kernel = pytest.mark.skipif(kernel is None, reason="lterror._kernel is not
 
 def test_the_fused_kernel_is_built():
     """CI and `make setup` build it: without it the analysis silently runs the numpy passes,
-    about 1.5 times slower (docs/analysis.md)."""
+    about 1.3 times slower (docs/analysis.md)."""
     if os.environ.get("LTERROR_NO_KERNEL", "") not in ("", "0"):
         pytest.skip("LTERROR_NO_KERNEL asks for the numpy passes")
     assert kernel is not None, native.describe() + "; run `make setup` (it needs gcc and the Python headers)"

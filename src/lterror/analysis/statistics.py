@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Sequence
 
@@ -96,7 +97,11 @@ def statistics(res: EnsembleResult, *, with_reference: bool, spp: Sequence[float
     from lterror.stats import column_mean_intervals, mean_interval_method, refless_factor, tail_index
 
     m = res.mse_per_run
-    low, high = bootstrap_mse_interval(m)
+    # the ESE mean's intervals on another thread meanwhile (numpy work that releases the GIL)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="lterror-ese-intervals") as pool:
+        ese_ci = pool.submit(column_mean_intervals, res.spectra)
+        low, high = bootstrap_mse_interval(m)
+        ese_mean_ci95 = ese_ci.result()
     factor = 1.0 if with_reference else refless_factor(np.asarray(spp))
     share_mse, share_bias2 = noise if noise is not None else (0.0, 0.0)
     tail = tail_index(m)
@@ -106,7 +111,7 @@ def statistics(res: EnsembleResult, *, with_reference: bool, spp: Sequence[float
         mse_ci95=(low, high), interval_method=mean_interval_method(len(m)), refless_factor=factor,
         mse_corrected=(res.mse - share_mse) / factor,
         mse_corrected_ci95=((low - share_mse) / factor, (high - share_mse) / factor),
-        ese_mean_ci95=column_mean_intervals(res.spectra), ese_runs=res.spectra,
+        ese_mean_ci95=ese_mean_ci95, ese_runs=res.spectra,
         mse_vs_n_k=res.mse_vs_n_k, mse_vs_n_proxy=res.mse_vs_n_proxy,
         mse_vs_n_naive=res.mse_vs_n_naive if with_reference else None,
         reference_noise_known=noise is not None if with_reference else None,
