@@ -10,7 +10,7 @@ the integrand's factor-1.6 band at N = 100, 1000 (10 000 samples per run) over s
 
 Usage::
 
-    python benchmarks/reproduce_measures.py [--trials 400] [--pool 4000] [--runs 40]
+    python benchmarks/reproduce_measures.py [--trials 400] [--pool 4000] [--runs 40] [--only-gate | --only-checks]
 
 Numbers from a run are in docs/reproduce.md.
 """
@@ -155,12 +155,17 @@ def main() -> None:
     ap.add_argument("--pool", type=int, default=4000)
     ap.add_argument("--runs", type=int, default=40)
     ap.add_argument("--only-gate", action="store_true", help="only the image-mean gate under the null")
+    ap.add_argument("--only-checks", action="store_true",
+                    help="only the false-failure rates of the smaller-N check and the integrand band")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    if not args.only_gate:
-        coverage(args)
+    if args.only_checks:
         false_failures(args)
-    gate(args)
+    else:
+        if not args.only_gate:
+            coverage(args)
+            false_failures(args)
+        gate(args)
     print(f"wall {time.perf_counter() - t0:.0f} s")
 
 
