@@ -37,7 +37,10 @@ TOKEN_KEY = "commit_token"
 #: scalars stored in both the NPZ and the JSON
 SCALAR_KEYS = ("n", "mse", "mse_variance", "rmse", "rmse_std", "time_per_sample", "mean_spp",
                "expected_mse_combined", "bias2")
-FORMAT_VERSION = 1
+#: 2: the commit token, and the ``--add-to`` state's curve kept as one plane plus the points
+#: before its last bin (an lterror that reads version 1 would grow such a state wrongly, so it
+#: refuses it and says to upgrade); version 1 descriptors are read as before
+FORMAT_VERSION = 2
 
 
 def format_number(value: float) -> str:
