@@ -112,12 +112,6 @@ class MeanAccumulator:
     def _layout(self) -> tuple[int, ...]:
         return (self.shape[-1], *self.shape[:-1]) if self.planar else tuple(self.shape)
 
-    def add(self, image: np.ndarray) -> None:
-        if self.total is None:
-            self.total = np.zeros(self._layout(), dtype=np.float64)
-        np.add(self.total, image, out=self.total)
-        self.count += 1
-
     def add_batch(self, runs) -> None:
         """Add runs given as channel planes (``planar=True``): a sequence of runs, each a
         sequence of float32 or float64 ``(H, W)`` planes, added in order (with the kernel, the
@@ -253,16 +247,20 @@ class _Batch:
     """The reused buffers of an :class:`ErrorAccumulator`'s pending batch."""
 
     def __init__(self, shape: tuple[int, int]):
-        self.shifted = np.empty((BATCH, *shape))  # w (d - D); before that, d
-        self.squares = np.empty((BATCH, *shape))  # (w d)^2; before that, w d (relative)
-        self.sums = np.empty((2, *shape))
-        self.spectrum = np.empty((shape[0], shape[1] // 2 + 1), dtype=np.complex128)
-        self.power = np.empty(self.spectrum.shape)
-        #: the fused kernel's layout (squares: w d, shifted: w (d - D), a half spectrum per run) or
-        #: numpy's, fixed per batch
+        #: the fused kernel's layout or numpy's, fixed per batch. Kernel: squares holds w d and
+        #: shifted w (d - D) (relative errors only), with a half spectrum per run. numpy: shifted
+        #: holds d, then w (d - D); squares w d (relative), then (w d)^2; one spectrum, its power
+        #: and the two rows of sums are reused
         self.native = native.kernel is not None
+        half = (shape[0], shape[1] // 2 + 1)
+        self.shifted = np.empty((BATCH, *shape))
+        self.squares = np.empty((BATCH, *shape))
         if self.native:
-            self.spectra = np.empty((BATCH, *self.spectrum.shape), dtype=np.complex128)
+            self.spectra = np.empty((BATCH, *half), dtype=np.complex128)
+        else:
+            self.sums = np.empty((2, *shape))
+            self.spectrum = np.empty(half, dtype=np.complex128)
+            self.power = np.empty(half)
         self.runs: list[tuple[int, float, float, float]] = []  # (index, spp, mu, q)
 
 
@@ -693,17 +691,20 @@ class ErrorAccumulator:
         return {"mse_vs_n_k": np.array(ks, dtype=np.float64), "mse_vs_n_proxy": np.array(proxy),
                 "mse_vs_n_naive": np.array(naive)}
 
-    def compact_curves(self) -> tuple[int, np.ndarray, float, int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    def compact_curves(self, curves: dict | None = None) -> tuple[int, np.ndarray, float, int,
+                                                                   tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """The curve sums in the form a descriptor keeps them: the last bin, the sums of all runs
         up to its end (one plane, its q and count) and the points of the bins before it (which
         no run added later can change: a grown ensemble's runs come after these). Bins of 2
-        log2(N) planes become one."""
+        log2(N) planes become one. ``curves``: this accumulator's curves where they were made
+        already (:meth:`finalize`'s ``mse_vs_n_*``; they do not depend on tau)."""
         self.flush()
         bins = sorted(self.bin_sum_d)
         total = np.zeros_like(self.shift_d)
         for b in bins:
             total += self.bin_sum_d[b]
-        curves = self._curves()
+        if curves is None:
+            curves = self._curves()
         # one point per bin with 2 or more runs up to its end: the last point is the last bin's
         prefix = tuple(np.asarray(curves[key][:-1]) for key in ("mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_n_naive"))
         return (bins[-1], total, math.fsum(self.bin_q[b] for b in bins), sum(self.bin_count[b] for b in bins),

@@ -36,7 +36,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from lterror.analysis.kernel import BIAS_GROUPS, Partial, Plan, decode_chunk, error_chunk, open_cache
+from lterror.analysis.kernel import (BIAS_GROUPS, Partial, Plan, decode_chunk, error_chunk, open_cache,
+                                     region_luminance)
 
 __all__ = ["CHUNKS_PER_WORKER", "DaskPasses"]
 
@@ -146,9 +147,7 @@ def _plane(plan: Plan, index: int, key: tuple[str, int] | None) -> np.ndarray:
         cache = None if key is None else _CACHES.get(key)
     if cache is not None:
         return np.array(cache.read(index)[0])
-    from lterror.ensemble import plane
-
-    return plane(np.asarray(plan.runs[index].read(), dtype=np.float64)[plan.region.rows, plan.region.cols], "Y")
+    return region_luminance(plan, index)
 
 
 def _merge_partials(a: Partial, b: Partial) -> Partial:

@@ -22,7 +22,8 @@ import numpy as np
 
 from lterror.analysis.inputs import (as_runs, check_folder, reference_name, reference_pixels,
                                      refuse_identical_runs, refuse_repeated_runs)
-from lterror.analysis.kernel import Plan, ThreadDriver, decode_chunk, error_chunk, open_cache, single_threaded_blas
+from lterror.analysis.kernel import (Plan, ThreadDriver, decode_chunk, error_chunk, open_cache, region_luminance,
+                                     single_threaded_blas)
 from lterror.analysis.statistics import (extreme_runs, mean_error_spectra, noise_share, reference_noise, run_errors,
                                          statistics)
 from lterror.descriptor import Descriptor
@@ -284,28 +285,19 @@ def analyze(
                     for part in driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts, cache=cache,
                                                                      progress=advance), kept):
                         total.merge(part)
-                # the single runs the descriptor shows are still in the cache: no decoding them again
-                run_mse = total.errors["Y"].run_mse
-                shown = extreme_runs([run_mse[i] for i in kept])
-                if passes is not None:
-                    got = passes.planes([kept[j] for j in shown])
-                    cached_y = {j: got[kept[j]] for j in shown}
-                else:
-                    cached_y = {j: np.array(cache.read(kept[j])[0]) for j in shown}
-            else:  # with a reference: the three runs shown are decoded once more, on the threads (workers)
-                run_mse = total.errors["Y"].run_mse
-                picks = extreme_runs([run_mse[i] for i in kept])
-                if passes is not None:
-                    got = passes.planes([kept[j] for j in picks])
-                    cached_y = {j: got[kept[j]] for j in picks}
-                else:
-                    def region_y(chunk):
-                        return {j: plane(np.asarray(run_list[kept[j]].read(), dtype=np.float64)[rows, cols], "Y")
-                                for j in chunk}
-
-                    cached_y = {}
-                    for part in driver.map(region_y, picks):
-                        cached_y.update(part)
+            # the single runs the descriptor shows: from the cache without a reference (no decoding
+            # them again), else decoded once more, on the threads (workers)
+            run_mse = total.errors["Y"].run_mse
+            shown = extreme_runs([run_mse[i] for i in kept])
+            if passes is not None:
+                got = passes.planes([kept[j] for j in shown])
+                cached_y = {j: got[kept[j]] for j in shown}
+            elif cache is not None:
+                cached_y = {j: np.array(cache.read(kept[j])[0]) for j in shown}
+            else:
+                cached_y = {}
+                for part in driver.map(lambda chunk: {j: region_luminance(plan, kept[j]) for j in chunk}, shown):
+                    cached_y.update(part)
     finally:
         if cache is not None:
             cache.close()
@@ -368,7 +360,7 @@ def finish(plan: Plan, total, run_list: Sequence[Run], kept: Sequence[int], *, n
             **({"tile_ese": res.tile_ese, "tile_frequency": plan.tiles.frequency.copy(), "tiles": plan.tiles.tiles}
                if res.tile_ese is not None else {}),
             **({"bias_image": res.bias_image, "bias_se": res.bias_se} if reference is not None else {}),
-            state=None if reference is None else state_arrays(total, ch, copy=False),
+            state=None if reference is None else state_arrays(total, ch, copy=False, result=res),
             **stats.result(),
         )
     pool.shutdown()

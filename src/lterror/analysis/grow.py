@@ -51,11 +51,13 @@ def reference_digest(reference) -> str | None:
 _ARRAYS = ("sum_e2", "sum_e2_mu", "shift_d", "sum_d", "group_sum_d", "group_q", "group_count", "sum_e4",
            "sum_power", "sum_tiles", "sum_dd")
 
-def state_arrays(total, channel: str, *, copy: bool = True) -> dict[str, np.ndarray]:
+def state_arrays(total, channel: str, *, copy: bool = True, result=None) -> dict[str, np.ndarray]:
     """The state of ``total`` (a :class:`lterror.analysis.kernel.Partial`) for one channel's NPZ: its
     error accumulator's sums and per-run values (by run index), and on the Y channel the mean image's
     sum and the runs' luminance sums and non-finite counts. With ``copy=False`` the sums are
-    shared with ``total`` (for a caller that is done with it: 70 MB at 512^2 and N = 400)."""
+    shared with ``total`` (for a caller that is done with it: 70 MB at 512^2 and N = 400).
+    ``result``: the accumulator's :meth:`~lterror.ensemble.ErrorAccumulator.finalize` result,
+    whose MSE-versus-N curves are then not made again."""
     acc = total.errors[channel]
     index = sorted(acc.run_mse)
     st = {"run_index": np.array(index, dtype=np.int64), "run_mse": np.array([acc.run_mse[i] for i in index]),
@@ -68,7 +70,9 @@ def state_arrays(total, channel: str, *, copy: bool = True) -> dict[str, np.ndar
             st[key] = value
     if acc.bin_sum_d:
         # the curves compactly: the runs' sums up to the last bin's end and the points before it
-        last, total_d, total_q, count, (k, proxy, naive) = acc.compact_curves()
+        curves = None if result is None else {key: getattr(result, key) for key in
+                                              ("mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_n_naive")}
+        last, total_d, total_q, count, (k, proxy, naive) = acc.compact_curves(curves)
         st.update(bin_index=np.array([last], dtype=np.int64), bin_sum_d=total_d[None], bin_q=np.array([total_q]),
                   bin_count=np.array([count], dtype=np.int64), curve_k=k, curve_proxy=proxy, curve_naive=naive)
     if channel == "Y":

@@ -28,7 +28,7 @@ import numpy as np
 
 from lterror.analysis.cache import Cache, FileCache, MemoryCache, open_cache
 from lterror.ensemble import (BATCH, LUMINANCE_WEIGHTS, ErrorAccumulator, ErrorContext, MeanAccumulator,
-                              curve_bin, weighted_plane_into)
+                              curve_bin, plane, weighted_plane_into)
 from lterror.errors import InputError
 from lterror.io.images import EXR_SUFFIXES
 from lterror.io.runsets import Run
@@ -36,7 +36,7 @@ from lterror.region import Region
 from lterror.spectrum import SpectrumOperator
 
 __all__ = ["BIAS_GROUPS", "Cache", "FileCache", "MemoryCache", "Partial", "Plan", "ThreadDriver",
-           "batch_order", "decode_chunk", "read_planes", "single_threaded_blas", "error_chunk", "merge_errors", "open_cache"]
+           "batch_order", "decode_chunk", "read_planes", "region_luminance", "single_threaded_blas", "error_chunk", "merge_errors", "open_cache"]
 
 #: groups of runs for the jackknife interval of bias2 (run index mod 10)
 BIAS_GROUPS = 10
@@ -216,6 +216,12 @@ def _planes(plan: Plan, run: Run, index: int) -> list[np.ndarray]:
         planes = [img[..., c] for c in range(img.shape[-1])]
     return [np.ascontiguousarray(p, dtype=p.dtype if p.dtype in (np.float32, np.float64) else np.float32)
             for p in planes]
+
+
+def region_luminance(plan: Plan, index: int) -> np.ndarray:
+    """Run ``index``'s luminance in the plan's region, float64, decoded again (for the single runs
+    a descriptor shows, when no cache holds their planes)."""
+    return plane(np.asarray(plan.runs[index].read(), dtype=np.float64)[plan.region.rows, plan.region.cols], "Y")
 
 
 def _check_shape(plan: Plan, run: Run, shape: tuple[int, ...], planes: Sequence[np.ndarray] = ()) -> None:

@@ -295,3 +295,12 @@ def check_scene(scene: Any) -> None:
         if m.material not in scene.materials:
             raise RenderError(f"scene {scene.name!r}: mesh {m.name!r} uses material {m.material!r}, "
                               f"which is not in the scene's materials ({', '.join(scene.materials)})")
+
+
+def check_render_request(seed: Any, spp: Any, *, seed_limit: int, renderer: str) -> None:
+    """Refuse a render call whose seed is not an integer in ``[0, seed_limit)`` (a power of two:
+    the renderer's seed width) or whose spp is not a positive integer."""
+    if not (isinstance(seed, int) and 0 <= seed < seed_limit):
+        raise RenderError(f"seed = {seed!r}: {renderer} takes seeds in [0, 2^{seed_limit.bit_length() - 1})")
+    if not (isinstance(spp, int) and spp >= 1):
+        raise RenderError(f"spp = {spp!r}: need a positive integer")

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from lterror.errors import RenderError, StudyError
-from lterror.render.base import RenderBackend, RenderResult
+from lterror.render.base import RenderBackend, RenderResult, check_render_request
 from lterror.render.cycles.control import configure, set_run
 from lterror.render.cycles.loader import _bpy, check_installed, silenced_stdout, version
 from lterror.render.cycles.options import OPTIONS, facts, settings
@@ -134,10 +134,7 @@ class CyclesBackend(RenderBackend):
     def render(self, *, seed: int, spp: int) -> RenderResult:
         if self._source is None:
             raise RenderError("CyclesBackend.render() called before prepare()")
-        if not (isinstance(seed, int) and 0 <= seed < SEED_LIMIT):
-            raise RenderError(f"seed = {seed!r}: Cycles takes seeds in [0, 2^31)")
-        if not (isinstance(spp, int) and spp >= 1):
-            raise RenderError(f"spp = {spp!r}: need a positive integer")
+        check_render_request(seed, spp, seed_limit=SEED_LIMIT, renderer="Cycles")
         bpy = _bpy()
         if _LOADED is not self:  # another backend of this worker loaded its scene since
             self._load()

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from lterror.errors import RenderError
-from lterror.render.base import RenderBackend, RenderResult
+from lterror.render.base import RenderBackend, RenderResult, check_render_request
 from lterror.render.mitsuba.options import OPTIONS, facts
 from lterror.render.mitsuba.translate import mitsuba_dict
 from lterror.render.mitsuba.variants import _mitsuba, select_variant
@@ -137,10 +137,7 @@ class MitsubaBackend(RenderBackend):
     def render(self, *, seed: int, spp: int) -> RenderResult:
         if self._scene is None:
             raise RenderError("MitsubaBackend.render() called before prepare()")
-        if not (isinstance(seed, int) and 0 <= seed < SEED_LIMIT):
-            raise RenderError(f"seed = {seed!r}: Mitsuba takes seeds in [0, 2^32)")
-        if not (isinstance(spp, int) and spp >= 1):
-            raise RenderError(f"spp = {spp!r}: need a positive integer")
+        check_render_request(seed, spp, seed_limit=SEED_LIMIT, renderer="Mitsuba")
         mi, dr = _mitsuba()
         if mi.variant() != self._variant:  # another backend in this process switched it
             raise RenderError(f"the Mitsuba variant changed to {mi.variant()} after prepare(); "
