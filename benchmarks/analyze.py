@@ -27,6 +27,7 @@ without the cache < 1.5 GB and flat in N; the report of 4 algorithms x 400 runs 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import subprocess
@@ -69,6 +70,22 @@ def make_data(root: Path, runs: int, size: int) -> tuple[Path, Path]:
     if not ref.exists():
         write_exr(ref, model.mean_image())
     return folder, ref
+
+
+def remove_data(root: Path, size: int, sizes: list[int]) -> None:
+    """Delete what :func:`make_data` and :func:`subset` wrote under ``root`` for ``size`` (the
+    runs, their hard-linked subsets and the reference), and ``root`` itself if that left it
+    empty; nothing else in ``root`` is touched."""
+    for folder in [root / f"runs-{size}-{n}" for n in sizes] + [root / f"all-{size}"]:
+        if folder.is_dir():
+            for p in folder.iterdir():
+                if p.is_file() and (p.suffix == ".exr" or p.name == "manifest.csv"):
+                    p.unlink()
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only if nothing else is left in it
+    with contextlib.suppress(OSError):
+        (root / f"reference-{size}.exr").unlink()
+        root.rmdir()
 
 
 def subset(root: Path, size: int, runs: int) -> Path:
@@ -233,7 +250,8 @@ def main() -> None:
                     help="time `lterror report` of 4 algorithms x --runs runs at --size instead")
     ap.add_argument("--numpy", action="store_true",
                     help="also time both analyses on the numpy passes (LTERROR_NO_KERNEL=1)")
-    ap.add_argument("--remove-data", action="store_true", help="delete --data afterwards (the 4000-run set is 2.4 GB)")
+    ap.add_argument("--remove-data", action="store_true",
+                    help="delete the runs and reference it wrote under --data afterwards (the 4000-run set is 2.4 GB)")
     args = ap.parse_args()
 
     if args.report:
@@ -256,7 +274,7 @@ def main() -> None:
             compare(folders[args.runs], ref, args, args.runs)
     finally:
         if args.remove_data:
-            shutil.rmtree(args.data, ignore_errors=True)
+            remove_data(args.data, args.size, sizes)
 
 
 if __name__ == "__main__":
