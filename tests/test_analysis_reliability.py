@@ -290,3 +290,16 @@ def test_a_descriptor_saved_with_the_npz_hash_still_loads_and_is_checked(saved):
     saved.write_text(json.dumps(meta))
     with pytest.raises(InputError, match="does not match pt.json"):
         lterror.load(saved)
+
+
+@pytest.mark.parametrize("suffix", [".png", ".svg", ".pdf"])
+def test_a_figure_replaces_only_a_figure_lterror_wrote(saved, suffix):
+    """`--out FILE` of a figure command: lterror's own figure (its metadata's mark) is replaced,
+    a file of the user's at that name is refused and left as it was."""
+    out = saved.parent / f"ese{suffix}"
+    for _ in range(2):
+        assert _cli("plot", "ese", saved, "--out", out).exit_code == 0
+    mine = saved.parent / f"mine{suffix}"
+    mine.write_bytes(b"the user's own picture")
+    _fails("plot", "ese", saved, "--out", mine, match=[mine.name, "is not a figure lterror wrote"])
+    assert mine.read_bytes() == b"the user's own picture"

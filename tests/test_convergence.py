@@ -134,6 +134,13 @@ def test_rates_json_and_the_command_line(tmp_path):
     assert fit["algorithm"] == "synthetic" and [r["multiple"] for r in fit["rungs"]] == [1, 2, 4, 8]
     for band in ("low", "mid", "high"):
         assert set(fit["bands"][band]) >= {"alpha", "alpha_ci95"} and len(fit["bands"][band]["alpha_ci95"]) == 2
+    res = _cli("convergence", folder, "--out", rates, "--resamples", 500)  # its own file: replaced
+    assert res.exit_code == 0, res.output
+    notes = tmp_path / "notes.json"
+    notes.write_text('{"mine": 1}')
+    res = _cli("convergence", folder, "--out", notes, "--resamples", 500)
+    assert res.exit_code == 2 and "notes.json: exists and is not a rates file lterror wrote" in res.output
+    assert notes.read_text() == '{"mine": 1}'
     res = _cli("compare", folder, "--target-rmse", 0.3)
     assert res.exit_code == 0, res.output
     assert "T* to target" in res.output and "(ladder)" in res.output

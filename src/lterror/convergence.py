@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -172,10 +173,16 @@ class ConvergenceResult:
         """Write the rates as JSON (atomically): per algorithm and band ``alpha`` and ``alpha_ci95``."""
         import json
 
-        from lterror.io.atomic import atomic_write_text
+        from lterror.io.atomic import atomic_write_text, refuse_foreign_file
 
+        target = Path(path)
         try:
-            atomic_write_text(path, json.dumps(self.as_dict(), indent=1, allow_nan=False) + "\n")
+            ours = json.loads(target.read_text(encoding="utf-8")).get("format") == "lterror-rates"
+        except (OSError, ValueError, AttributeError):
+            ours = False
+        refuse_foreign_file(target, ours=ours, what="a rates file")
+        try:
+            atomic_write_text(target, json.dumps(self.as_dict(), indent=1, allow_nan=False) + "\n")
         except OSError as exc:
             raise InputError(f"{path}: cannot write the rates ({exc.strerror or exc}); choose a writable path") from None
         return str(path)

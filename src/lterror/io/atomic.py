@@ -76,6 +76,18 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def refuse_foreign_file(path: str | os.PathLike, *, ours: bool, what: str) -> None:
+    """Refuse (:class:`~lterror.errors.InputError`) to replace ``path`` unless it is absent or
+    ``ours`` (the caller found lterror's mark in it): a file lterror did not write is never
+    overwritten. ``what`` names the kind, e.g. "a figure"."""
+    from lterror.errors import InputError
+
+    path = Path(path)
+    if path.exists() and (path.is_dir() or not ours):
+        raise InputError(f"{path}: exists and is not {what} lterror wrote; it is not overwritten. Choose "
+                         "another --out or move the file away")
+
+
 def pid_alive(pid: int) -> bool:
     """Whether a process with this pid exists (the owner of a temporary name)."""
     try:

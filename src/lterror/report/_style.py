@@ -19,7 +19,7 @@ matplotlib.use("Agg")  # headless: no display is needed (or wanted) to write fig
 import matplotlib.pyplot as plt  # noqa: E402
 
 from lterror.errors import InputError  # noqa: E402
-from lterror.io.atomic import atomic_path  # noqa: E402
+from lterror.io.atomic import atomic_path, refuse_foreign_file  # noqa: E402
 
 OKABE_ITO = (
     "#0072B2",  # blue
@@ -90,14 +90,31 @@ def figure_format(out: str | os.PathLike) -> str:
     return FIGURE_SUFFIXES[suffix]
 
 
-def save_figure(fig, out: str | os.PathLike, *, close: bool = True) -> Path:
-    """Write ``fig`` to ``out`` (format from the suffix) atomically, close it, return the path."""
+#: what every figure lterror writes carries in its metadata (PNG Software, SVG and PDF Creator)
+FIGURE_MARK = "lterror figure"
+
+
+def _is_our_figure(path: Path) -> bool:
+    try:
+        return FIGURE_MARK.encode() in path.read_bytes()
+    except OSError:
+        return False
+
+
+def save_figure(fig, out: str | os.PathLike, *, close: bool = True, owned: bool = False) -> Path:
+    """Write ``fig`` to ``out`` (format from the suffix) atomically, close it, return the path.
+
+    A file already at ``out`` is replaced only if it is a figure lterror wrote (its metadata holds
+    :data:`FIGURE_MARK`), or with ``owned`` (a report, whose folder's record says what it wrote)."""
     fmt = figure_format(out)
     target = Path(out)
     try:
+        if not owned:
+            refuse_foreign_file(target, ours=target.is_file() and _is_our_figure(target), what="a figure")
         with style(), atomic_path(target) as tmp:
             # metadata without a date keeps SVG/PDF output reproducible byte for byte
-            meta = {"svg": {"Date": None}, "pdf": {"CreationDate": None}}.get(fmt, {})
+            meta = {"svg": {"Date": None, "Creator": FIGURE_MARK}, "pdf": {"CreationDate": None, "Creator": FIGURE_MARK},
+                    "png": {"Software": FIGURE_MARK}}.get(fmt, {})
             fig.savefig(tmp, format=fmt, metadata=meta)
     finally:
         if close:
@@ -113,7 +130,7 @@ def save_formats(fig, base: str | os.PathLike, suffixes: Iterable[str]) -> list[
     try:
         paths = []
         for s in suffixes:
-            paths.append(save_figure(fig, f"{base}{s}", close=False))
+            paths.append(save_figure(fig, f"{base}{s}", close=False, owned=True))
             fig.set_layout_engine("none")
         return paths
     finally:
