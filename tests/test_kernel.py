@@ -112,3 +112,24 @@ def test_chunks_through_pickles_give_the_threaded_numbers(tmp_path):
     np.testing.assert_allclose(res.mse_per_run, want.mse_per_run, rtol=1e-12)
     np.testing.assert_allclose(res.covariance, want.covariance, rtol=1e-9, atol=1e-12 * np.abs(want.covariance).max())
     assert errors.errors["G"].finalize(1 / 4).mse == pytest.approx(want.channels["G"].mse, rel=1e-12)
+
+
+def test_mean_image_is_made_once_and_again_after_more_runs():
+    from lterror.ensemble import MeanAccumulator
+
+    rng = np.random.default_rng(3)
+    runs = [[rng.random((6, 5), dtype=np.float32) for _ in range(3)] for _ in range(5)]
+    acc = MeanAccumulator((6, 5, 3), planar=True)
+    acc.add_batch(runs[:3])
+    first = acc.mean()
+    assert acc.mean() is first  # the driver and the descriptor share one
+    expected = np.stack([np.mean([r[c] for r in runs[:3]], axis=0, dtype=np.float64) for c in range(3)], axis=-1)
+    np.testing.assert_allclose(first, expected, rtol=1e-15)
+    assert first.flags.c_contiguous and first.shape == (6, 5, 3)
+    acc.add_batch(runs[3:])
+    later = acc.mean()
+    assert later is not first
+    np.testing.assert_allclose(later, np.stack([np.mean([r[c] for r in runs], axis=0, dtype=np.float64)
+                                                for c in range(3)], axis=-1), rtol=1e-15)
+    # a pickled accumulator (a Dask partial) carries the sums, not the cached mean
+    assert "_mean" not in pickle.loads(pickle.dumps(acc)).__dict__

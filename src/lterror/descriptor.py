@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from lterror.errors import InputError
+from lterror.io.arrays import write_npz
 from lterror.io.atomic import atomic_path, atomic_write_text
 
 #: arrays of the NPZ, in the order of METHOD.md section 6
@@ -342,9 +343,9 @@ class Descriptor:
     def save(self, out: str | os.PathLike, *, stem: str | None = None) -> Path:
         """Write ``OUT/STEM.npz``, then ``OUT/STEM.json`` (and the per-channel descriptors).
 
-        Each file is written atomically. The JSON is the commit record: it holds the NPZ's SHA-256,
-        so a crash between the two renames leaves an NPZ that :func:`load` refuses and the next
-        save replaces. A file there that describes another ensemble (or is not an lterror
+        Each file is written atomically. The JSON is the commit record: it holds a random token
+        that the NPZ holds too, so a crash between the two renames leaves an NPZ that :func:`load`
+        refuses and the next save replaces. A file there that describes another ensemble (or is not an lterror
         descriptor) is never overwritten: that is an :class:`~lterror.errors.InputError`.
 
         Returns the path of the JSON file.
@@ -370,7 +371,7 @@ class Descriptor:
                              "and the reference for NaN or Inf pixels") from None
         try:
             with atomic_path(npath) as tmp, open(tmp, "wb") as fh:
-                np.savez(fh, n=np.int64(self.n), **scalars, **arrays, **{TOKEN_KEY: np.array(token)})
+                write_npz(fh, {"n": np.int64(self.n), **scalars, **arrays, TOKEN_KEY: np.array(token)})
             atomic_write_text(jpath, text)
         except OSError as exc:
             raise InputError(f"{exc.filename or jpath}: cannot write the descriptor ({exc.strerror or exc}); "

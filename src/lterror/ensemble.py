@@ -81,6 +81,14 @@ def weighted_plane_into(planes, weights, out: np.ndarray, *, origin: tuple[int, 
     return total
 
 
+def _written_zeros(shape) -> np.ndarray:
+    """A float64 array of zeros whose pages are written now. ``np.zeros`` maps fresh pages on
+    first use, and a sum's first use is a read then a write: two page faults per page (the zero
+    page, then a copy of it). Writing the zeros first makes it one (measured: 0.66 against
+    1.65 ms per fresh 2 MB on the 2-core VM)."""
+    return np.full(shape, 0.0)
+
+
 def plane(image: np.ndarray, channel: str) -> np.ndarray:
     """The float64 analysis plane of ``image`` for ``channel`` ("Y", "R", "G" or "B")."""
     if channel == "Y":
@@ -121,7 +129,7 @@ class MeanAccumulator:
         if not self.planar:
             raise ValueError("MeanAccumulator.add_batch: needs planar=True")
         if self.total is None:
-            self.total = np.zeros(self._layout(), dtype=np.float64)
+            self.total = _written_zeros(self._layout())
         kernel = native.kernel
         if kernel is not None and len(runs) <= 64:
             kernel.add_planes(self.total, runs)
@@ -143,10 +151,22 @@ class MeanAccumulator:
         return self
 
     def mean(self) -> np.ndarray:
+        """The mean image ``(H, W, C)``, float64, C-contiguous; made once until runs are added
+        (the driver and the descriptor both ask for it; callers must not write into it)."""
         if not self.count:
             raise ValueError("MeanAccumulator.mean: no runs were added")
+        cached = self.__dict__.get("_mean")
+        if cached is not None and cached[0] == (self.count, id(self.total)):
+            return cached[1]
         total = np.moveaxis(self.total, 0, -1) if self.planar else self.total
-        return np.ascontiguousarray(total / self.count)
+        mean = np.divide(total, self.count, out=np.empty(total.shape))  # one pass, into (H, W, C) order
+        self.__dict__["_mean"] = ((self.count, id(self.total)), mean)
+        return mean
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("_mean", None)
+        return state
 
 
 @dataclass
@@ -239,8 +259,12 @@ class EnsembleResult:
     bias_se: np.ndarray | None = None
 
 
-#: runs per batch of :class:`ErrorAccumulator` (two stacks of this many region planes per plane)
-BATCH = 8
+#: runs per batch of :class:`ErrorAccumulator` (two stacks of this many region planes per plane).
+#: Each batch reads and writes the per-pixel sums once; each thread keeps its batch's stacks and,
+#: for the mean image, its decoded runs. Measured at 400 x 512^2 on 2 threads (whole command,
+#: fresh processes): 4 runs 2.25-2.33 s, 8 runs 2.38-2.41 s, 2 runs 2.29-2.33 s; the smaller
+#: batch touches 30 MB less fresh memory, which costs more than the sums' extra traffic here
+BATCH = 4
 
 
 class _Batch:
@@ -337,16 +361,16 @@ class ErrorAccumulator:
 
     def _allocate(self):
         shape = self.context.reference.shape
-        self.sum_e2 = np.zeros(shape)
-        self.sum_e4 = np.zeros(shape)
-        self.sum_power = np.zeros((shape[0], shape[1] // 2 + 1))
+        self.sum_e2 = _written_zeros(shape)
+        self.sum_e4 = _written_zeros(shape)
+        self.sum_power = _written_zeros((shape[0], shape[1] // 2 + 1))
         if self.tiles is not None:
             self.sum_tiles = np.zeros((self.tiles.tiles, self.tiles.tiles, self.tiles.operator.bins))
         if self.groups:
-            self.sum_dd = np.zeros(shape)
-        self.sum_e2_mu = np.zeros(shape)
+            self.sum_dd = _written_zeros(shape)
+        self.sum_e2_mu = _written_zeros(shape)
         if not self.groups and not self.curves:  # else the total is the sum over a partition
-            self.sum_d = np.zeros(shape)
+            self.sum_d = _written_zeros(shape)
         if self.groups:
             # untouched groups cost no memory (zeros are mapped lazily): a thread that sees only
             # even indices touches only the even groups

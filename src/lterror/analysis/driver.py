@@ -76,6 +76,15 @@ def _advancer(bar, description: str, total: int):
     return advance
 
 
+class _Pending(dict):
+    """Run position -> region plane, for :func:`run_errors`'s ``cached``: each value a future,
+    waited for when it is asked for (an error in decoding is raised there)."""
+
+    def get(self, key, default=None):
+        future = super().get(key)
+        return default if future is None else future.result()
+
+
 #: the local ESE's tiles per side, the usual choice where ``tiles=`` asks for them (it is off by
 #: default: one more FFT of the region per run, measured +11 % CPU of a whole analysis, docs/analysis.md)
 DEFAULT_TILES = 4
@@ -294,10 +303,10 @@ def analyze(
                 cached_y = {j: got[kept[j]] for j in shown}
             elif cache is not None:
                 cached_y = {j: np.array(cache.read(kept[j])[0]) for j in shown}
-            else:
-                cached_y = {}
-                for part in driver.map(lambda chunk: {j: region_luminance(plan, kept[j]) for j in chunk}, shown):
-                    cached_y.update(part)
+            else:  # decoded on their own threads while finish() makes the rest (one core idles there)
+                decoder = ThreadPoolExecutor(max_workers=driver.workers, thread_name_prefix="lterror-shown")
+                cached_y = _Pending({j: decoder.submit(region_luminance, plan, kept[j]) for j in shown})
+                decoder.shutdown(wait=False)
     finally:
         if cache is not None:
             cache.close()
