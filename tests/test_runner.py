@@ -195,7 +195,7 @@ def _assert_calibration_followed_its_rule(cal: dict, *, target: float) -> None:
     import math
     import statistics
 
-    from lterror import runner
+    from lterror.runner import calibration as runner
     from lterror.executors import Outcome
 
     ms = cal["measurements"]
