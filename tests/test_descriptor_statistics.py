@@ -99,8 +99,10 @@ def test_the_noise_of_an_lterror_reference_is_subtracted(tmp_path):
     uncorrected one is a whole share away."""
     ref = _lterror_reference(tmp_path / "references", [MODEL.sample(900 + i, 4) for i in range(4)])
     runs, secs = _runs(200, seed=7)
-    with pytest.warns(lterror.LterrorWarning, match="reference's own noise is .* of the mse"):
+    with pytest.warns(lterror.LterrorWarning, match="reference's own noise is .* of the mse") as record:
         noisy = lterror.analyze(runs, reference=ref, spp=4, seconds=secs)
+    # given on the caller's thread, from lterror's analysis (not from the statistics' thread pool)
+    assert all("concurrent" not in w.filename for w in record), [w.filename for w in record]
     true = lterror.analyze(runs, reference=MODEL.mean_image(), spp=4, seconds=secs)
     share = noisy.reference_noise_mse
     assert noisy.reference_noise_known is True and share == pytest.approx(0.25 * true.mse, rel=0.3)

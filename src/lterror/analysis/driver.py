@@ -28,7 +28,7 @@ from lterror.analysis.statistics import (extreme_runs, mean_error_spectra, noise
                                          statistics)
 from lterror.descriptor import Descriptor
 from lterror.ensemble import plane
-from lterror.errors import InputError
+from lterror.errors import InputError, warn
 from lterror.io.runsets import Run
 from lterror.region import REGION_MODES, Region
 from lterror.spectrum import annular_operator, radial_operator
@@ -350,11 +350,12 @@ def finish(plan: Plan, total, run_list: Sequence[Run], kept: Sequence[int], *, n
     # the intervals (bootstraps) on a second thread while this one makes the spectra and images:
     # both are numpy work that releases the GIL, and the other core idles otherwise
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lterror-statistics")
+    notes: list[str] = []  # the statistics' warnings, given on this thread (where the caller's filters are)
     for ch in planes[1:] + planes[:1]:  # the channels first: the Y descriptor holds them
         res = total.errors[ch].finalize(tau)
         stats = pool.submit(statistics, res, with_reference=reference is not None, spp=[r.spp for r in kept_runs],
                             noise=None if ref_noise is None else noise_share(ref_noise[ch], ref_planes[ch], relative,
-                                                                              tau, mean_spp))
+                                                                              tau, mean_spp), warn=notes.append)
         spectra = mean_error_spectra(plan, contexts[ch], total.errors[ch], kept, mean_image, ch, tau, mean_spp)
         descs[ch] = Descriptor(
             name=name, n=res.n, mse=res.mse, mse_variance=res.mse_variance, rmse=res.rmse,
@@ -373,4 +374,6 @@ def finish(plan: Plan, total, run_list: Sequence[Run], kept: Sequence[int], *, n
             **stats.result(),
         )
     pool.shutdown()
+    for note in notes:
+        warn(note)
     return descs["Y"]

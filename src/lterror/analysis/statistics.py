@@ -87,15 +87,18 @@ def mean_error_spectra(plan, context: ErrorContext, acc, kept: Sequence[int], me
 
 
 def statistics(res: EnsembleResult, *, with_reference: bool, spp: Sequence[float],
-                noise: tuple[float, float] | None = None) -> dict:
+                noise: tuple[float, float] | None = None, warn=None) -> dict:
     """The descriptor's intervals, tail diagnosis and corrections from an accumulator's result.
 
     ``noise`` is a reference's own noise as (its share of mse per second, its share of bias2), for a
     reference rendered by lterror; they are subtracted in ``mse_corrected`` and ``bias2_corrected``.
+    ``warn`` takes the warnings' messages (default :func:`lterror.errors.warn`; the analysis runs
+    this on a thread and passes a list's ``append``, to warn from the caller's thread).
     """
-    from lterror.errors import warn
     from lterror.stats import column_mean_intervals, mean_interval_method, refless_factor, tail_index
 
+    if warn is None:
+        from lterror.errors import warn
     m = res.mse_per_run
     # the ESE mean's intervals on another thread meanwhile (numpy work that releases the GIL)
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="lterror-ese-intervals") as pool:
