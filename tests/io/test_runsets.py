@@ -70,3 +70,16 @@ def test_reference_inside_the_run_folder_is_not_a_run(tmp_path):
     write_exr(tmp_path / "ref.exr", np.ones((4, 4, 3), np.float32))
     d = lterror.analyze(tmp_path, reference=tmp_path / "ref.exr")
     assert d.n == 3 and d.reference.endswith("ref.exr")
+
+
+def test_a_link_to_the_reference_among_the_runs_is_not_a_run(tmp_path):
+    # the folder listing resolves plain files from its entries without a stat; a link is still
+    # resolved, so a link to the reference (or the reference through a linked folder) is excluded
+    runs = tmp_path / "runs"
+    _write(runs, ["a_sampleBudget_1_timeBudget_1.exr", "b_sampleBudget_1_timeBudget_1.exr"])
+    write_exr(tmp_path / "ref.exr", np.ones((4, 4, 3), np.float32))
+    (runs / "c_sampleBudget_1_timeBudget_1.exr").symlink_to(tmp_path / "ref.exr")
+    assert [p.name for p in collect_run_paths(runs, exclude=[tmp_path / "ref.exr"])] == [
+        "a_sampleBudget_1_timeBudget_1.exr", "b_sampleBudget_1_timeBudget_1.exr"]
+    (tmp_path / "linked").symlink_to(runs, target_is_directory=True)
+    assert len(collect_run_paths(tmp_path / "linked", exclude=[runs / "c_sampleBudget_1_timeBudget_1.exr"])) == 2

@@ -64,18 +64,26 @@ class Run:
 
 
 def collect_run_paths(inputs: str | os.PathLike | Sequence[str | os.PathLike], *,
-                      exclude: Iterable[str | os.PathLike] = ()) -> list[Path]:
-    """The run images named by ``inputs`` (files, or folders whose images are taken), in path order."""
+                      exclude: Iterable[str | os.PathLike] = (), resolver: "_Resolver | None" = None) -> list[Path]:
+    """The run images named by ``inputs`` (files, or folders whose images are taken), in path order.
+    ``resolver`` (internal) keeps the resolved paths for :func:`resolve_runs`."""
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
-    resolve = _Resolver()
+    resolve = resolver or _Resolver()
     excluded = {resolve(Path(p)) for p in exclude}
     paths: list[Path] = []
     for item in inputs:
         p = Path(item)
         if p.is_dir():
-            found = [q for q in p.iterdir() if q.is_file() and q.suffix.lower() in SUPPORTED_SUFFIXES
-                     and not q.name.startswith(".")]
+            # scandir's entries know their type without a stat per file (4000 runs: 0.1 s less)
+            with os.scandir(p) as entries:
+                chosen = [e for e in entries if not e.name.startswith(".")
+                          and os.path.splitext(e.name)[1].lower() in SUPPORTED_SUFFIXES and e.is_file()]
+            found = [p / e.name for e in chosen]
+            real = resolve.folder(p)
+            for e, q in zip(chosen, found):
+                if not e.is_symlink():  # known from the entry: no lstat to resolve it
+                    resolve.files[str(q)] = real / e.name
             if not found:
                 eight = [q.name for q in p.iterdir() if q.suffix.lower() in EIGHT_BIT_SUFFIXES]
                 subdirs = sorted(q.name for q in p.iterdir() if q.is_dir())
@@ -103,6 +111,7 @@ class _Resolver:
 
     def __init__(self):
         self.folders: dict[Path, Path] = {}
+        self.files: dict[str, Path] = {}  # each path resolved once, however often it is asked for
 
     def folder(self, folder: Path) -> Path:
         real = self.folders.get(folder)
@@ -111,9 +120,15 @@ class _Resolver:
         return real
 
     def __call__(self, path: Path) -> Path:
-        if path.name in ("", ".", "..") or path.is_symlink():
-            return path.resolve()
-        return self.folder(path.parent) / path.name
+        key = str(path)
+        real = self.files.get(key)
+        if real is None:
+            if path.name in ("", ".", "..") or path.is_symlink():
+                real = path.resolve()
+            else:
+                real = self.folder(path.parent) / path.name
+            self.files[key] = real
+        return real
 
 
 def _read_runset_manifest(folder: Path, resolve: _Resolver | None = None) -> dict[Path, dict]:
@@ -168,10 +183,12 @@ def _study_rows(folder: Path, resolve: _Resolver | None = None) -> dict[Path, di
     return rows
 
 
-def resolve_runs(paths: Sequence[Path], *, spp: float | None = None, seconds: float | None = None) -> list[Run]:
-    """Attach ``spp``, ``seconds`` and ``seed`` to each run path from the available sources."""
+def resolve_runs(paths: Sequence[Path], *, spp: float | None = None, seconds: float | None = None,
+                 resolver: "_Resolver | None" = None) -> list[Run]:
+    """Attach ``spp``, ``seconds`` and ``seed`` to each run path from the available sources
+    (``resolver``, internal: the one :func:`collect_run_paths` filled)."""
     folders: dict[Path, tuple[dict, dict]] = {}
-    resolve = _Resolver()
+    resolve = resolver or _Resolver()
     runs = []
     missing: dict[str, list[Path]] = {"spp": [], "seconds": []}
     for p in paths:
