@@ -274,9 +274,10 @@ def column_mean_intervals(x: np.ndarray, *, confidence: float = 0.95, resamples:
                           seed: int = 0) -> np.ndarray:
     """Bootstrap-t intervals of the mean of every column of ``x`` (rows: independent runs).
 
-    The rows are resampled together (one multinomial count vector per resample), so the intervals
-    are those of a curve's points, e.g. the ESE mean per frequency; each column's interval is the
-    studentized one of :func:`mean_interval`, clipped at 0 below.
+    The rows are resampled together (one count vector per resample: how often each row is among
+    ``N`` rows drawn with replacement, the multinomial ``(N, 1/N)``), so the intervals are those of
+    a curve's points, e.g. the ESE mean per frequency; each column's interval is the studentized
+    one of :func:`mean_interval`, clipped at 0 below.
 
     Returns
     -------
@@ -290,9 +291,23 @@ def column_mean_intervals(x: np.ndarray, *, confidence: float = 0.95, resamples:
     mean = x.mean(axis=0)
     se = x.std(axis=0, ddof=1) / np.sqrt(n)
     rng = np.random.default_rng(seed)
-    counts = rng.multinomial(n, np.full(n, 1.0 / n), size=resamples).astype(np.float64)
-    m1 = counts @ x / n
-    m2 = counts @ (x * x) / n
+    squares = x * x
+    m1 = np.empty((resamples, x.shape[1]))
+    m2 = np.empty_like(m1)
+    # the counts from drawn row indices, one bincount per resample, in chunks whose indices and
+    # counts stay in cache: numpy's multinomial draws N binomials one after another per resample
+    # (measured at N = 4000: 0.33 s against 0.017 s); same distribution, another random stream
+    chunk = max(1, min(resamples, (1 << 18) // n))
+    counts = np.empty((chunk, n))
+    for start in range(0, resamples, chunk):
+        k = min(chunk, resamples - start)
+        rows = rng.integers(0, n, size=(k, n))
+        for r in range(k):
+            counts[r] = np.bincount(rows[r], minlength=n)
+        np.matmul(counts[:k], x, out=m1[start:start + k])
+        np.matmul(counts[:k], squares, out=m2[start:start + k])
+    m1 /= n
+    m2 /= n
     se_b = np.sqrt(np.maximum(m2 - m1 * m1, 0.0) * (n / (n - 1)) / n)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (m1 - mean) / se_b
