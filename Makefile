@@ -7,8 +7,8 @@
 VENV ?= .venv
 BIN := $(VENV)/bin
 CYCLES_VENV ?= .venv-cycles
-# the Cycles backend, and the golden cases, precision, kernel and fused-pass tests again (lterror on numpy 1.26)
-CYCLES_TESTS := tests/render/test_cycles.py tests/test_golden.py tests/test_precision.py tests/test_kernel.py tests/test_native.py
+# the Cycles backend, and the golden cases, precision, kernel, fused-pass and NPZ-writer tests again (lterror on numpy 1.26)
+CYCLES_TESTS := tests/render/test_cycles.py tests/test_golden.py tests/test_precision.py tests/test_kernel.py tests/test_native.py tests/io/test_arrays.py
 
 .PHONY: setup setup-cycles demo test test-cycles check bench clean
 
