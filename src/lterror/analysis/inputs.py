@@ -11,7 +11,7 @@ import numpy as np
 
 from lterror.errors import InputError
 from lterror.io.images import read_image
-from lterror.io.runsets import Run, _Resolver, collect_run_paths, resolve_runs
+from lterror.io.runsets import Run, find_runs
 
 
 def as_runs(runs, *, reference, spp, seconds) -> list[Run]:
@@ -21,9 +21,7 @@ def as_runs(runs, *, reference, spp, seconds) -> list[Run]:
                                         and all(isinstance(r, np.ndarray) for r in runs)):
         return _array_runs(runs, spp=spp, seconds=seconds)
     exclude = [reference] if isinstance(reference, (str, os.PathLike)) else []
-    resolver = _Resolver()  # each run's path resolved once for both
-    paths = collect_run_paths(runs, exclude=exclude, resolver=resolver)
-    return resolve_runs(paths, spp=spp, seconds=seconds, resolver=resolver)
+    return find_runs(runs, exclude=exclude, spp=spp, seconds=seconds)
 
 
 def check_folder(folder, option: str, *, create: bool) -> None:

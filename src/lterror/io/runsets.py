@@ -66,7 +66,7 @@ class Run:
 def collect_run_paths(inputs: str | os.PathLike | Sequence[str | os.PathLike], *,
                       exclude: Iterable[str | os.PathLike] = (), resolver: "_Resolver | None" = None) -> list[Path]:
     """The run images named by ``inputs`` (files, or folders whose images are taken), in path order.
-    ``resolver`` (internal) keeps the resolved paths for :func:`resolve_runs`."""
+    ``resolver`` (internal) keeps the resolved paths for :func:`resolve_runs` (:func:`find_runs`)."""
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
     resolve = resolver or _Resolver()
@@ -79,11 +79,7 @@ def collect_run_paths(inputs: str | os.PathLike | Sequence[str | os.PathLike], *
             with os.scandir(p) as entries:
                 chosen = [e for e in entries if not e.name.startswith(".")
                           and os.path.splitext(e.name)[1].lower() in SUPPORTED_SUFFIXES and e.is_file()]
-            found = [p / e.name for e in chosen]
-            real = resolve.folder(p)
-            for e, q in zip(chosen, found):
-                if not e.is_symlink():  # known from the entry: no lstat to resolve it
-                    resolve.files[str(q)] = real / e.name
+            found = [resolve.entry(p, e) for e in chosen]
             if not found:
                 eight = [q.name for q in p.iterdir() if q.suffix.lower() in EIGHT_BIT_SUFFIXES]
                 subdirs = sorted(q.name for q in p.iterdir() if q.is_dir())
@@ -118,6 +114,14 @@ class _Resolver:
         if real is None:
             real = self.folders[folder] = folder.resolve()
         return real
+
+    def entry(self, folder: Path, entry: os.DirEntry) -> Path:
+        """``folder / entry.name``, its resolved path kept from what the entry knows (a plain
+        file's needs no lstat)."""
+        path = folder / entry.name
+        if not entry.is_symlink():
+            self.files.setdefault(str(path), self.folder(folder) / entry.name)
+        return path
 
     def __call__(self, path: Path) -> Path:
         key = str(path)
@@ -183,10 +187,19 @@ def _study_rows(folder: Path, resolve: _Resolver | None = None) -> dict[Path, di
     return rows
 
 
+def find_runs(inputs: str | os.PathLike | Sequence[str | os.PathLike], *,
+              exclude: Iterable[str | os.PathLike] = (), spp: float | None = None,
+              seconds: float | None = None) -> list[Run]:
+    """:func:`collect_run_paths` then :func:`resolve_runs`, each path resolved once for both."""
+    resolver = _Resolver()
+    return resolve_runs(collect_run_paths(inputs, exclude=exclude, resolver=resolver), spp=spp, seconds=seconds,
+                        resolver=resolver)
+
+
 def resolve_runs(paths: Sequence[Path], *, spp: float | None = None, seconds: float | None = None,
                  resolver: "_Resolver | None" = None) -> list[Run]:
     """Attach ``spp``, ``seconds`` and ``seed`` to each run path from the available sources
-    (``resolver``, internal: the one :func:`collect_run_paths` filled)."""
+    (``resolver``, internal: the one :func:`collect_run_paths` filled, :func:`find_runs`)."""
     folders: dict[Path, tuple[dict, dict]] = {}
     resolve = resolver or _Resolver()
     runs = []
