@@ -5,6 +5,7 @@ through pickles (as a process or Dask driver would) that gives the threaded anal
 from __future__ import annotations
 
 import pickle
+import sys
 
 import numpy as np
 import pytest
@@ -133,3 +134,36 @@ def test_mean_image_is_made_once_and_again_after_more_runs():
                                                 for c in range(3)], axis=-1), rtol=1e-15)
     # a pickled accumulator (a Dask partial) carries the sums, not the cached mean
     assert "_mean" not in pickle.loads(pickle.dumps(acc)).__dict__
+
+
+_HEAP_PROBE = """
+import resource, sys
+import numpy as np
+from lterror.analysis.kernel import keep_freed_heap
+if sys.argv[1] == "keep":
+    keep_freed_heap()
+def faults():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for batch in range(30):  # a batch of four decoded runs' planes (three 1 MB planes each), then freed
+    if batch == 10:
+        start = faults()
+    planes = [np.ones(1 << 17) for _ in range(12)]
+    del planes
+print((faults() - start) / 20)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc parameters")
+def test_freed_planes_are_reused_not_faulted_in_again():
+    """After keep_freed_heap(), a batch of freed 1 MB planes is reused by the next batch; without
+    it glibc gives them back and every batch faults 12 MB of fresh pages (3072 faults) again."""
+    import subprocess
+
+    def faults_per_batch(mode):
+        out = subprocess.run([sys.executable, "-c", _HEAP_PROBE, mode], capture_output=True, text=True, check=True)
+        return float(out.stdout.strip())
+
+    plain = faults_per_batch("plain")
+    if plain < 1000:
+        pytest.skip(f"this C library keeps freed memory by itself ({plain:.0f} faults per batch)")
+    assert faults_per_batch("keep") < 100
