@@ -90,12 +90,14 @@ def bca_interval(samples: Sequence[np.ndarray], statistic: Callable[..., np.ndar
 
 
 def _resampled_moments(x: np.ndarray, rng: np.random.Generator, resamples: int):
-    """Means and standard errors of ``resamples`` bootstrap resamples of ``x``, in chunks of
-    bounded memory (about 16 MB of indices whatever N)."""
+    """Means and standard errors of ``resamples`` bootstrap resamples of ``x``, in chunks of about
+    65536 drawn values whatever N (0.5 MB of indices, and as much of values: they stay in cache and
+    are reused, where chunks of 16 MB were fresh memory each: 66 against 133 ms at N = 4000). The
+    draws are one stream whatever the chunks, so the numbers do not depend on them."""
     n = x.size
     means = np.empty(resamples)
     ses = np.empty(resamples)
-    chunk = max(1, 2_000_000 // n)
+    chunk = max(1, 65536 // n)
     for start in range(0, resamples, chunk):
         k = min(chunk, resamples - start)
         xb = x[rng.integers(0, n, (k, n))]

@@ -66,10 +66,16 @@ def mean_error_spectra(plan, context: ErrorContext, acc, kept: Sequence[int], me
     """
     scale = math.sqrt(tau)
     reference = context.reference
+    # one set of buffers for the up to 11 spectra (fresh 2 MB temporaries cost page faults here)
+    error, squares = np.empty_like(reference), np.empty_like(reference)
+    half = np.empty((reference.shape[0], reference.shape[1] // 2 + 1), dtype=np.complex128)
 
     def spectrum(mean_d):
-        e = context.error(reference + mean_d, mean_spp) * scale
-        return plan.operator.radial_average(e), float(np.mean(e * e)) / (tau * mean_spp)
+        np.add(reference, mean_d, out=error)
+        e = context.error(error, mean_spp, out=error, difference=error)
+        e *= scale
+        a = plan.operator.radial_average(e, out=half)
+        return a, float(np.mean(np.multiply(e, e, out=squares))) / (tau * mean_spp)
 
     out = {"ese_of_mean": spectrum(plane(plan.region.crop(mean_image), ch) - reference)[0]}
     if not getattr(acc, "groups", 0) or acc.group_count is None:
@@ -79,7 +85,14 @@ def mean_error_spectra(plan, context: ErrorContext, acc, kept: Sequence[int], me
     used = [g for g in range(acc.groups) if acc.group_count[g] > 0 and n - acc.group_count[g] >= 2]
     if len(used) < 2:
         return out
-    jack = [spectrum((total - acc.group_sum_d[g]) / (n - int(acc.group_count[g])) + acc.shift_d) for g in range(acc.groups)]
+    outside = np.empty_like(reference)
+
+    def without(g):  # the mean difference of the runs outside group g
+        np.subtract(total, acc.group_sum_d[g], out=outside)
+        np.divide(outside, n - int(acc.group_count[g]), out=outside)
+        return np.add(outside, acc.shift_d, out=outside)
+
+    jack = [spectrum(without(g)) for g in range(acc.groups)]
     out.update(ese_of_mean_jackknife=np.stack([j[0] for j in jack]),
                mse_of_mean_jackknife=np.array([j[1] for j in jack]),
                run_group=np.array([i % acc.groups for i in kept], dtype=np.int64))
