@@ -374,11 +374,20 @@ HOT static void radial_pass(Py_ssize_t K, Py_ssize_t m, Py_ssize_t bins, const d
             sp += scale[k] * p[k];
         }
         if (SP) SP[j] += sp;
-        double *lane = lanes + (j & (LANES - 1)) * K * bins;
-        for (int e = CP[j]; e < CP[j + 1]; e++) {
-            const double d = D[e];
-            double *to = lane + RW[e];
-            for (Py_ssize_t k = 0; k < K; k++) to[k * bins] += d * p[k];
+        /* a bin's K sums side by side: one vector add per entry (for the batch's K = 4 in full) */
+        double *lane = lanes + (j & (LANES - 1)) * bins * K;
+        if (K == 4) {
+            for (int e = CP[j]; e < CP[j + 1]; e++) {
+                const double d = D[e];
+                double *to = lane + (Py_ssize_t)RW[e] * 4;
+                for (int k = 0; k < 4; k++) to[k] += d * p[k];
+            }
+        } else {
+            for (int e = CP[j]; e < CP[j + 1]; e++) {
+                const double d = D[e];
+                double *to = lane + (Py_ssize_t)RW[e] * K;
+                for (Py_ssize_t k = 0; k < K; k++) to[k] += d * p[k];
+            }
         }
     }
 }
@@ -452,7 +461,7 @@ static PyObject *radial_power(PyObject *self, PyObject *args) {
     for (Py_ssize_t k = 0; k < K; k++)
         for (Py_ssize_t b = 0; b < bins; b++) {
             double t = 0.0;
-            for (int l = 0; l < LANES; l++) t += lanes[(l * K + k) * bins + b];
+            for (int l = 0; l < LANES; l++) t += lanes[(l * bins + b) * K + k];
             O[k * bins + b] = scale[k] * t;
         }
     Py_END_ALLOW_THREADS
@@ -480,6 +489,33 @@ typedef struct {
     double *q; /* K: sum_pixels s_k^2 out, or NULL */
 } AccArgs;
 
+/* One run of a tile in acc_pass: its squares into the tile's sums and, with need_s, its shifted
+ * difference s (given, or x - D) into sum_dd, q and its cell's sums; one loop over the tile, so
+ * that x and s are read once. The flags are constants at each call: the compiler makes a loop per
+ * combination, without branches inside. */
+static inline __attribute__((always_inline)) double acc_run(
+    Py_ssize_t len, const double *x, const double *s_in, const double *D, double ak, double bk, double *s2,
+    double *s2m, double *s4, double *sdd, double *cell, const int need_s, const int from_d, const int with_dd,
+    const int with_cell) {
+    double t = 0.0;
+#pragma omp simd reduction(+ : t)
+    for (Py_ssize_t i = 0; i < len; i++) {
+        const double x2 = x[i] * x[i];
+        const double e = ak * x2;
+        s2[i] += e;
+        s2m[i] += bk * x2;
+        s4[i] += e * e;
+        if (need_s) {
+            const double si = from_d ? x[i] - D[i] : s_in[i];
+            const double si2 = si * si;
+            if (with_dd) sdd[i] += si2;
+            t += si2;
+            if (with_cell) cell[i] += si;
+        }
+    }
+    return t;
+}
+
 /* The pass of accumulate_errors (see there). */
 HOT static void acc_pass(const AccArgs *A) {
     const Py_ssize_t K = A->K, n = A->n, n_cells = A->n_cells;
@@ -494,7 +530,7 @@ HOT static void acc_pass(const AccArgs *A) {
         sp[k] = need_s && !from_shift ? DATA(S[k]) : NULL;
     }
     const double *D = from_shift ? DATA(shb) : NULL;
-    double sbuf[256], qk[MAX_BATCH] = {0};
+    double qk[MAX_BATCH] = {0};
     double *E2 = DATA(e2), *E2M = DATA(e2mu), *E4 = DATA(e4), *DD = dd.taken ? DATA(dd) : NULL;
     /* tiles of pixels: the batch's partial sums of a tile stay in L1 between the runs */
     enum { TILE = 256 };
@@ -506,32 +542,25 @@ HOT static void acc_pass(const AccArgs *A) {
             if (n_targets[c])
                 for (Py_ssize_t i = 0; i < len; i++) cs[c][i] = 0.0;
         for (Py_ssize_t k = 0; k < K; k++) {
-            const double *x = xp[k] + p0, ak = a[k], bk = b[k];
-            for (Py_ssize_t i = 0; i < len; i++) {
-                const double x2 = x[i] * x[i];
-                const double e = ak * x2;
-                s2[i] += e;
-                s2m[i] += bk * x2;
-                s4[i] += e * e;
+            const double *x = xp[k] + p0, *s = sp[k] ? sp[k] + p0 : NULL, *d = D ? D + p0 : NULL;
+            const int c = cell_of[k];
+            double *cell = c >= 0 && n_targets[c] ? cs[c] : NULL;
+            const double ak = a[k], bk = b[k];
+            double t = 0.0;
+            /* (x - D or s given) x (sum_dd or not) x (a cell or not) */
+            const int code = !need_s ? 8 : (d ? 4 : 0) | (DD ? 2 : 0) | (cell ? 1 : 0);
+            switch (code) {
+            case 8: acc_run(len, x, s, d, ak, bk, s2, s2m, s4, sdd, cell, 0, 0, 0, 0); break;
+            case 7: t = acc_run(len, x, s, d, ak, bk, s2, s2m, s4, sdd, cell, 1, 1, 1, 1); break;
+            case 6: t = acc_run(len, x, s, d, ak, bk, s2, s2m, s4, sdd, cell, 1, 1, 1, 0); break;
+            case 5: t = acc_run(len, x, s, d, ak, bk, s2, s2m, s4, sdd, cell, 1, 1, 0, 1); break;
+            case 4: t = acc_run(len, x, s, d, ak, bk, s2, s2m, s4, sdd, cell, 1, 1, 0, 0); break;
+            case 3: t = acc_run(len, x, s, d, ak, bk, s2, s2m, s4, sdd, cell, 1, 0, 1, 1); break;
+            case 2: t = acc_run(len, x, s, d, ak, bk, s2, s2m, s4, sdd, cell, 1, 0, 1, 0); break;
+            case 1: t = acc_run(len, x, s, d, ak, bk, s2, s2m, s4, sdd, cell, 1, 0, 0, 1); break;
+            default: t = acc_run(len, x, s, d, ak, bk, s2, s2m, s4, sdd, cell, 1, 0, 0, 0); break;
             }
-            if (need_s) {
-                const double *s = sp[k] ? sp[k] + p0 : sbuf;
-                if (D)
-                    for (Py_ssize_t i = 0; i < len; i++) sbuf[i] = x[i] - D[p0 + i];
-                if (DD)
-                    for (Py_ssize_t i = 0; i < len; i++) sdd[i] += s[i] * s[i];
-                if (A->q) {
-                    double t = 0.0;
-#pragma omp simd reduction(+ : t)
-                    for (Py_ssize_t i = 0; i < len; i++) t += s[i] * s[i];
-                    qk[k] += t;
-                }
-                const int c = cell_of[k];
-                if (c >= 0 && n_targets[c]) {
-                    double *acc = cs[c];
-                    for (Py_ssize_t i = 0; i < len; i++) acc[i] += s[i];
-                }
-            }
+            qk[k] += t;
         }
         for (Py_ssize_t i = 0; i < len; i++) {
             E2[p0 + i] += s2[i];
