@@ -373,7 +373,8 @@ class ErrorAccumulator:
             self.sum_d = _written_zeros(shape)
         if self.groups:
             # untouched groups cost no memory (zeros are mapped lazily): a thread that sees only
-            # even indices touches only the even groups
+            # even indices touches only the even groups (each written with zeros before its first
+            # sum, as _written_zeros does: one page fault per page, not two)
             self.group_sum_d = np.zeros((self.groups, *shape))
             self.group_q = np.zeros(self.groups)
             self.group_count = np.zeros(self.groups, dtype=np.int64)
@@ -510,10 +511,12 @@ class ErrorAccumulator:
             if self.sum_d is not None:
                 into.append(self.sum_d)
             if g >= 0:
+                if not self.group_count[g]:  # its pages written before the kernel's first read
+                    self.group_sum_d[g].fill(0.0)
                 into.append(self.group_sum_d[g])
             if b >= 0:
                 if b not in self.bin_sum_d:
-                    self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = np.zeros_like(self.shift_d), 0.0, 0
+                    self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = _written_zeros(self.shift_d.shape), 0.0, 0
                 into.append(self.bin_sum_d[b])
             targets.append(into)
         absolute = self.context.inverse is None
