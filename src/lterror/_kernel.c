@@ -96,7 +96,48 @@ HOT static void lum_pass(const LumArgs *A, double *out) {
     const Py_ssize_t r_begin = frame_sum ? 0 : top, r_end = frame_sum ? H : top + h;
     const Py_ssize_t c_begin = frame_sum ? 0 : left, c_end = frame_sum ? W : left + wd;
     double total = 0.0, sx2 = 0.0, q = 0.0;
+    /* the common row, three float32 planes against a reference with no shifted difference to
+     * form, whose summed columns are the region's: one loop makes Y, its sum, x and sum x^2 (the
+     * same operations in the same order as the general path below) */
+    const int fused = C == 3 && A->is32[0] && A->is32[1] && A->is32[2] && R && !S && c_begin == left &&
+                      c_end == left + wd;
     for (Py_ssize_t r = r_begin; r < r_end; r++) {
+        if (fused && r >= top && r < top + h) {
+            const float *restrict p0 = (const float *)A->planes[0] + r * W + left,
+                                  *restrict p1 = (const float *)A->planes[1] + r * W + left,
+                                  *restrict p2 = (const float *)A->planes[2] + r * W + left;
+            const Py_ssize_t o = (r - top) * wd;
+            const double *restrict rr = R + o, *restrict ir = I ? I + o : NULL;
+            double *restrict xr = X + o;
+            const double w0 = A->w[0], w1 = A->w[1], w2 = A->w[2];
+            double t = 0.0, a = 0.0;
+            if (ir) {
+#pragma omp simd reduction(+ : t, a)
+                for (Py_ssize_t k = 0; k < wd; k++) {
+                    double y = w0 * (double)p0[k];
+                    y += w1 * (double)p1[k];
+                    y += w2 * (double)p2[k];
+                    t += y;
+                    const double v = (y - rr[k]) * ir[k];
+                    xr[k] = v;
+                    a += v * v;
+                }
+            } else {
+#pragma omp simd reduction(+ : t, a)
+                for (Py_ssize_t k = 0; k < wd; k++) {
+                    double y = w0 * (double)p0[k];
+                    y += w1 * (double)p1[k];
+                    y += w2 * (double)p2[k];
+                    t += y;
+                    const double v = y - rr[k];
+                    xr[k] = v;
+                    a += v * v;
+                }
+            }
+            total += t;
+            sx2 += a;
+            continue;
+        }
         /* the luminance of this row, plane by plane (each loop vectorises) */
         for (Py_ssize_t c = 0; c < C; c++) {
             const double wc = A->w[c];
