@@ -99,9 +99,27 @@ HOT static void lum_pass(const LumArgs *A, double *out) {
     /* the common row, three float32 planes against a reference with no shifted difference to
      * form, whose summed columns are the region's: one loop makes Y, its sum, x and sum x^2 (the
      * same operations in the same order as the general path below) */
-    const int fused = C == 3 && A->is32[0] && A->is32[1] && A->is32[2] && R && !S && c_begin == left &&
+    const int fused = C == 3 && A->is32[0] && A->is32[1] && A->is32[2] && !S && c_begin == left &&
                       c_end == left + wd;
     for (Py_ssize_t r = r_begin; r < r_end; r++) {
+        if (fused && !R && r >= top && r < top + h) {  /* no reference: x = Y (pass 1's cache slot) */
+            const float *restrict p0 = (const float *)A->planes[0] + r * W + left,
+                                  *restrict p1 = (const float *)A->planes[1] + r * W + left,
+                                  *restrict p2 = (const float *)A->planes[2] + r * W + left;
+            double *restrict xr = X + (r - top) * wd;
+            const double w0 = A->w[0], w1 = A->w[1], w2 = A->w[2];
+            double t = 0.0;
+#pragma omp simd reduction(+ : t)
+            for (Py_ssize_t k = 0; k < wd; k++) {
+                double y = w0 * (double)p0[k];
+                y += w1 * (double)p1[k];
+                y += w2 * (double)p2[k];
+                xr[k] = y;
+                t += y;
+            }
+            total += t;
+            continue;
+        }
         if (fused && r >= top && r < top + h) {
             const float *restrict p0 = (const float *)A->planes[0] + r * W + left,
                                   *restrict p1 = (const float *)A->planes[1] + r * W + left,
