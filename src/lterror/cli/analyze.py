@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib
 import sys
+import threading
 from pathlib import Path
 
 import click
@@ -10,6 +12,11 @@ import click
 from lterror.cli._dask import cluster, dask_options
 
 from lterror.errors import InputError
+
+
+def _import_summary_modules() -> None:
+    for module in ("rich.console", "rich.table"):
+        importlib.import_module(module)
 
 
 def _print_summary(descriptors, out_dir) -> None:
@@ -109,6 +116,8 @@ def analyze(runs, reference, relative, region, channels, spp, seconds, name, out
     from lterror.analysis import analyze_study
     from lterror.studydir import StudyDir
 
+    # the summary's table library (20 ms of imports) is loaded while the runs are decoded
+    threading.Thread(target=_import_summary_modules, name="lterror-imports", daemon=True).start()
     options = dict(reference=reference, relative=relative, region=region, channels=channels.lower(),
                    spp=spp, seconds=seconds, drop_nonfinite_runs=drop_nonfinite_runs, workers=workers,
                    cache_dir=cache_dir)
