@@ -167,3 +167,52 @@ def test_freed_planes_are_reused_not_faulted_in_again():
     if plain < 1000:
         pytest.skip(f"this C library keeps freed memory by itself ({plain:.0f} faults per batch)")
     assert faults_per_batch("keep") < 100
+
+
+_RELEASE_PROBE = """
+import numpy as np
+from lterror.analysis.kernel import keep_freed_heap, release_freed_heap
+def resident_mb():
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * 4096 / 2**20
+keep_freed_heap()
+planes = [np.ones(1 << 17) for _ in range(48)]  # 48 MB, under the 64 MB trim threshold: kept
+before = resident_mb()
+del planes
+kept = resident_mb()
+release_freed_heap()
+print(before - kept, before - resident_mb())
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc_trim")
+def test_freed_memory_is_given_back_when_asked():
+    """Freed planes stay in the process under keep_freed_heap() and go back to the kernel with
+    release_freed_heap() (what the analysis does between the passes and the descriptor)."""
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", _RELEASE_PROBE], capture_output=True, text=True, check=True)
+    kept_drop, released_drop = map(float, out.stdout.split())
+    assert kept_drop < 8, out.stdout
+    assert released_drop > 40, out.stdout
+
+
+def test_a_released_batch_is_made_again_with_the_same_numbers():
+    """After release_batch() the next run starts a new batch: the same numbers, to rounding."""
+    rng = np.random.default_rng(3)
+    s = 16
+    ref = rng.uniform(1, 2, (s, s))
+    ctx = ErrorContext(ref, False, radial_operator(s))
+    planes = [ref + rng.normal(0, 0.1, (s, s)) for _ in range(11)]
+    whole, released = ErrorAccumulator(ctx, groups=10, curves=True), ErrorAccumulator(ctx, groups=10, curves=True)
+    for i, p in enumerate(planes):
+        whole.add(i, p, 2.0)
+        released.add(i, p, 2.0)
+        if i in (2, 7):
+            released.release_batch()
+            assert "_pending" not in released.__dict__
+    a, b = whole.finalize(0.5), released.finalize(0.5)
+    assert a.mse == b.mse  # per run; the per-pixel sums differ by the batches' rounding only
+    assert b.variance_combined == pytest.approx(a.variance_combined, rel=1e-12)
+    np.testing.assert_allclose(b.sdpp, a.sdpp, rtol=1e-13)
+    np.testing.assert_allclose(b.bias_image, a.bias_image, rtol=1e-13)

@@ -392,6 +392,12 @@ class ErrorAccumulator:
         state.pop("_pending", None)
         return state
 
+    def release_batch(self) -> None:
+        """Fold the pending batch in and free its buffers (two stacks of :data:`BATCH` planes and
+        their spectra, 24 MB at 512 x 512); a later :meth:`add` makes new ones."""
+        self.flush()
+        self.__dict__.pop("_pending", None)
+
     def add(self, index: int, region: np.ndarray, spp: float) -> None:
         """Accumulate run ``index`` given its float64 region plane and its sample budget.
 

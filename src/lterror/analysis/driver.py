@@ -23,7 +23,7 @@ import numpy as np
 from lterror.analysis.inputs import (as_runs, check_folder, reference_name, reference_pixels,
                                      refuse_identical_runs, refuse_repeated_runs)
 from lterror.analysis.kernel import (Plan, ThreadDriver, decode_chunk, error_chunk, open_cache, region_luminance,
-                                     single_threaded_blas)
+                                     release_freed_heap, single_threaded_blas)
 from lterror.analysis.statistics import (extreme_runs, mean_error_spectra, noise_share, reference_noise, run_errors,
                                          statistics)
 from lterror.descriptor import Descriptor
@@ -268,9 +268,9 @@ def analyze(
             else:
                 parts = driver.map(lambda chunk: decode_chunk(plan, chunk, contexts=contexts, cache=cache,
                                                               progress=advance), range(n))
-                total = parts[0]
-                for part in parts[1:]:
-                    total.merge(part)
+                total = parts.pop(0)
+                while parts:  # popped: a merged state is not kept (its memory is given back below)
+                    total.merge(parts.pop(0))
             refuse_identical_runs(run_list, total.sums)
 
             dropped = sorted(total.nonfinite)
@@ -291,9 +291,10 @@ def analyze(
                 if passes is not None:
                     total.merge(passes.errors(contexts, kept, progress=advance))
                 else:
-                    for part in driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts, cache=cache,
-                                                                     progress=advance), kept):
-                        total.merge(part)
+                    parts = driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts, cache=cache,
+                                                                 progress=advance), kept)
+                    while parts:
+                        total.merge(parts.pop(0))
             # the single runs the descriptor shows: from the cache without a reference (no decoding
             # them again), else decoded once more, on the threads (workers)
             run_mse = total.errors["Y"].run_mse
@@ -313,6 +314,11 @@ def analyze(
         if passes is not None:
             passes.close()
 
+    # the merged threads' states and the batches' buffers go back to the system, so that what is
+    # made from here on (the descriptor's arrays, the NPZ's page cache) has memory that was in use
+    # a moment ago rather than fresh pages (keep_freed_heap keeps freed memory in the process)
+    total.release_buffers()
+    release_freed_heap()
     desc = finish(plan, total, run_list, kept, name=name, reference=reference, ref_planes=ref_planes,
                   ref_noise=ref_noise, contexts=contexts, drop_nonfinite_runs=drop_nonfinite_runs,
                   cached_y=cached_y)
