@@ -90,6 +90,14 @@ class _Pending(dict):
 DEFAULT_TILES = 4
 
 
+def _merge_into(total, parts: list):
+    """Merge ``parts`` into ``total`` in order, taking each out of the list: no merged state stays
+    referenced (its memory is given back before the descriptor is made)."""
+    while parts:
+        total.merge(parts.pop(0))
+    return total
+
+
 def _tiles(reg: Region, tiles: int | None):
     """The local ESE's :class:`~lterror.spectrum.TileSpectra` of the region, or None."""
     from lterror.spectrum import MIN_TILE, TileSpectra
@@ -268,9 +276,7 @@ def analyze(
             else:
                 parts = driver.map(lambda chunk: decode_chunk(plan, chunk, contexts=contexts, cache=cache,
                                                               progress=advance), range(n))
-                total = parts.pop(0)
-                while parts:  # popped: a merged state is not kept (its memory is given back below)
-                    total.merge(parts.pop(0))
+                total = _merge_into(parts.pop(0), parts)
             refuse_identical_runs(run_list, total.sums)
 
             dropped = sorted(total.nonfinite)
@@ -291,10 +297,8 @@ def analyze(
                 if passes is not None:
                     total.merge(passes.errors(contexts, kept, progress=advance))
                 else:
-                    parts = driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts, cache=cache,
-                                                                 progress=advance), kept)
-                    while parts:
-                        total.merge(parts.pop(0))
+                    _merge_into(total, driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts,
+                                                                            cache=cache, progress=advance), kept))
             # the single runs the descriptor shows: from the cache without a reference (no decoding
             # them again), else decoded once more, on the threads (workers)
             run_mse = total.errors["Y"].run_mse
