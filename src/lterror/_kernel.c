@@ -86,6 +86,33 @@ typedef struct {
     double *S, *X, *SO, *row;
 } LumArgs;
 
+/* One row of the common case of lum_pass: Y of three float32 planes, its sum (returned), and with
+ * a reference x = (Y - Y_ref) (times inverse) into xr with sum x^2 into *a, else x = Y. The flags
+ * are constants at each call, so each use is one loop without branches. */
+static inline __attribute__((always_inline)) double lum_row3(
+    Py_ssize_t n, const float *restrict p0, const float *restrict p1, const float *restrict p2, const double *w,
+    const double *restrict rr, const double *restrict ir, double *restrict xr, double *a_out, const int with_ref,
+    const int relative) {
+    const double w0 = w[0], w1 = w[1], w2 = w[2];
+    double t = 0.0, a = 0.0;
+#pragma omp simd reduction(+ : t, a)
+    for (Py_ssize_t k = 0; k < n; k++) {
+        double y = w0 * (double)p0[k];
+        y += w1 * (double)p1[k];
+        y += w2 * (double)p2[k];
+        t += y;
+        if (with_ref) {
+            const double v = relative ? (y - rr[k]) * ir[k] : y - rr[k];
+            xr[k] = v;
+            a += v * v;
+        } else {
+            xr[k] = y;
+        }
+    }
+    *a_out = a;
+    return t;
+}
+
 /* The pass of luminance_errors (see there); out: frame total, sum x^2, q. */
 HOT static void lum_pass(const LumArgs *A, double *out) {
     double *row = A->row;
@@ -96,62 +123,24 @@ HOT static void lum_pass(const LumArgs *A, double *out) {
     const Py_ssize_t r_begin = frame_sum ? 0 : top, r_end = frame_sum ? H : top + h;
     const Py_ssize_t c_begin = frame_sum ? 0 : left, c_end = frame_sum ? W : left + wd;
     double total = 0.0, sx2 = 0.0, q = 0.0;
-    /* the common row, three float32 planes against a reference with no shifted difference to
-     * form, whose summed columns are the region's: one loop makes Y, its sum, x and sum x^2 (the
-     * same operations in the same order as the general path below) */
+    /* the common row, three float32 planes with no shifted difference to form and the region's
+     * columns the summed ones: one loop (lum_row3) makes Y, its sum and x, with a reference also
+     * sum x^2 (the same operations in the same order as the general path below) */
     const int fused = C == 3 && A->is32[0] && A->is32[1] && A->is32[2] && !S && c_begin == left &&
                       c_end == left + wd;
     for (Py_ssize_t r = r_begin; r < r_end; r++) {
-        if (fused && !R && r >= top && r < top + h) {  /* no reference: x = Y (pass 1's cache slot) */
-            const float *restrict p0 = (const float *)A->planes[0] + r * W + left,
-                                  *restrict p1 = (const float *)A->planes[1] + r * W + left,
-                                  *restrict p2 = (const float *)A->planes[2] + r * W + left;
-            double *restrict xr = X + (r - top) * wd;
-            const double w0 = A->w[0], w1 = A->w[1], w2 = A->w[2];
-            double t = 0.0;
-#pragma omp simd reduction(+ : t)
-            for (Py_ssize_t k = 0; k < wd; k++) {
-                double y = w0 * (double)p0[k];
-                y += w1 * (double)p1[k];
-                y += w2 * (double)p2[k];
-                xr[k] = y;
-                t += y;
-            }
-            total += t;
-            continue;
-        }
         if (fused && r >= top && r < top + h) {
-            const float *restrict p0 = (const float *)A->planes[0] + r * W + left,
-                                  *restrict p1 = (const float *)A->planes[1] + r * W + left,
-                                  *restrict p2 = (const float *)A->planes[2] + r * W + left;
             const Py_ssize_t o = (r - top) * wd;
-            const double *restrict rr = R + o, *restrict ir = I ? I + o : NULL;
-            double *restrict xr = X + o;
-            const double w0 = A->w[0], w1 = A->w[1], w2 = A->w[2];
-            double t = 0.0, a = 0.0;
-            if (ir) {
-#pragma omp simd reduction(+ : t, a)
-                for (Py_ssize_t k = 0; k < wd; k++) {
-                    double y = w0 * (double)p0[k];
-                    y += w1 * (double)p1[k];
-                    y += w2 * (double)p2[k];
-                    t += y;
-                    const double v = (y - rr[k]) * ir[k];
-                    xr[k] = v;
-                    a += v * v;
-                }
-            } else {
-#pragma omp simd reduction(+ : t, a)
-                for (Py_ssize_t k = 0; k < wd; k++) {
-                    double y = w0 * (double)p0[k];
-                    y += w1 * (double)p1[k];
-                    y += w2 * (double)p2[k];
-                    t += y;
-                    const double v = y - rr[k];
-                    xr[k] = v;
-                    a += v * v;
-                }
-            }
+            const float *p0 = (const float *)A->planes[0] + r * W + left,
+                        *p1 = (const float *)A->planes[1] + r * W + left,
+                        *p2 = (const float *)A->planes[2] + r * W + left;
+            double t, a = 0.0;
+            if (!R)  /* no reference: x = Y (pass 1's cache slot) */
+                t = lum_row3(wd, p0, p1, p2, A->w, NULL, NULL, X + o, &a, 0, 0);
+            else if (I)
+                t = lum_row3(wd, p0, p1, p2, A->w, R + o, I + o, X + o, &a, 1, 1);
+            else
+                t = lum_row3(wd, p0, p1, p2, A->w, R + o, NULL, X + o, &a, 1, 0);
             total += t;
             sx2 += a;
             continue;
