@@ -11,7 +11,9 @@ the outside, imports included:
   ``--reference`` (two passes through the reference-less cache), as a user runs them.
 
 The contenders alternate ``--repeat`` times; each one's minimum wall time counts (the machine is
-shared), and the CPU time (user + system) of the same runs is printed beside it. Peak RSS comes
+shared), and the CPU time (user + system) of the same runs is printed beside it, with the median
+and range of the paired ratios (each repeat against the bound's run of the same repeat), which
+one fast run of either side does not decide. Peak RSS comes
 from the kernel's rusage of each process; reference-less, the cache is subtracted where it lives
 in memory (its size and place are printed).
 
@@ -30,6 +32,7 @@ import argparse
 import contextlib
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -144,6 +147,13 @@ def _walls(results: list[dict]) -> str:
     return ", ".join(f"{r['wall']:.2f}" for r in results)
 
 
+def _paired(results: list[dict], bound: list[dict]) -> str:
+    """Each repeat's wall time over the bound's run of the same repeat (run just before it): a
+    steadier figure than the ratio of minima, which one fast run of either side decides."""
+    ratios = sorted(r["wall"] / b["wall"] for r, b in zip(results, bound))
+    return f"paired {statistics.median(ratios):.2f} median, {ratios[0]:.2f}-{ratios[-1]:.2f}"
+
+
 def compare(folder: Path, ref: Path, args, n: int) -> None:
     from lterror import native
 
@@ -180,7 +190,7 @@ def compare(folder: Path, ref: Path, args, n: int) -> None:
             in_memory = place.startswith("in memory")
             line += (f", {rss - nbytes / 2**20 * in_memory:.0f} MB without the cache "
                      f"(cache {nbytes / 1e9:.2f} GB, {place})")
-        print(line + f"  (all: {_walls(results[key])})")
+        print(line + f"  (all: {_walls(results[key])}; {_paired(results[key], results['bound'])})")
         verdicts.append(ratio <= goal)
     for key, what in (("reference-numpy", "with a reference, numpy passes"), ("refless-numpy", "reference-less, numpy passes")):
         if key in best:
