@@ -76,6 +76,46 @@ def test_caches_store_slots_exactly(tmp_path, memory):
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("with_kernel", [True, False], ids=["kernel", "python"])
+def test_memory_cache_gives_back_each_chunk_once_all_its_slots_are_released(monkeypatch, with_kernel):
+    """Pass 2 releases each run's slot once its errors are in; a chunk goes back to the system
+    (reads as zeros through the mapping) only when every slot overlapping it was released, and the
+    other slots keep their planes. Without the compiled kernel the pages are touched with ctypes'
+    memset and released with the mapping's madvise."""
+    import lterror.analysis.cache as cache_module
+    from lterror import native
+
+    if with_kernel and native.kernel is None:
+        pytest.skip("lterror._kernel is not built")
+    if not with_kernel:
+        monkeypatch.setattr(native, "kernel", None)
+    monkeypatch.setattr(cache_module, "CHUNK_BYTES", 4 * 4096)  # 4 pages; a slot of 3 x 512 pixels spans 3
+    cache = MemoryCache(11, (3, 16, 32))
+    slot_bytes = 3 * 16 * 32 * 8
+    raw = np.frombuffer(cache._map, dtype=np.uint8)
+    for i in range(11):
+        cache.write(i, [np.full((16, 32), i + 1.0)] * 3)
+    order = list(np.random.default_rng(3).permutation(11))
+    kept = order.pop()
+    released = set()
+    for i in order:
+        cache.release(int(i))
+        cache.release(int(i))  # twice: no effect
+        released.add(int(i))
+        for c in range(len(cache._left)):
+            lo, hi = c * cache_module.CHUNK_BYTES, min((c + 1) * cache_module.CHUNK_BYTES, cache.nbytes)
+            owners = set(range(lo // slot_bytes, (hi - 1) // slot_bytes + 1))
+            if owners <= released:
+                assert not raw[lo:hi].any(), f"chunk {c} of released slots {sorted(owners)} is still there"
+        for j in set(range(11)) - released:
+            np.testing.assert_array_equal(cache.read(j), j + 1.0)
+    assert cache.released(int(order[0])) and not cache.released(int(kept))
+    with pytest.raises(ValueError, match="released"):
+        cache.read(int(order[0]))
+    del raw
+    cache.close()
+
+
 def test_open_cache_takes_a_file_for_a_folder_or_when_memory_is_short(tmp_path, monkeypatch):
     with open_cache(3, (1, 4, 4), directory=tmp_path) as cache:
         assert isinstance(cache, FileCache) and str(tmp_path) in cache.where

@@ -165,6 +165,37 @@ def test_the_kernel_refuses_what_it_cannot_take():
                             np.empty(3), None)
 
 
+@needs_kernel
+def test_touch_pages_writes_one_zero_byte_per_step():
+    buf = np.full(10000, 7, np.uint8)
+    kernel.touch_pages(buf, 4096)
+    np.testing.assert_array_equal(np.flatnonzero(buf == 0), [0, 4096, 8192])
+    assert np.count_nonzero(buf == 7) == 10000 - 3
+    with pytest.raises(ValueError, match="at least 1"):
+        kernel.touch_pages(buf, 0)
+    buf.flags.writeable = False
+    with pytest.raises((ValueError, BufferError), match="read-only"):
+        kernel.touch_pages(buf, 4096)
+
+
+@needs_kernel
+def test_release_pages_gives_back_only_the_whole_pages_inside():
+    import mmap
+
+    mapping = mmap.mmap(-1, 8 * mmap.PAGESIZE, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    data = np.frombuffer(mapping, np.uint8)
+    data[:] = 5
+    page = mmap.PAGESIZE
+    assert kernel.release_pages(data[100:3 * page + 50]) is True  # Linux (CI); elsewhere False
+    zero = np.flatnonzero(data == 0)
+    assert zero[0] == page and zero[-1] == 3 * page - 1 and zero.size == 2 * page  # pages 1 and 2
+    assert np.all(data[:page] == 5) and np.all(data[3 * page:] == 5)
+    data[page] = 9  # the released pages can be written again
+    assert data[page] == 9
+    del data, zero
+    mapping.close()
+
+
 @pytest.fixture(scope="module")
 def example(tmp_path_factory):
     from lterror.example import ExampleModel, write_example

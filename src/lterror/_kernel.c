@@ -15,6 +15,11 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#ifdef __linux__
+#include <errno.h>
+#include <sys/mman.h>
+#include <unistd.h>
+#endif
 
 #define MAX_PLANES 4
 #define MAX_BATCH 64
@@ -790,6 +795,63 @@ done:
     return result;
 }
 
+/* touch_pages(buffer, step) -> None: write a zero byte at every step-th byte of the writable
+ * buffer, without the GIL. Fresh memory's page faults are taken here rather than in the pass that
+ * writes the memory next; numpy's strided assignment keeps the GIL below 500 elements (a 256 x 256
+ * slot has 128 pages), so the other thread's Python waited on every fault (issue 13: 4000 runs
+ * at 256 x 256 reference-less). */
+static PyObject *touch_pages(PyObject *self, PyObject *args) {
+    PyObject *obj;
+    Py_ssize_t step;
+    if (!PyArg_ParseTuple(args, "On", &obj, &step)) return NULL;
+    if (step < 1) {
+        PyErr_SetString(PyExc_ValueError, "lterror._kernel.touch_pages: step must be at least 1 byte");
+        return NULL;
+    }
+    Py_buffer view;
+    if (PyObject_GetBuffer(obj, &view, PyBUF_WRITABLE | PyBUF_SIMPLE) < 0) return NULL;
+    volatile char *p = (volatile char *)view.buf;
+    const Py_ssize_t len = view.len;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < len; i += step) p[i] = 0;
+    Py_END_ALLOW_THREADS
+    PyBuffer_Release(&view);
+    Py_RETURN_NONE;
+}
+
+/* release_pages(buffer) -> bool: give the whole pages inside the writable buffer back to the
+ * system (madvise MADV_DONTNEED: they read as zeros afterwards), without the GIL; False where
+ * this is not Linux. For anonymous memory whose contents are not needed any more: the
+ * reference-less cache releases its chunks as pass 2 finishes with them, on the pass's threads,
+ * instead of unmapping 2 GB on one thread at the end. */
+static PyObject *release_pages(PyObject *self, PyObject *args) {
+    PyObject *obj;
+    if (!PyArg_ParseTuple(args, "O", &obj)) return NULL;
+    Py_buffer view;
+    if (PyObject_GetBuffer(obj, &view, PyBUF_WRITABLE | PyBUF_SIMPLE) < 0) return NULL;
+#ifdef __linux__
+    const uintptr_t page = (uintptr_t)sysconf(_SC_PAGESIZE);
+    const uintptr_t begin = ((uintptr_t)view.buf + page - 1) / page * page;
+    const uintptr_t end = ((uintptr_t)view.buf + (uintptr_t)view.len) / page * page;
+    int rc = 0, err = 0;
+    if (end > begin) {
+        Py_BEGIN_ALLOW_THREADS
+        rc = madvise((void *)begin, end - begin, MADV_DONTNEED);
+        err = errno;
+        Py_END_ALLOW_THREADS
+    }
+    PyBuffer_Release(&view);
+    if (rc != 0) {
+        errno = err;
+        return PyErr_SetFromErrno(PyExc_OSError);
+    }
+    Py_RETURN_TRUE;
+#else
+    PyBuffer_Release(&view);
+    Py_RETURN_FALSE;
+#endif
+}
+
 static PyMethodDef methods[] = {
     {"luminance_errors", luminance_errors, METH_VARARGS,
      "luminance_errors(planes, weights, height, width, top, left, reference, inverse, shift, set_shift, x_out, "
@@ -799,6 +861,10 @@ static PyMethodDef methods[] = {
      "radial_power(spectra, scales, colptr, rows, data, out, sum_power): the radial averages of |F_k|^2"},
     {"accumulate_errors", accumulate_errors, METH_VARARGS,
      "accumulate_errors(xs, ss, shift, spp, coef, sum_e2, sum_e2_mu, sum_e4, sum_dd, cells, targets[, want_q]): a batch's sums"},
+    {"touch_pages", touch_pages, METH_VARARGS,
+     "touch_pages(buffer, step): write a zero byte at every step-th byte, without the GIL (first use of fresh memory)"},
+    {"release_pages", release_pages, METH_VARARGS,
+     "release_pages(buffer) -> bool: give the whole pages inside the buffer back to the system (they read as zeros), without the GIL"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -76,6 +76,14 @@ class Cache:
         """Run ``index``'s planes, ``shape``, float64 (a read-only view where possible)."""
         raise NotImplementedError
 
+    def release(self, index: int) -> None:
+        """Run ``index``'s planes are not needed any more: the cache may give their memory back
+        before :meth:`close` (:meth:`MemoryCache.release`); a file cache keeps them."""
+
+    def released(self, index: int) -> bool:
+        """Whether :meth:`release` made run ``index``'s planes unreadable."""
+        return False
+
     def close(self) -> None:
         raise NotImplementedError
 
@@ -92,6 +100,40 @@ CHUNK_BYTES = 32 << 20
 SWITCH_RATIO = 1.5
 
 
+def _touch(pages: np.ndarray) -> None:
+    """Write one byte per 4 KB page of ``pages`` (uint8, writable), taking their page faults
+    without the GIL: :mod:`lterror.native`'s ``touch_pages``; without the kernel ctypes' ``memset``
+    of the whole range, which releases the GIL too. (numpy's strided assignment keeps the GIL for
+    fewer than 500 elements, so with 256 x 256 slots of 128 pages the other thread's Python waited
+    on every fault: 4000 runs of 256 x 256 reference-less took 9.3-11.3 s instead of 7.4-8.0 s.)"""
+    from lterror import native
+
+    if native.kernel is not None:
+        native.kernel.touch_pages(pages, 4096)
+    else:
+        import ctypes
+
+        ctypes.memset(pages.ctypes.data, 0, pages.nbytes)
+
+
+def _release(mapping: mmap.mmap, pages: np.ndarray, begin: int) -> None:
+    """Give the whole pages of ``pages`` (a view of ``mapping`` from byte ``begin``) back to the
+    system: :mod:`lterror.native`'s ``release_pages`` (without the GIL), else the mapping's own
+    ``madvise`` (with it); nothing where neither can."""
+    from lterror import native
+
+    if native.kernel is not None and native.kernel.release_pages(pages):
+        return
+    if hasattr(mmap, "MADV_DONTNEED"):
+        with contextlib.suppress(OSError, ValueError):
+            mapping.madvise(mmap.MADV_DONTNEED, begin, pages.nbytes // mmap.PAGESIZE * mmap.PAGESIZE)
+
+
+def _slot_chunks(index, slot_bytes: int):
+    """The first and last chunk (of :data:`CHUNK_BYTES`) that slot(s) ``index`` overlap."""
+    return index * slot_bytes // CHUNK_BYTES, ((index + 1) * slot_bytes - 1) // CHUNK_BYTES
+
+
 class _Residency:
     """Makes a :class:`MemoryCache` resident slot by slot, each chunk of :data:`CHUNK_BYTES` in
     transparent huge pages or in 4 KB pages, whichever was faster to touch so far.
@@ -102,8 +144,8 @@ class _Residency:
     chunk is advised one way when its first slot is asked for, and each slot is touched (one
     write per 4 KB page) by the thread that writes it, timed: the first two chunks try both ways,
     then the faster one is used until it becomes :data:`SWITCH_RATIO` times slower than the
-    other's last measurement. Threads touch their own slots at the same time (only the advice
-    and the bookkeeping take a lock)."""
+    other's last measurement. Threads touch their own slots at the same time, without the GIL
+    (:func:`_touch`; only the advice and the bookkeeping take a lock)."""
 
     def __init__(self, mapping: mmap.mmap, nbytes: int):
         self.mapping, self.nbytes = mapping, nbytes
@@ -148,7 +190,7 @@ class _Residency:
             kinds = [self.kind[c] if c in self.kind else self._advise(c) for c in chunks]
         pages = np.frombuffer(self.mapping, dtype=np.uint8, count=stop - start, offset=start)
         t = time.perf_counter()
-        pages[::4096] = 0
+        _touch(pages)
         elapsed = time.perf_counter() - t
         del pages
         if len(set(kinds)) == 1:
@@ -175,6 +217,13 @@ class MemoryCache(Cache):
         self._resident: set[int] = set()  # slots touched (each is written by one thread)
         self._array = np.frombuffer(self._map, dtype=np.float64, count=self.nbytes // 8).reshape(
             (self.n, *self.shape))
+        # slots not yet released per chunk of CHUNK_BYTES (a slot may span chunks)
+        first, last = _slot_chunks(np.arange(self.n), self.slot_bytes)
+        chunks = np.arange((max(1, self.nbytes) - 1) // CHUNK_BYTES + 1)
+        self._left = (np.searchsorted(first, chunks, side="right")
+                      - np.searchsorted(last, chunks, side="left")).tolist()
+        self._released: set[int] = set()
+        self._release_lock = threading.Lock()
 
     @property
     def where(self) -> str:
@@ -204,9 +253,37 @@ class MemoryCache(Cache):
                 np.copyto(dest, p)
 
     def read(self, index: int) -> np.ndarray:
+        if index in self._released:
+            raise ValueError(f"MemoryCache.read: run {index}'s slot was released")
         view = self._array[index]
         view.flags.writeable = False  # this view only; the slot stays writable through slot()
         return view
+
+    def release(self, index: int) -> None:
+        """Run ``index``'s slot is not needed any more. Each chunk whose slots all are goes back to
+        the system now, on the calling thread and without the GIL (pass 2's threads release
+        the chunks they finish), rather than the whole mapping at :meth:`close` on one thread:
+        unmapping 2.1 GB of 4 KB pages took 0.18 s there. A released slot cannot be read again
+        (``ValueError``)."""
+        with self._release_lock:
+            if index in self._released:
+                return
+            self._released.add(index)
+            first, last = _slot_chunks(index, self.slot_bytes)
+            done = []
+            for c in range(first, last + 1):
+                self._left[c] -= 1
+                if self._left[c] == 0:
+                    done.append(c)
+        for c in done:
+            begin = c * CHUNK_BYTES
+            pages = np.frombuffer(self._map, dtype=np.uint8, count=min(self.nbytes, begin + CHUNK_BYTES) - begin,
+                                  offset=begin)
+            _release(self._map, pages, begin)
+            del pages
+
+    def released(self, index: int) -> bool:
+        return index in self._released
 
     def close(self) -> None:
         # views handed out keep the mapping alive until they are dropped; the memory goes back

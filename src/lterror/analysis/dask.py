@@ -67,6 +67,9 @@ class _ChunkCache:
     def read(self, index: int) -> np.ndarray:
         return self.cache.read(self.slots[index])
 
+    def release(self, index: int) -> None:
+        """Kept: the shown runs' planes are read from here after pass 2 (:func:`_plane`)."""
+
     def close(self) -> None:
         self.cache.close()
 

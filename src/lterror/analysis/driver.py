@@ -259,7 +259,7 @@ def analyze(
     ref_noise = None if reference is None else reference_noise(reference, (height, width), planes, (rows, cols))
 
     n = len(run_list)
-    cached_y = None  # reference-less: the shown single runs' Y planes, taken from the cache
+    cached_y = None  # the shown single runs' Y planes, where the passes still have them
     passes = None
     if client is not None:
         from lterror.analysis.dask import DaskPasses
@@ -299,14 +299,15 @@ def analyze(
                 else:
                     _merge_into(total, driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts,
                                                                             cache=cache, progress=advance), kept))
-            # the single runs the descriptor shows: from the cache without a reference (no decoding
-            # them again), else decoded once more, on the threads (workers)
+            # the single runs the descriptor shows: from a cache that still holds them (a file),
+            # else decoded once more, on the threads (workers); pass 2 released the memory cache's
+            # slots as it went
             run_mse = total.errors["Y"].run_mse
             shown = extreme_runs([run_mse[i] for i in kept])
             if passes is not None:
                 got = passes.planes([kept[j] for j in shown])
                 cached_y = {j: got[kept[j]] for j in shown}
-            elif cache is not None:
+            elif cache is not None and not any(cache.released(kept[j]) for j in shown):
                 cached_y = {j: np.array(cache.read(kept[j])[0]) for j in shown}
             else:  # decoded on their own threads while finish() makes the rest (one core idles there)
                 decoder = ThreadPoolExecutor(max_workers=driver.workers, thread_name_prefix="lterror-shown")

@@ -308,13 +308,15 @@ def _check_shape(plan: Plan, run: Run, shape: tuple[int, ...], planes: Sequence[
 
 def error_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext], cache: Cache,
                 progress: Callable[[], None] = _nothing) -> Partial:
-    """Pass 2 over the runs ``indices`` (reference-less): their errors from the cached planes."""
+    """Pass 2 over the runs ``indices`` (reference-less): their errors from the cached planes,
+    each run's slot released once its errors are in (:meth:`Cache.release`)."""
     part = Partial(errors=plan.accumulators(contexts))
     for i in batch_order(indices, groups=BIAS_GROUPS if plan.with_reference else 0, curves=True):
         slot = cache.read(i)
         for c, ch in enumerate(plan.planes):
             part.errors[ch].add(i, slot[c], plan.runs[i].spp)
-        del slot
+        del slot  # the accumulators copy what they keep (their batch buffers)
+        cache.release(i)
         progress()
     return part
 
