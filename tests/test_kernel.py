@@ -155,6 +155,96 @@ def test_chunks_through_pickles_give_the_threaded_numbers(tmp_path):
     assert errors.errors["G"].finalize(1 / 4).mse == pytest.approx(want.channels["G"].mse, rel=1e-12)
 
 
+def _fields_equal(a, b) -> None:
+    """Every array and number of two descriptors equal to the bit (the colour channels' too)."""
+    import dataclasses
+
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if f.name == "channels":
+            for ch in x:
+                _fields_equal(x[ch], y[ch])
+        elif isinstance(x, np.ndarray):
+            assert np.array_equal(x, y, equal_nan=True), f.name
+        elif isinstance(x, float):
+            assert x == y or (np.isnan(x) and np.isnan(y)), f.name
+
+
+@pytest.mark.parametrize("with_reference", [True, False], ids=["reference", "refless"])
+def test_a_slow_thread_gets_help_with_decoding_and_the_numbers_do_not_change(monkeypatch, with_reference):
+    """Pass 1 on threads (ThreadDriver.decode): the thread of the chunk holding run 0 is slowed
+    down; the other, done with its own runs, decodes that chunk's last runs, and the descriptor is
+    the same to the bit as with the decoding unshared (each chunk adds its runs in its own order)."""
+    import threading
+    import time
+
+    from lterror.analysis import kernel
+
+    rng = np.random.default_rng(8)
+    truth = rng.uniform(0.5, 1.5, (32, 32, 3))
+    runs = list(truth + 0.2 * rng.standard_normal((16, 32, 32, 3)))
+    options = dict(spp=4, seconds=1, workers=2, channels="rgb", reference=truth if with_reference else None)
+    plain = lterror.analyze(runs, **options)  # 16 runs: no thread is left behind long enough for help
+
+    slow, decoded_by = [], {}
+    chunk, planes = kernel.decode_chunk, kernel._planes
+
+    def decode_chunk(plan, indices, **kw):
+        if 0 in indices:
+            slow.append(threading.current_thread())
+        return chunk(plan, indices, **kw)
+
+    def slow_planes(plan, run, index):
+        if threading.current_thread() in slow:
+            time.sleep(0.02)
+        decoded_by[index] = threading.current_thread()
+        return planes(plan, run, index)
+
+    monkeypatch.setattr(kernel, "decode_chunk", decode_chunk)
+    monkeypatch.setattr(kernel, "_planes", slow_planes)
+    helped = lterror.analyze(runs, **options)
+    stripe = range(0, 16, 2)  # the slow thread's runs
+    helpers = {i for i in stripe if decoded_by[i] is not slow[0]}
+    assert helpers, "the idle thread decoded none of the slow thread's runs"
+    assert len(helpers) < len(stripe)
+    _fields_equal(plain, helped)
+
+
+def test_an_error_in_a_run_another_thread_decoded_is_raised_for_that_run(monkeypatch, tmp_path):
+    """A damaged file among the runs a helper decodes ends the analysis with the message that
+    names it, as when its own thread decodes it."""
+    import threading
+    import time
+
+    from lterror.analysis import kernel
+    from lterror.errors import InputError
+    from lterror.example import ExampleModel, write_example
+
+    write_example(tmp_path, runs=12, spp=4, seed=2, model=ExampleModel(width=24, height=24))
+    runs = sorted((tmp_path / "runs").glob("*.exr"))
+    runs[10].write_bytes(runs[10].read_bytes()[:200])  # the slow thread's last run, taken first by a helper
+    slow = []
+    chunk, planes = kernel.decode_chunk, kernel._planes
+
+    def decode_chunk(plan, indices, **kw):
+        if 0 in indices:
+            slow.append(threading.current_thread())
+        return chunk(plan, indices, **kw)
+
+    def slow_planes(plan, run, index):
+        decoded_by[index] = threading.current_thread()
+        if threading.current_thread() in slow:
+            time.sleep(0.05)
+        return planes(plan, run, index)
+
+    decoded_by = {}
+    monkeypatch.setattr(kernel, "decode_chunk", decode_chunk)
+    monkeypatch.setattr(kernel, "_planes", slow_planes)
+    with pytest.raises(InputError, match=runs[10].name):
+        lterror.analyze(tmp_path / "runs", workers=2)
+    assert decoded_by[10] is not slow[0]
+
+
 def test_mean_image_is_made_once_and_again_after_more_runs():
     from lterror.ensemble import MeanAccumulator
 

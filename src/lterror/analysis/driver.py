@@ -22,7 +22,7 @@ import numpy as np
 
 from lterror.analysis.inputs import (as_runs, check_folder, reference_name, reference_pixels,
                                      refuse_identical_runs, refuse_repeated_runs)
-from lterror.analysis.kernel import (Plan, ThreadDriver, decode_chunk, error_chunk, open_cache, region_luminance,
+from lterror.analysis.kernel import (Plan, ThreadDriver, error_chunk, open_cache, region_luminance,
                                      release_freed_heap, single_threaded_blas)
 from lterror.analysis.statistics import (extreme_runs, mean_error_spectra, noise_share, reference_noise, run_errors,
                                          statistics)
@@ -274,8 +274,7 @@ def analyze(
             if passes is not None:
                 total = passes.decode(contexts, progress=advance)
             else:
-                parts = driver.map(lambda chunk: decode_chunk(plan, chunk, contexts=contexts, cache=cache,
-                                                              progress=advance), range(n))
+                parts = driver.decode(plan, range(n), contexts=contexts, cache=cache, progress=advance)
                 total = _merge_into(parts.pop(0), parts)
             refuse_identical_runs(run_list, total.sums)
 

@@ -258,7 +258,7 @@ def add_runs(descriptor: str | os.PathLike, runs, *, reference=None, relative: b
         finish,
     )
     from lterror.analysis.inputs import as_runs, reference_pixels, refuse_identical_runs
-    from lterror.analysis.kernel import Partial, Plan, decode_chunk
+    from lterror.analysis.kernel import Partial, Plan
     from lterror.analysis.statistics import reference_noise
     from lterror.descriptor import load
     from lterror.ensemble import MeanAccumulator, plane
@@ -339,8 +339,7 @@ def add_runs(descriptor: str | os.PathLike, runs, *, reference=None, relative: b
     indices = list(range(n_old, len(run_list)))
     with _progress(progress) as bar:
         advance = _advancer(bar, "decoding", len(indices))
-        parts = driver.map(lambda chunk: decode_chunk(plan, chunk, contexts=contexts, cache=None, progress=advance),
-                           indices)
+        parts = driver.decode(plan, indices, contexts=contexts, progress=advance)
     fresh = Partial(MeanAccumulator(shape, planar=total.mean.planar), errors=plan.accumulators(contexts))
     for part in parts:
         fresh.merge(part)

@@ -7,7 +7,8 @@ identical-run check); with a reference, their errors go into the error accumulat
 without one, their region planes go to a :class:`~lterror.analysis.cache.Cache` for pass 2
 (:func:`error_chunk`), which needs the mean of all runs as the reference. Both return a :class:`Partial`; partial states merge in any
 order with the same numbers up to float rounding, so a chunk can run on a thread
-(:class:`ThreadDriver`, the default) or elsewhere (a :class:`Plan`, a :class:`Partial` and a
+(:class:`ThreadDriver`, the default, whose threads share the decoding at the chunks' ends:
+:class:`SharedDecoding`) or elsewhere (a :class:`Plan`, a :class:`Partial` and a
 :class:`~lterror.analysis.cache.FileCache` pickle).
 
 The per-run arithmetic is :mod:`lterror.native`'s fused passes where the extension is built, else
@@ -22,7 +23,7 @@ from __future__ import annotations
 import math
 import sys
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -37,8 +38,8 @@ from lterror.io.runsets import Run
 from lterror.region import Region
 from lterror.spectrum import SpectrumOperator
 
-__all__ = ["BIAS_GROUPS", "Cache", "FileCache", "MemoryCache", "Partial", "Plan", "ThreadDriver",
-           "batch_order", "decode_chunk", "keep_freed_heap", "read_planes", "region_luminance", "release_freed_heap", "single_threaded_blas", "error_chunk", "merge_errors", "open_cache"]
+__all__ = ["BIAS_GROUPS", "Cache", "FileCache", "MemoryCache", "Partial", "Plan", "SharedDecoding", "ThreadDriver",
+           "batch_order", "decode_chunk", "decode_order", "keep_freed_heap", "read_planes", "region_luminance", "release_freed_heap", "single_threaded_blas", "error_chunk", "merge_errors", "open_cache"]
 
 #: groups of runs for the jackknife interval of bias2 (run index mod 10)
 BIAS_GROUPS = 10
@@ -223,10 +224,21 @@ def read_planes(run: Run) -> list[np.ndarray] | None:
     return None
 
 
+def decode_order(plan: Plan, indices: Sequence[int], *, with_contexts: bool) -> list[int]:
+    """The order in which :func:`decode_chunk` takes the runs ``indices``: :func:`batch_order`
+    where their errors are added (``with_contexts``), else as given."""
+    if not with_contexts:
+        return list(indices)
+    return batch_order(indices, groups=BIAS_GROUPS if plan.with_reference else 0, curves=True)
+
+
 def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext] | None = None,
-                 cache: Cache | None = None, progress: Callable[[], None] = _nothing) -> Partial:
+                 cache: Cache | None = None, progress: Callable[[], None] = _nothing,
+                 shared: "SharedDecoding | None" = None) -> Partial:
     """Pass 1 over the runs ``indices``: decode each once; with ``contexts`` (a reference) add its
-    errors (in :func:`batch_order`), else write its region planes to ``cache``.
+    errors (in :func:`batch_order`), else write its region planes to ``cache``. With ``shared``
+    (:meth:`ThreadDriver.decode`) a run's planes may come from another thread, and this one
+    decodes other chunks' last runs once its own are done.
 
     OpenEXR runs are decoded as channel planes (:func:`read_planes`), other runs (arrays, .npy,
     PFM, HDR) split into planes; float32 and float64 planes are used as they are, half floats
@@ -242,12 +254,26 @@ def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Erro
     part = Partial(MeanAccumulator(plan.shape, planar=True),
                    errors={} if contexts is None else plan.accumulators(contexts))
     buffer = None if isinstance(cache, MemoryCache) else np.empty(region.size)
-    if contexts is not None:
-        indices = batch_order(indices, groups=BIAS_GROUPS if plan.with_reference else 0, curves=True)
+    indices = decode_order(plan, indices, with_contexts=contexts is not None)
+    try:
+        _decode_runs(plan, indices, part, contexts, cache, buffer, origin, progress, shared)
+    except BaseException:
+        if shared is not None:
+            shared.abandon()
+        raise
+    if shared is not None:
+        shared.help()
+    return part
+
+
+def _decode_runs(plan: Plan, indices: Sequence[int], part: Partial, contexts, cache, buffer, origin,
+                 progress: Callable[[], None], shared: "SharedDecoding | None") -> None:
+    """The loop of :func:`decode_chunk` over its runs, into ``part``."""
+    region = plan.region
     pending: list[list[np.ndarray]] = []  # decoded runs not yet in the mean (at most BATCH)
     for i in indices:
         run = plan.runs[i]
-        planes = _planes(plan, run, i)
+        planes = _planes(plan, run, i) if shared is None else shared.planes(i)
         lum = planes[:1] if len(planes) == 1 else planes[:3]
         weights = (1.0,) if len(planes) == 1 else LUMINANCE_WEIGHTS
         if contexts is not None:
@@ -275,7 +301,6 @@ def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Erro
             pending = []
         progress()
     part.mean.add_batch(pending)
-    return part
 
 
 def _planes(plan: Plan, run: Run, index: int) -> list[np.ndarray]:
@@ -321,6 +346,59 @@ def error_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Error
     return part
 
 
+class SharedDecoding:
+    """Decoding shared between the chunks of one pass 1 on threads.
+
+    Each chunk keeps its runs and adds them in its own order, so the numbers do not depend on
+    which thread was faster; only the decoding, three quarters of a run's time, moves. A thread
+    whose chunk is done (:meth:`help`) decodes the last not yet decoded runs of the chunk with the
+    most left, from its end; that chunk's thread takes their planes (:meth:`planes`) instead of
+    decoding them. The threads then end within about one decode of each other: without it the
+    stripes ended up to 0.1 s apart at 400 x 512 x 512 and up to 0.8 s at 4000 x 256 x 256 (a
+    thread slowed by page faults or by the main thread's work)."""
+
+    def __init__(self, plan: Plan, orders: Sequence[Sequence[int]]):
+        self.plan = plan
+        self.orders = [list(o) for o in orders]
+        self.where = {i: (c, pos) for c, order in enumerate(self.orders) for pos, i in enumerate(order)}
+        self.front = [0] * len(self.orders)  # positions below are taken by the chunk's own thread
+        self.back = [len(o) for o in self.orders]  # positions from here on are decoded by helpers
+        self.decoded: dict[int, Future] = {}
+        self.lock = threading.Lock()
+
+    def planes(self, index: int) -> list[np.ndarray]:
+        """Run ``index``'s planes for its own chunk's thread: decoded here, or by a helper."""
+        chunk, pos = self.where[index]
+        with self.lock:
+            future = self.decoded.pop(index, None)
+            if future is None:  # not taken by a helper: from here on none will take it
+                self.front[chunk] = max(self.front[chunk], pos + 1)
+        if future is None:
+            return _planes(self.plan, self.plan.runs[index], index)
+        return future.result()  # a helper's error in decoding is raised here, for this run
+
+    def help(self) -> None:
+        """Decode other chunks' last runs until none is left to take."""
+        while True:
+            with self.lock:
+                left = [b - f for f, b in zip(self.front, self.back)]
+                chunk = max(range(len(left)), key=left.__getitem__)
+                if left[chunk] <= 0:
+                    return
+                self.back[chunk] -= 1
+                index = self.orders[chunk][self.back[chunk]]
+                future = self.decoded[index] = Future()
+            try:
+                future.set_result(_planes(self.plan, self.plan.runs[index], index))
+            except BaseException as exc:  # noqa: BLE001 - raised in the run's own chunk
+                future.set_exception(exc)
+
+    def abandon(self) -> None:
+        """A chunk failed: the pass ends with its error, so nothing more is decoded for it."""
+        with self.lock:
+            self.back = list(self.front)
+
+
 class ThreadDriver:
     """Runs a chunk function on ``workers`` threads (decoding, FFTs and numpy release the GIL):
     the items are striped over the threads, one chunk per thread, and the results come back in
@@ -329,10 +407,26 @@ class ThreadDriver:
     def __init__(self, workers: int):
         self.workers = max(1, int(workers))
 
-    def map(self, chunk: Callable[[Sequence[int]], object], items: Sequence[int]) -> list:
+    def stripes(self, items: Sequence[int]) -> list[list[int]]:
+        """The chunks: every ``workers``-th item, one chunk per thread."""
         stripes = [list(items[k::self.workers]) for k in range(self.workers)]
-        stripes = [s for s in stripes if s] or [[]]
+        return [s for s in stripes if s] or [[]]
+
+    def map(self, chunk: Callable[[Sequence[int]], object], items: Sequence[int]) -> list:
+        stripes = self.stripes(items)
         if len(stripes) == 1:
             return [chunk(stripes[0])]
         with ThreadPoolExecutor(max_workers=len(stripes), thread_name_prefix="lterror") as pool:
             return [f.result() for f in [pool.submit(chunk, s) for s in stripes]]
+
+    def decode(self, plan: Plan, items: Sequence[int], *, contexts: dict[str, ErrorContext] | None = None,
+               cache: Cache | None = None, progress: Callable[[], None] = _nothing) -> list[Partial]:
+        """Pass 1 (:func:`decode_chunk`) over ``items``, one chunk per thread, with the decoding
+        shared at the chunks' ends (:class:`SharedDecoding`); the partial states in thread order."""
+        stripes = self.stripes(items)
+        shared = None
+        if len(stripes) > 1:
+            shared = SharedDecoding(plan, [decode_order(plan, s, with_contexts=contexts is not None)
+                                           for s in stripes])
+        return self.map(lambda chunk: decode_chunk(plan, chunk, contexts=contexts, cache=cache, progress=progress,
+                                                   shared=shared), items)
