@@ -14,8 +14,14 @@ from lterror.cli._dask import cluster, dask_options
 from lterror.errors import InputError
 
 
+#: what the command imports after the passes (the statistics thread's, the summary's), ~45 ms
+#: that would lengthen the work after the passes; imported on a thread meanwhile (numpy's
+#: submodules random and ma load on first use: the bootstrap and np.unique ask for them)
+_LATER_MODULES = ("rich.console", "rich.table", "rich._emoji_codes", "lterror.stats", "numpy.random", "numpy.ma")
+
+
 def _import_summary_modules() -> None:
-    for module in ("rich.console", "rich.table"):
+    for module in _LATER_MODULES:
         importlib.import_module(module)
 
 
@@ -116,7 +122,7 @@ def analyze(runs, reference, relative, region, channels, spp, seconds, name, out
     from lterror.analysis import analyze_study
     from lterror.studydir import StudyDir
 
-    # the summary's table library (20 ms of imports) is loaded while the runs are decoded
+    # the statistics' and the summary's modules are loaded while the runs are listed and decoded
     threading.Thread(target=_import_summary_modules, name="lterror-imports", daemon=True).start()
     options = dict(reference=reference, relative=relative, region=region, channels=channels.lower(),
                    spp=spp, seconds=seconds, drop_nonfinite_runs=drop_nonfinite_runs, workers=workers,
