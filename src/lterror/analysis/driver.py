@@ -231,6 +231,12 @@ def analyze(
     check_folder(out, "out", create=True)
     check_folder(cache_dir, "cache_dir", create=False)
 
+    # the reference is decoded on a thread while the runs are listed and run 0 is decoded (one
+    # core idles there otherwise); its errors are raised below, after the runs' own
+    reader = None if reference is None else ThreadPoolExecutor(max_workers=1, thread_name_prefix="lterror-reference")
+    reference_read = None if reader is None else reader.submit(reference_pixels, reference)
+    if reader is not None:
+        reader.shutdown(wait=False)
     run_list = as_runs(runs, reference=reference, spp=spp, seconds=seconds)
     refuse_repeated_runs(run_list)
     if len(run_list) < 2:
@@ -249,7 +255,7 @@ def analyze(
 
     ref_planes = None
     if reference is not None:
-        ref_img = reference_pixels(reference)
+        ref_img = reference_read.result()
         if ref_img.shape[:2] != (height, width):
             raise InputError(f"{reference}: reference is {ref_img.shape[1]}x{ref_img.shape[0]} pixels but the "
                              f"runs are {width}x{height}; use the reference rendered at the runs' resolution")
