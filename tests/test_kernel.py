@@ -240,9 +240,51 @@ def test_an_error_in_a_run_another_thread_decoded_is_raised_for_that_run(monkeyp
     decoded_by = {}
     monkeypatch.setattr(kernel, "decode_chunk", decode_chunk)
     monkeypatch.setattr(kernel, "_planes", slow_planes)
+    monkeypatch.setattr(kernel.SharedDecoding, "AHEAD", 100)  # the helper takes all the slow chunk's runs at once
     with pytest.raises(InputError, match=runs[10].name):
         lterror.analyze(tmp_path / "runs", workers=2)
     assert decoded_by[10] is not slow[0]
+
+
+def test_a_helper_keeps_at_most_AHEAD_decoded_runs_waiting(monkeypatch):
+    """However slow a chunk's own thread is, a helper decodes at most SharedDecoding.AHEAD of its
+    runs before that thread has taken them: memory does not grow with the number of runs."""
+    import threading
+    import time
+
+    from lterror.analysis import kernel
+
+    rng = np.random.default_rng(9)
+    runs = list(rng.uniform(0.5, 1.5, (1, 16, 16, 3)) + 0.1 * rng.standard_normal((40, 16, 16, 3)))
+    slow, waiting, most = [], [0], [0]
+    chunk, planes = kernel.decode_chunk, kernel._planes
+
+    class Counted(kernel.Future):
+        def __init__(self):
+            super().__init__()
+            waiting[0] += 1
+            most[0] = max(most[0], waiting[0])
+
+        def result(self, timeout=None):
+            waiting[0] -= 1
+            return super().result(timeout)
+
+    def decode_chunk(plan, indices, **kw):
+        if 0 in indices:
+            slow.append(threading.current_thread())
+        return chunk(plan, indices, **kw)
+
+    def slow_planes(plan, run, index):
+        if threading.current_thread() in slow:
+            time.sleep(0.01)
+        return planes(plan, run, index)
+
+    monkeypatch.setattr(kernel, "decode_chunk", decode_chunk)
+    monkeypatch.setattr(kernel, "_planes", slow_planes)
+    monkeypatch.setattr(kernel, "Future", Counted)
+    monkeypatch.setattr(kernel.SharedDecoding, "AHEAD", 2)
+    lterror.analyze(runs, spp=4, seconds=1, workers=2)
+    assert most[0] == 2 and waiting[0] == 0
 
 
 def test_mean_image_is_made_once_and_again_after_more_runs():

@@ -351,42 +351,54 @@ class SharedDecoding:
 
     Each chunk keeps its runs and adds them in its own order, so the numbers do not depend on
     which thread was faster; only the decoding, three quarters of a run's time, moves. A thread
-    whose chunk is done (:meth:`help`) decodes the last not yet decoded runs of the chunk with the
-    most left, from its end; that chunk's thread takes their planes (:meth:`planes`) instead of
-    decoding them. The threads then end within about one decode of each other: without it the
+    whose chunk is done (:meth:`help`) decodes the next runs of the chunk with the most left, just
+    ahead of that chunk's own thread, which takes their planes (:meth:`planes`) instead of decoding
+    them; at most :attr:`AHEAD` runs per chunk wait decoded, so memory stays bounded whatever the
+    threads' speeds. The threads then end within about one decode of each other: without it the
     stripes ended up to 0.1 s apart at 400 x 512 x 512 and up to 0.8 s at 4000 x 256 x 256 (a
     thread slowed by page faults or by the main thread's work)."""
+
+    #: decoded runs a chunk may have waiting for its thread (each 3 MB at 512 x 512 RGB float32)
+    AHEAD = BATCH
 
     def __init__(self, plan: Plan, orders: Sequence[Sequence[int]]):
         self.plan = plan
         self.orders = [list(o) for o in orders]
         self.where = {i: (c, pos) for c, order in enumerate(self.orders) for pos, i in enumerate(order)}
         self.front = [0] * len(self.orders)  # positions below are taken by the chunk's own thread
-        self.back = [len(o) for o in self.orders]  # positions from here on are decoded by helpers
+        self.ahead = [0] * len(self.orders)  # positions below are taken by its thread or a helper
+        self.waiting = [0] * len(self.orders)  # runs decoded (or being decoded) for it, not yet taken
         self.decoded: dict[int, Future] = {}
-        self.lock = threading.Lock()
+        self.changed = threading.Condition()
 
     def planes(self, index: int) -> list[np.ndarray]:
         """Run ``index``'s planes for its own chunk's thread: decoded here, or by a helper."""
         chunk, pos = self.where[index]
-        with self.lock:
+        with self.changed:
             future = self.decoded.pop(index, None)
-            if future is None:  # not taken by a helper: from here on none will take it
-                self.front[chunk] = max(self.front[chunk], pos + 1)
+            self.front[chunk] = max(self.front[chunk], pos + 1)
+            self.ahead[chunk] = max(self.ahead[chunk], pos + 1)
+            if future is not None:
+                self.waiting[chunk] -= 1
+                self.changed.notify_all()
         if future is None:
             return _planes(self.plan, self.plan.runs[index], index)
         return future.result()  # a helper's error in decoding is raised here, for this run
 
     def help(self) -> None:
-        """Decode other chunks' last runs until none is left to take."""
+        """Decode other chunks' next runs until none is left to take."""
         while True:
-            with self.lock:
-                left = [b - f for f, b in zip(self.front, self.back)]
+            with self.changed:
+                left = [len(o) - a for o, a in zip(self.orders, self.ahead)]
                 chunk = max(range(len(left)), key=left.__getitem__)
                 if left[chunk] <= 0:
                     return
-                self.back[chunk] -= 1
-                index = self.orders[chunk][self.back[chunk]]
+                if self.waiting[chunk] >= self.AHEAD:
+                    self.changed.wait()
+                    continue
+                index = self.orders[chunk][self.ahead[chunk]]
+                self.ahead[chunk] += 1
+                self.waiting[chunk] += 1
                 future = self.decoded[index] = Future()
             try:
                 future.set_result(_planes(self.plan, self.plan.runs[index], index))
@@ -395,8 +407,9 @@ class SharedDecoding:
 
     def abandon(self) -> None:
         """A chunk failed: the pass ends with its error, so nothing more is decoded for it."""
-        with self.lock:
-            self.back = list(self.front)
+        with self.changed:
+            self.ahead = [len(o) for o in self.orders]
+            self.changed.notify_all()
 
 
 class ThreadDriver:
