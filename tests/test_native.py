@@ -179,6 +179,29 @@ def test_touch_pages_writes_one_zero_byte_per_step():
 
 
 @needs_kernel
+def test_populate_pages_makes_pages_resident_and_keeps_their_bytes():
+    import mmap
+
+    def resident_pages():
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1])
+
+    pages = 4096  # 16 MB: far more than anything else the test allocates meanwhile
+    mapping = mmap.mmap(-1, pages * mmap.PAGESIZE, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    data = np.frombuffer(mapping, np.uint8)
+    data[:10] = 3  # the first page resident and written; the rest fresh
+    before = resident_pages()
+    assert kernel.populate_pages(data[5:]) is True  # Linux 5.14 on (CI); elsewhere False
+    assert resident_pages() - before >= 0.9 * (pages - 1)
+    assert np.all(data[:10] == 3) and not data[10:].any()
+    data.flags.writeable = False
+    with pytest.raises((ValueError, BufferError), match="read-only"):
+        kernel.populate_pages(data)
+    del data
+    mapping.close()
+
+
+@needs_kernel
 def test_release_pages_gives_back_only_the_whole_pages_inside():
     import mmap
 

@@ -852,6 +852,34 @@ static PyObject *release_pages(PyObject *self, PyObject *args) {
 #endif
 }
 
+/* populate_pages(buffer) -> bool: make the whole pages inside the writable buffer resident and
+ * writable now, without the GIL (madvise MADV_POPULATE_WRITE, Linux 5.14 on: the page faults
+ * taken in one call instead of one trap per page; the contents are not changed). False where the
+ * system cannot (then touch_pages does it page by page). */
+static PyObject *populate_pages(PyObject *self, PyObject *args) {
+    PyObject *obj;
+    if (!PyArg_ParseTuple(args, "O", &obj)) return NULL;
+    Py_buffer view;
+    if (PyObject_GetBuffer(obj, &view, PyBUF_WRITABLE | PyBUF_SIMPLE) < 0) return NULL;
+    int ok = 0;
+#if defined(__linux__) && defined(MADV_POPULATE_WRITE)
+    const uintptr_t page = (uintptr_t)sysconf(_SC_PAGESIZE);
+    const uintptr_t begin = ((uintptr_t)view.buf + page - 1) / page * page;
+    const uintptr_t end = ((uintptr_t)view.buf + (uintptr_t)view.len) / page * page;
+    volatile char *p = (volatile char *)view.buf;
+    const Py_ssize_t len = view.len;
+    Py_BEGIN_ALLOW_THREADS
+    ok = end <= begin || madvise((void *)begin, end - begin, MADV_POPULATE_WRITE) == 0;
+    if (ok) { /* the partial pages at either end, by writing into them (their bytes kept) */
+        if (len > 0) p[0] = p[0];
+        if (len > 0) p[len - 1] = p[len - 1];
+    }
+    Py_END_ALLOW_THREADS
+#endif
+    PyBuffer_Release(&view);
+    return PyBool_FromLong(ok);
+}
+
 static PyMethodDef methods[] = {
     {"luminance_errors", luminance_errors, METH_VARARGS,
      "luminance_errors(planes, weights, height, width, top, left, reference, inverse, shift, set_shift, x_out, "
@@ -863,6 +891,8 @@ static PyMethodDef methods[] = {
      "accumulate_errors(xs, ss, shift, spp, coef, sum_e2, sum_e2_mu, sum_e4, sum_dd, cells, targets[, want_q]): a batch's sums"},
     {"touch_pages", touch_pages, METH_VARARGS,
      "touch_pages(buffer, step): write a zero byte at every step-th byte, without the GIL (first use of fresh memory)"},
+    {"populate_pages", populate_pages, METH_VARARGS,
+     "populate_pages(buffer) -> bool: make the buffer's pages resident and writable now (their contents kept), without the GIL"},
     {"release_pages", release_pages, METH_VARARGS,
      "release_pages(buffer) -> bool: give the whole pages inside the buffer back to the system (they read as zeros), without the GIL"},
     {NULL, NULL, 0, NULL},

@@ -101,15 +101,18 @@ SWITCH_RATIO = 1.5
 
 
 def _touch(pages: np.ndarray) -> None:
-    """Write one byte per 4 KB page of ``pages`` (uint8, writable), taking their page faults
-    without the GIL: :mod:`lterror.native`'s ``touch_pages``; without the kernel ctypes' ``memset``
-    of the whole range, which releases the GIL too. (numpy's strided assignment keeps the GIL for
-    fewer than 500 elements, so with 256 x 256 slots of 128 pages the other thread's Python waited
-    on every fault: 4000 runs of 256 x 256 reference-less took 9.3-11.3 s instead of 7.4-8.0 s.)"""
+    """Make the fresh pages of ``pages`` (uint8, writable) resident, taking their page faults
+    without the GIL: :mod:`lterror.native`'s ``populate_pages`` (one ``MADV_POPULATE_WRITE``: 838 MB
+    in 0.20-0.21 s against 0.26 s by one write per page, measured), else its ``touch_pages`` (a
+    zero byte per 4 KB page); without the kernel ctypes' ``memset`` of the whole range, which
+    releases the GIL too. (numpy's strided assignment keeps the GIL for fewer than 500 elements,
+    so with 256 x 256 slots of 128 pages the other thread's Python waited on every fault: 4000
+    runs of 256 x 256 reference-less took 9.3-11.3 s instead of 7.4-8.0 s.)"""
     from lterror import native
 
     if native.kernel is not None:
-        native.kernel.touch_pages(pages, 4096)
+        if not native.kernel.populate_pages(pages):
+            native.kernel.touch_pages(pages, 4096)
     else:
         import ctypes
 
