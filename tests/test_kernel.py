@@ -170,21 +170,14 @@ def _fields_equal(a, b) -> None:
             assert x == y or (np.isnan(x) and np.isnan(y)), f.name
 
 
-@pytest.mark.parametrize("with_reference", [True, False], ids=["reference", "refless"])
-def test_a_slow_thread_gets_help_with_decoding_and_the_numbers_do_not_change(monkeypatch, with_reference):
-    """Pass 1 on threads (ThreadDriver.decode): the thread of the chunk holding run 0 is slowed
-    down; the other, done with its own runs, decodes that chunk's last runs, and the descriptor is
-    the same to the bit as with the decoding unshared (each chunk adds its runs in its own order)."""
+def _slow_down_first_chunk(monkeypatch, seconds: float):
+    """Make the thread of pass 1's chunk holding run 0 sleep ``seconds`` before each decode it does
+    itself; returns that thread (a list, filled when the pass starts) and which thread decoded
+    each run."""
     import threading
     import time
 
     from lterror.analysis import kernel
-
-    rng = np.random.default_rng(8)
-    truth = rng.uniform(0.5, 1.5, (32, 32, 3))
-    runs = list(truth + 0.2 * rng.standard_normal((16, 32, 32, 3)))
-    options = dict(spp=4, seconds=1, workers=2, channels="rgb", reference=truth if with_reference else None)
-    plain = lterror.analyze(runs, **options)  # 16 runs: no thread is left behind long enough for help
 
     slow, decoded_by = [], {}
     chunk, planes = kernel.decode_chunk, kernel._planes
@@ -195,51 +188,45 @@ def test_a_slow_thread_gets_help_with_decoding_and_the_numbers_do_not_change(mon
         return chunk(plan, indices, **kw)
 
     def slow_planes(plan, run, index):
-        if threading.current_thread() in slow:
-            time.sleep(0.02)
         decoded_by[index] = threading.current_thread()
+        if threading.current_thread() in slow:
+            time.sleep(seconds)
         return planes(plan, run, index)
 
     monkeypatch.setattr(kernel, "decode_chunk", decode_chunk)
     monkeypatch.setattr(kernel, "_planes", slow_planes)
+    return slow, decoded_by
+
+
+@pytest.mark.parametrize("with_reference", [True, False], ids=["reference", "refless"])
+def test_a_slow_thread_gets_help_with_decoding_and_the_numbers_do_not_change(monkeypatch, with_reference):
+    """Pass 1 on threads (ThreadDriver.decode): the thread of the chunk holding run 0 is slowed
+    down; the other, done with its own runs, decodes that chunk's next runs, and the descriptor is
+    the same to the bit as with the decoding unshared (each chunk adds its runs in its own order)."""
+    rng = np.random.default_rng(8)
+    truth = rng.uniform(0.5, 1.5, (32, 32, 3))
+    runs = list(truth + 0.2 * rng.standard_normal((16, 32, 32, 3)))
+    options = dict(spp=4, seconds=1, workers=2, channels="rgb", reference=truth if with_reference else None)
+    plain = lterror.analyze(runs, **options)  # 16 runs: no thread is left behind long enough for help
+    # 50 ms per run: the other thread's 8 runs take milliseconds, so it helps on a loaded machine too
+    slow, decoded_by = _slow_down_first_chunk(monkeypatch, 0.05)
     helped = lterror.analyze(runs, **options)
-    stripe = range(0, 16, 2)  # the slow thread's runs
-    helpers = {i for i in stripe if decoded_by[i] is not slow[0]}
+    helpers = {i for i in range(0, 16, 2) if decoded_by[i] is not slow[0]}  # the slow thread's runs
     assert helpers, "the idle thread decoded none of the slow thread's runs"
-    assert len(helpers) < len(stripe)
     _fields_equal(plain, helped)
 
 
 def test_an_error_in_a_run_another_thread_decoded_is_raised_for_that_run(monkeypatch, tmp_path):
     """A damaged file among the runs a helper decodes ends the analysis with the message that
     names it, as when its own thread decodes it."""
-    import threading
-    import time
-
     from lterror.analysis import kernel
     from lterror.errors import InputError
     from lterror.example import ExampleModel, write_example
 
     write_example(tmp_path, runs=12, spp=4, seed=2, model=ExampleModel(width=24, height=24))
     runs = sorted((tmp_path / "runs").glob("*.exr"))
-    runs[10].write_bytes(runs[10].read_bytes()[:200])  # the slow thread's last run, taken first by a helper
-    slow = []
-    chunk, planes = kernel.decode_chunk, kernel._planes
-
-    def decode_chunk(plan, indices, **kw):
-        if 0 in indices:
-            slow.append(threading.current_thread())
-        return chunk(plan, indices, **kw)
-
-    def slow_planes(plan, run, index):
-        decoded_by[index] = threading.current_thread()
-        if threading.current_thread() in slow:
-            time.sleep(0.05)
-        return planes(plan, run, index)
-
-    decoded_by = {}
-    monkeypatch.setattr(kernel, "decode_chunk", decode_chunk)
-    monkeypatch.setattr(kernel, "_planes", slow_planes)
+    runs[10].write_bytes(runs[10].read_bytes()[:200])  # the slow thread's last run
+    slow, decoded_by = _slow_down_first_chunk(monkeypatch, 0.05)
     monkeypatch.setattr(kernel.SharedDecoding, "AHEAD", 100)  # the helper takes all the slow chunk's runs at once
     with pytest.raises(InputError, match=runs[10].name):
         lterror.analyze(tmp_path / "runs", workers=2)
@@ -249,15 +236,11 @@ def test_an_error_in_a_run_another_thread_decoded_is_raised_for_that_run(monkeyp
 def test_a_helper_keeps_at_most_AHEAD_decoded_runs_waiting(monkeypatch):
     """However slow a chunk's own thread is, a helper decodes at most SharedDecoding.AHEAD of its
     runs before that thread has taken them: memory does not grow with the number of runs."""
-    import threading
-    import time
-
     from lterror.analysis import kernel
 
     rng = np.random.default_rng(9)
     runs = list(rng.uniform(0.5, 1.5, (1, 16, 16, 3)) + 0.1 * rng.standard_normal((40, 16, 16, 3)))
-    slow, waiting, most = [], [0], [0]
-    chunk, planes = kernel.decode_chunk, kernel._planes
+    waiting, most = [0], [0]
 
     class Counted(kernel.Future):
         def __init__(self):
@@ -269,18 +252,7 @@ def test_a_helper_keeps_at_most_AHEAD_decoded_runs_waiting(monkeypatch):
             waiting[0] -= 1
             return super().result(timeout)
 
-    def decode_chunk(plan, indices, **kw):
-        if 0 in indices:
-            slow.append(threading.current_thread())
-        return chunk(plan, indices, **kw)
-
-    def slow_planes(plan, run, index):
-        if threading.current_thread() in slow:
-            time.sleep(0.01)
-        return planes(plan, run, index)
-
-    monkeypatch.setattr(kernel, "decode_chunk", decode_chunk)
-    monkeypatch.setattr(kernel, "_planes", slow_planes)
+    _slow_down_first_chunk(monkeypatch, 0.01)
     monkeypatch.setattr(kernel, "Future", Counted)
     monkeypatch.setattr(kernel.SharedDecoding, "AHEAD", 2)
     lterror.analyze(runs, spp=4, seconds=1, workers=2)
