@@ -107,7 +107,7 @@ def _touch(pages: np.ndarray) -> None:
     zero byte per 4 KB page); without the kernel ctypes' ``memset`` of the whole range, which
     releases the GIL too. (numpy's strided assignment keeps the GIL for fewer than 500 elements,
     so with 256 x 256 slots of 128 pages the other thread's Python waited on every fault: 4000
-    runs of 256 x 256 reference-less took 9.3-11.3 s instead of 7.4-8.0 s.)"""
+    runs of 256 x 256 reference-less took 7.6-10.8 s against 6.7-7.3 s, alternating.)"""
     from lterror import native
 
     if native.kernel is not None:
@@ -144,8 +144,8 @@ class _Residency:
     What fresh memory costs depends on the machine and on what it did just before: on the 2-core
     VM touching 838 MB took 1.6 s in huge pages and 0.28 s in 4 KB pages in one process, and 0.10 s
     against 0.27 s in the next (a guest whose freed memory the host had backed already). So a
-    chunk is advised one way when its first slot is asked for, and each slot is touched (one
-    write per 4 KB page) by the thread that writes it, timed: the first two chunks try both ways,
+    chunk is advised one way when its first slot is asked for, and each slot is made resident
+    (:func:`_touch`) by the thread that writes it, timed: the first two chunks try both ways,
     then the faster one is used until it becomes :data:`SWITCH_RATIO` times slower than the
     other's last measurement. Threads touch their own slots at the same time, without the GIL
     (:func:`_touch`; only the advice and the bookkeeping take a lock)."""
