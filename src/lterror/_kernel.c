@@ -819,6 +819,15 @@ static PyObject *touch_pages(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+#ifdef __linux__
+/* The whole pages inside a buffer: [*begin, *end), empty where it holds none. */
+static void whole_pages(const Py_buffer *view, uintptr_t *begin, uintptr_t *end) {
+    const uintptr_t page = (uintptr_t)sysconf(_SC_PAGESIZE);
+    *begin = ((uintptr_t)view->buf + page - 1) / page * page;
+    *end = ((uintptr_t)view->buf + (uintptr_t)view->len) / page * page;
+}
+#endif
+
 /* release_pages(buffer) -> bool: give the whole pages inside the writable buffer back to the
  * system (madvise MADV_DONTNEED: they read as zeros afterwards), without the GIL; False where
  * this is not Linux. For anonymous memory whose contents are not needed any more: the
@@ -830,9 +839,8 @@ static PyObject *release_pages(PyObject *self, PyObject *args) {
     Py_buffer view;
     if (PyObject_GetBuffer(obj, &view, PyBUF_WRITABLE | PyBUF_SIMPLE) < 0) return NULL;
 #ifdef __linux__
-    const uintptr_t page = (uintptr_t)sysconf(_SC_PAGESIZE);
-    const uintptr_t begin = ((uintptr_t)view.buf + page - 1) / page * page;
-    const uintptr_t end = ((uintptr_t)view.buf + (uintptr_t)view.len) / page * page;
+    uintptr_t begin, end;
+    whole_pages(&view, &begin, &end);
     int rc = 0, err = 0;
     if (end > begin) {
         Py_BEGIN_ALLOW_THREADS
@@ -863,9 +871,8 @@ static PyObject *populate_pages(PyObject *self, PyObject *args) {
     if (PyObject_GetBuffer(obj, &view, PyBUF_WRITABLE | PyBUF_SIMPLE) < 0) return NULL;
     int ok = 0;
 #if defined(__linux__) && defined(MADV_POPULATE_WRITE)
-    const uintptr_t page = (uintptr_t)sysconf(_SC_PAGESIZE);
-    const uintptr_t begin = ((uintptr_t)view.buf + page - 1) / page * page;
-    const uintptr_t end = ((uintptr_t)view.buf + (uintptr_t)view.len) / page * page;
+    uintptr_t begin, end;
+    whole_pages(&view, &begin, &end);
     volatile char *p = (volatile char *)view.buf;
     const Py_ssize_t len = view.len;
     Py_BEGIN_ALLOW_THREADS

@@ -36,7 +36,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from lterror.analysis.kernel import (BIAS_GROUPS, Partial, Plan, decode_chunk, error_chunk, open_cache,
+from lterror.analysis.kernel import (BIAS_GROUPS, Partial, Plan, decode_chunk, error_chunk, keep_freed_heap, open_cache,
                                      region_luminance)
 
 __all__ = ["CHUNKS_PER_WORKER", "DaskPasses"]
@@ -81,32 +81,6 @@ class _NoCache:
         pass
 
 
-_TUNED = False
-
-
-def _keep_heap() -> None:
-    """Let this worker's malloc reuse freed memory for the per-run arrays (once per process).
-
-    Dask's nanny starts workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which also turns off
-    glibc's adaptive mmap threshold: every array above 128 KB (a 256 x 256 plane, an image) is
-    then a fresh mapping whose pages fault in again for every run: twice the page faults of the
-    local analysis, measured. A 64 MB mmap threshold and a 128 MB trim threshold keep them in the
-    heap; nothing where the C library is not glibc."""
-    global _TUNED
-    if _TUNED:
-        return
-    _TUNED = True
-    import ctypes
-    import ctypes.util
-
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c"))
-        libc.mallopt(-3, 64 << 20)  # M_MMAP_THRESHOLD
-        libc.mallopt(-1, 128 << 20)  # M_TRIM_THRESHOLD
-    except (OSError, AttributeError, TypeError):
-        pass
-
-
 def _one_blas_thread(function):
     """Run a task with BLAS on one thread, as the local analysis does (a worker has its own
     threads; nanny-started workers have OPENBLAS_NUM_THREADS=1 already, others may not)."""
@@ -114,7 +88,7 @@ def _one_blas_thread(function):
 
     @functools.wraps(function)
     def task(*args, **kwargs):
-        _keep_heap()
+        keep_freed_heap()  # the nanny's MALLOC_TRIM_THRESHOLD_ would otherwise map every plane afresh
         try:
             from threadpoolctl import threadpool_limits
         except ImportError:

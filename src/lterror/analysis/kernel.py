@@ -157,7 +157,10 @@ def keep_freed_heap() -> None:
     are fresh pages: measured at 200 runs of 512 x 512 without a reference, 594 page faults per
     decoded run against 12 with the thresholds raised, and decoding 15-30 % slower. The values set
     are those glibc's dynamic rule reaches itself once a 32 MB block is freed (mmap threshold
-    32 MB, trim threshold 64 MB), so a process keeps at most 64 MB more per malloc arena."""
+    32 MB, trim threshold 64 MB), so a process keeps at most 64 MB more per malloc arena. Dask's
+    nanny starts workers with ``MALLOC_TRIM_THRESHOLD_=65536``, which also turns glibc's adaptive
+    mmap threshold off: there every array above 128 KB was a fresh mapping, twice the page faults
+    of the local analysis (measured); its tasks call this first (:mod:`lterror.analysis.dask`)."""
     global _heap_kept
     with _heap_lock:
         if _heap_kept:
