@@ -627,9 +627,11 @@ class ErrorAccumulator:
             return sum_d + count * c, q + 2.0 * float(np.vdot(c, sum_d)) + count * cc
 
         n_other = len(other.run_mse)
+        other_d = other._total_d()
         if self.sum_dd is not None:  # per pixel: sum (w (d - D1))^2 = sum (w (d - D2))^2 + 2 c sum w (d - D2) + n c^2
-            self.sum_dd += other.sum_dd + 2.0 * c * other._total_d() + n_other * c * c
-        self.sum_q += other.sum_q + 2.0 * float(np.vdot(c, other._total_d())) + n_other * cc
+            self.sum_dd += other.sum_dd + 2.0 * c * other_d + n_other * c * c
+        self.sum_q += other.sum_q + 2.0 * float(np.vdot(c, other_d)) + n_other * cc
+        del other_d
         if self.sum_d is not None:
             self.sum_d += other.sum_d + n_other * c
         if self.groups:
@@ -673,22 +675,22 @@ class ErrorAccumulator:
             if hi > lo:
                 bands[g] = spectra[ranks[lo:hi]].mean(axis=0)
         # proxy E(MSE) of the combined render (METHOD.md 4), in image units
-        var_combined, bias2 = self._combined(self._total_d(), self.sum_q, n)
+        sum_d = self._total_d()  # a sum over the groups or bins: made once for all that need it
+        var_combined, bias2 = self._combined(sum_d, self.sum_q, n)
         return EnsembleResult(
             n=n, mse=mse, mse_variance=float(m.var(ddof=1)), rmse=math.sqrt(mse),
             rmse_std=float(np.sqrt(m).std(ddof=1)), mse_per_run=m, sdpp=np.sqrt(v), covariance=cov,
             ese_mean=spectra.mean(axis=0), ese_bands=bands, variance_combined=var_combined, bias2=bias2,
-            bias2_ci95=self._bias2_interval(), spectra=spectra, **self._curves(), **self._where(tau, n))
+            bias2_ci95=self._bias2_interval(sum_d), spectra=spectra, **self._curves(), **self._where(tau, n, sum_d))
 
-    def _where(self, tau: float, n: int) -> dict:
+    def _where(self, tau: float, n: int, sum_d: np.ndarray) -> dict:
         """The where-in-the-image results of :class:`EnsembleResult` (issue 15), ``tau`` applied:
         ``w (Ybar - Y_ref) = w D + sum_n w (d_n - D) / n`` and its standard error
-        ``sqrt((sum_n (w (d_n - D))^2 - (sum_n w (d_n - D))^2 / n) / (n (n - 1)))`` per pixel."""
+        ``sqrt((sum_n (w (d_n - D))^2 - (sum_n w (d_n - D))^2 / n) / (n (n - 1)))`` per pixel, with
+        ``sum_d`` the sum of :meth:`_total_d`."""
         from lterror.spectrum import full_plane
 
-        self.flush()
         h, w = self.sum_e2.shape
-        sum_d = self._total_d()
         se = None
         if self.sum_dd is not None:
             se = np.sqrt(np.maximum(self.sum_dd - sum_d * sum_d / n, 0.0) / (n * (n - 1)))
@@ -763,17 +765,16 @@ class ErrorAccumulator:
         var_combined = spread / (n * (n - 1))
         return var_combined, float(np.vdot(bias, bias)) / pixels - var_combined
 
-    def _bias2_interval(self) -> tuple[float, float] | None:
+    def _bias2_interval(self, sum_d: np.ndarray) -> tuple[float, float] | None:
         """95 % interval of bias2: delete-a-group jackknife over the non-empty groups (Student t
-        with groups - 1 degrees of freedom); None without groups or when a group's removal would
-        leave fewer than two runs."""
+        with groups - 1 degrees of freedom) given :meth:`_total_d`'s ``sum_d``; None without groups
+        or when a group's removal would leave fewer than two runs."""
         if not self.groups or self.group_count is None:
             return None
         n = int(self.group_count.sum())
         used = [g for g in range(self.groups) if self.group_count[g] > 0]
         if len(used) < 2 or any(n - self.group_count[g] < 2 for g in used):
             return None
-        sum_d = self._total_d()
         theta = np.array([self._combined(sum_d - self.group_sum_d[g], self.sum_q - float(self.group_q[g]),
                                          n - int(self.group_count[g]))[1] for g in used])
         k = len(used)
