@@ -313,6 +313,34 @@ def test_freed_planes_are_reused_not_faulted_in_again():
     assert faults_per_batch("keep") < 100
 
 
+_RELEASE_PROBE = """
+import numpy as np
+from lterror.analysis.kernel import keep_freed_heap, release_freed_heap
+def resident_mb():
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * 4096 / 2**20
+keep_freed_heap()
+planes = [np.ones(1 << 17) for _ in range(48)]  # 48 MB, under the 64 MB trim threshold: kept
+before = resident_mb()
+del planes
+kept = resident_mb()
+release_freed_heap()
+print(before - kept, before - resident_mb())
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc_trim")
+def test_freed_memory_is_given_back_when_asked():
+    """Freed planes stay in the process under keep_freed_heap() and go back to the kernel with
+    release_freed_heap() (what the analysis does between the passes and the descriptor)."""
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", _RELEASE_PROBE], capture_output=True, text=True, check=True)
+    kept_drop, released_drop = map(float, out.stdout.split())
+    assert kept_drop < 8, out.stdout
+    assert released_drop > 40, out.stdout
+
+
 def test_a_released_batch_is_made_again_with_the_same_numbers():
     """After release_batch() the next run starts a new batch: the same numbers, to rounding."""
     rng = np.random.default_rng(3)
@@ -332,42 +360,3 @@ def test_a_released_batch_is_made_again_with_the_same_numbers():
     assert b.variance_combined == pytest.approx(a.variance_combined, rel=1e-12)
     np.testing.assert_allclose(b.sdpp, a.sdpp, rtol=1e-13)
     np.testing.assert_allclose(b.bias_image, a.bias_image, rtol=1e-13)
-
-
-_PAGES_PROBE = """
-import numpy as np
-from lterror.analysis.kernel import small_pages
-def advised(a):  # the VmFlags of the mapping that holds the array: 'hg' = madvise(MADV_HUGEPAGE)
-    address = a.__array_interface__["data"][0] + (1 << 20)  # numpy advises from the first whole page
-    flags, inside = "", False
-    for line in open("/proc/self/smaps"):
-        head = line.split()[0]
-        if "-" in head and not head.endswith(":"):
-            lo, hi = (int(x, 16) for x in head.split("-"))
-            inside = lo <= address < hi
-        elif inside and head == "VmFlags:":
-            flags = line
-    return " hg" in flags
-outside = np.zeros(1 << 22)  # 32 MB: a mapping of its own
-with small_pages():
-    inside = np.zeros(1 << 22)
-    with small_pages():
-        nested = np.zeros(1 << 22)
-    after_inner = np.zeros(1 << 22)
-after = np.zeros(1 << 22)
-print(advised(outside), advised(inside), advised(nested), advised(after_inner), advised(after))
-"""
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/self/smaps")
-def test_small_pages_keeps_numpy_from_asking_for_huge_pages_until_the_last_context_ends():
-    """Inside small_pages() numpy's large arrays get no MADV_HUGEPAGE; an inner context's end does
-    not restore numpy's setting while an outer one lasts, the outer one's end does."""
-    import subprocess
-
-    out = subprocess.run([sys.executable, "-c", _PAGES_PROBE], capture_output=True, text=True, check=True)
-    outside, inside, nested, after_inner, after = (word == "True" for word in out.stdout.split())
-    if not outside:
-        pytest.skip("numpy does not advise huge pages here (no THP, or NUMPY_MADVISE_HUGEPAGE=0)")
-    assert not inside and not nested and not after_inner
-    assert after

@@ -37,7 +37,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from lterror.analysis.kernel import (BIAS_GROUPS, Partial, Plan, decode_chunk, error_chunk, keep_freed_heap, open_cache,
-                                     region_luminance, small_pages)
+                                     region_luminance)
 
 __all__ = ["CHUNKS_PER_WORKER", "DaskPasses"]
 
@@ -92,9 +92,8 @@ def _one_blas_thread(function):
         try:
             from threadpoolctl import threadpool_limits
         except ImportError:
-            with small_pages():
-                return function(*args, **kwargs)
-        with threadpool_limits(limits=1, user_api="blas"), small_pages():
+            return function(*args, **kwargs)
+        with threadpool_limits(limits=1, user_api="blas"):
             return function(*args, **kwargs)
 
     return task

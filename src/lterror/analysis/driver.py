@@ -13,9 +13,7 @@ spectra.
 from __future__ import annotations
 
 import contextlib
-import importlib
 import os
-import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
 
@@ -23,8 +21,8 @@ import numpy as np
 
 from lterror.analysis.inputs import (as_runs, check_folder, reference_name, reference_pixels,
                                      refuse_identical_runs, refuse_repeated_runs)
-from lterror.analysis.kernel import (Plan, ThreadDriver, analysis_environment, error_chunk, open_cache,
-                                     region_luminance)
+from lterror.analysis.kernel import (Plan, ThreadDriver, error_chunk, open_cache, region_luminance,
+                                     release_freed_heap, with_single_threaded_blas)
 from lterror.analysis.statistics import (extreme_runs, mean_error_spectra, noise_share, reference_noise, run_errors,
                                          statistics)
 from lterror.descriptor import Descriptor
@@ -46,36 +44,6 @@ def _progress(enabled: bool):
 
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TimeRemainingColumn(), transient=True)
-
-
-#: what the work after the passes imports: the statistics (lterror.stats; numpy's random and ma,
-#: which numpy loads on first use, for the bootstrap and np.unique) and the command's summary (rich)
-_LATER_MODULES = ("lterror.stats", "numpy.random", "numpy.ma", "rich.console", "rich.table", "rich._emoji_codes")
-_later_lock = threading.Lock()
-_later_started = False
-
-
-def import_during_the_passes() -> None:
-    """Import :data:`_LATER_MODULES` on a daemon thread as the first pass begins (once per process),
-    so that their ~45 ms are not spent after the passes.
-
-    Not earlier: begun with the command, the imports' Python held the GIL while the main thread
-    listed the runs and checked them for repeats, whose every ``stat`` releases it (and the import
-    thread then kept it for up to the 5 ms switch interval). Measured at 400 x 512 x 512 with a
-    reference, 16 alternating runs: the start of the pass 0.369 s against 0.309 s from the
-    process's start (medians), the pass itself 3.092 against 3.069 s (its threads hold the GIL
-    little), the work after it 0.275 against 0.287 s."""
-    global _later_started
-    with _later_lock:
-        if _later_started:
-            return
-        _later_started = True
-
-    def load():
-        for module in _LATER_MODULES:
-            importlib.import_module(module)
-
-    threading.Thread(target=load, name="lterror-imports", daemon=True).start()
 
 
 def _advancer(bar, description: str, total: int):
@@ -146,7 +114,7 @@ def _plan(runs: Sequence[Run], *, region: str, channels: str, relative: bool, wi
                 operator=operator, with_reference=with_reference, first=first, tiles=_tiles(reg, tiles))
 
 
-@analysis_environment
+@with_single_threaded_blas
 def analyze(
     runs: str | os.PathLike | Sequence[str | os.PathLike] | Sequence[Run],
     *,
@@ -291,7 +259,6 @@ def analyze(
         passes = DaskPasses(client, plan, keep=keep_on_workers)
     cache = None if ref_planes is not None or passes is not None else open_cache(
         n, (len(planes), reg.height, reg.width), directory=cache_dir)
-    import_during_the_passes()
     try:
         with _progress(progress) as bar:
             advance = _advancer(bar, "decoding" if cache is None else f"decoding (cache: {cache.where})", n)
@@ -343,7 +310,11 @@ def analyze(
         if passes is not None:
             passes.close()
 
-    total.release_buffers()  # the batches' buffers: their memory is reused by what follows
+    # the merged threads' states and the batches' buffers go back to the system, so that what is
+    # made from here on (the descriptor's arrays, the NPZ's page cache) has memory that was in use
+    # a moment ago rather than fresh pages (keep_freed_heap keeps freed memory in the process)
+    total.release_buffers()
+    release_freed_heap()
     desc = finish(plan, total, run_list, kept, name=name, reference=reference, ref_planes=ref_planes,
                   ref_noise=ref_noise, contexts=contexts, drop_nonfinite_runs=drop_nonfinite_runs,
                   cached_y=cached_y)

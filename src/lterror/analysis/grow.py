@@ -26,7 +26,7 @@ from typing import Sequence
 
 import numpy as np
 
-from lterror.analysis.kernel import analysis_environment
+from lterror.analysis.kernel import with_single_threaded_blas
 from lterror.errors import InputError, warn
 from lterror.io.runsets import Run
 
@@ -219,7 +219,7 @@ def _given(option: str, value, recorded, path) -> None:
 
 # -- growing ---------------------------------------------------------------------------------------
 
-@analysis_environment
+@with_single_threaded_blas
 def add_runs(descriptor: str | os.PathLike, runs, *, reference=None, relative: bool | None = None,
              region: str | None = None, channels: str | None = None, tiles: int | None = None,
              spp=None, seconds=None, name: str | None = None, out: str | os.PathLike | None = None,
@@ -258,7 +258,6 @@ def add_runs(descriptor: str | os.PathLike, runs, *, reference=None, relative: b
         _progress,
         analyze,
         finish,
-        import_during_the_passes,
     )
     from lterror.analysis.inputs import as_runs, reference_pixels, refuse_identical_runs
     from lterror.analysis.kernel import Partial, Plan
@@ -342,7 +341,6 @@ def add_runs(descriptor: str | os.PathLike, runs, *, reference=None, relative: b
     indices = list(range(n_old, len(run_list)))
     with _progress(progress) as bar:
         advance = _advancer(bar, "decoding", len(indices))
-        import_during_the_passes()
         parts = driver.decode(plan, indices, contexts=contexts, progress=advance)
     fresh = Partial(MeanAccumulator(shape, planar=total.mean.planar), errors=plan.accumulators(contexts))
     for part in parts:

@@ -20,8 +20,6 @@ themselves), or OpenBLAS's own threads spin against the driver's.
 
 from __future__ import annotations
 
-import contextlib
-import functools
 import math
 import sys
 import threading
@@ -41,7 +39,7 @@ from lterror.region import Region
 from lterror.spectrum import SpectrumOperator
 
 __all__ = ["BIAS_GROUPS", "Cache", "FileCache", "MemoryCache", "Partial", "Plan", "SharedDecoding", "ThreadDriver",
-           "analysis_environment", "batch_order", "decode_chunk", "decode_order", "keep_freed_heap", "read_planes", "region_luminance", "single_threaded_blas", "small_pages", "error_chunk", "merge_errors", "open_cache"]
+           "batch_order", "decode_chunk", "decode_order", "keep_freed_heap", "read_planes", "region_luminance", "release_freed_heap", "single_threaded_blas", "with_single_threaded_blas", "error_chunk", "merge_errors", "open_cache"]
 
 #: groups of runs for the jackknife interval of bias2 (run index mod 10)
 BIAS_GROUPS = 10
@@ -56,6 +54,21 @@ def single_threaded_blas():
 
         return contextlib.nullcontext()
     return threadpool_limits(limits=1, user_api="blas")
+
+
+def with_single_threaded_blas(function):
+    """Run ``function`` with BLAS on one thread (:func:`single_threaded_blas`): the analysis has its
+    own threads, and OpenBLAS would start its threads inside every luminance product and dot
+    product of every worker, which spin waiting for each other (measured: 2x the CPU time of the
+    analysis on 2 cores)."""
+    import functools
+
+    @functools.wraps(function)
+    def wrapper(*args, **kwargs):
+        with single_threaded_blas():
+            return function(*args, **kwargs)
+
+    return wrapper
 
 
 def _nothing() -> None:
@@ -187,61 +200,26 @@ def _glibc():
 
     try:
         libc = ctypes.CDLL(None)
-        libc.gnu_get_libc_version  # glibc only: these mallopt parameters are its own
+        libc.gnu_get_libc_version  # glibc only: mallopt's parameters and malloc_trim are its own
     except (OSError, AttributeError):
         return None
     return libc
 
 
-_pages_lock = threading.Lock()
-_pages_users = 0
-_pages_before = True
+def release_freed_heap() -> None:
+    """Give the memory freed in this process back to the kernel now (glibc's ``malloc_trim``;
+    elsewhere a no-op).
 
-
-@contextlib.contextmanager
-def small_pages():
-    """A context in which numpy does not ask the kernel for transparent huge pages
-    (``madvise(MADV_HUGEPAGE)``, numpy's default for every array of 4 MB or more), restored when
-    the last such context ends; without numpy's switch a no-op.
-
-    An analysis allocates its large accumulators as it goes (at 512 x 512 with a reference, each
-    thread's bias-group sums of 21 MB, its batch stacks of 8 MB, its mean of 6 MB), and each is
-    touched for the first time mid-pass. A huge page is zeroed, and where the host backs the
-    memory lazily (a VM) also faulted in, as one 2 MB piece while the thread waits: measured on
-    the 2-core VM at 400 x 512 x 512, 40 huge-page faults per analysis, and the first writes of
-    the bias-group sums took 120 ms of CPU against 13 ms with ordinary pages. The pages are
-    walked in order, so the TLB gains nothing that would pay for it."""
-    global _pages_users, _pages_before
-    try:
-        from numpy._core.multiarray import _set_madvise_hugepage as advise
-    except ImportError:  # a numpy without the switch: its allocations stay as they are
-        yield
-        return
-    with _pages_lock:
-        if _pages_users == 0:
-            _pages_before = advise(False)
-        _pages_users += 1
-    try:
-        yield
-    finally:
-        with _pages_lock:
-            _pages_users -= 1
-            if _pages_users == 0:
-                advise(_pages_before)
-
-
-def analysis_environment(function):
-    """Run ``function`` with BLAS on one thread (:func:`single_threaded_blas`: the analysis has
-    its own threads, and OpenBLAS would start its threads inside every luminance product and dot
-    product of every worker, which spin waiting for each other; measured: 2x the CPU time of the
-    analysis on 2 cores) and numpy's arrays in ordinary pages (:func:`small_pages`)."""
-
-    @functools.wraps(function)
-    def wrapper(*args, **kwargs):
-        with single_threaded_blas(), small_pages():
-            return function(*args, **kwargs)
-
-    return wrapper
+    :func:`keep_freed_heap` keeps freed memory for reuse during the passes. After them the
+    merged threads' states (90 MB at 512 x 512 with a reference, in another thread's malloc arena)
+    are not reused by what the main thread allocates, nor by the page cache the descriptor is
+    written into: those would take fresh pages, which on this VM cost 0.6 ms per MB when the
+    memory was in use a moment ago and 2-5 ms per MB when the host has taken it back. Measured at
+    400 x 512 x 512 with a reference, the work after the passes (finishing, saving, the summary):
+    0.296-0.341 s without, 0.229-0.384 s with (medians 0.31 and 0.25, six runs each)."""
+    libc = _glibc()
+    if libc is not None:
+        libc.malloc_trim(0)
 
 
 def read_planes(run: Run) -> list[np.ndarray] | None:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib
 import sys
+import threading
 from pathlib import Path
 
 import click
@@ -10,6 +12,17 @@ import click
 from lterror.cli._dask import cluster, dask_options
 
 from lterror.errors import InputError
+
+
+#: what the command imports after the passes (the statistics thread's, the summary's), ~45 ms
+#: that would lengthen the work after the passes; imported on a thread meanwhile (numpy's
+#: submodules random and ma load on first use: the bootstrap and np.unique ask for them)
+_LATER_MODULES = ("rich.console", "rich.table", "rich._emoji_codes", "lterror.stats", "numpy.random", "numpy.ma")
+
+
+def _import_summary_modules() -> None:
+    for module in _LATER_MODULES:
+        importlib.import_module(module)
 
 
 def _print_summary(descriptors, out_dir) -> None:
@@ -109,6 +122,8 @@ def analyze(runs, reference, relative, region, channels, spp, seconds, name, out
     from lterror.analysis import analyze_study
     from lterror.studydir import StudyDir
 
+    # the statistics' and the summary's modules are loaded while the runs are listed and decoded
+    threading.Thread(target=_import_summary_modules, name="lterror-imports", daemon=True).start()
     options = dict(reference=reference, relative=relative, region=region, channels=channels.lower(),
                    spp=spp, seconds=seconds, drop_nonfinite_runs=drop_nonfinite_runs, workers=workers,
                    cache_dir=cache_dir)
