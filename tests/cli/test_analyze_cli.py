@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from click.testing import CliRunner
 
 from lterror.cli import main
@@ -134,3 +135,17 @@ def test_unsafe_name_is_kept_in_json_and_slugified_for_the_file(tmp_path):
     (js,) = out.glob("*.json")
     assert js.parent == out and "/" not in js.stem and not js.stem.startswith(".")
     assert json.loads(js.read_text())["name"] == "../PT <b>/x"
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_a_full_stdout_is_one_message_without_a_made_up_file_name(tmp_path):
+    """The summary written to a full device: the system's message and the remedy, exit status 2
+    (an OSError without a file name once printed "lterror: error: lterror: No space left ...")."""
+    runs = _runs(tmp_path / "runs")
+    with open("/dev/full", "w") as full:
+        res = subprocess.run([str(LTERROR), "analyze", str(runs), "--out", str(tmp_path / "out")], stdout=full,
+                             stderr=subprocess.PIPE, text=True, timeout=300)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip().splitlines()[-1] == ("lterror: error: No space left on device; free disk space or "
+                                                   "choose another output folder")
+    assert "Traceback" not in res.stderr

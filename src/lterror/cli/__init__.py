@@ -39,7 +39,6 @@ def _os_error_message(exc: OSError) -> str:
     file, what the system said, and the usual remedy."""
     import errno
 
-    where = exc.filename if exc.filename is not None else "lterror"
     what = exc.strerror or str(exc)
     remedy = {errno.ENOSPC: "free disk space or choose another output folder",
               errno.EDQUOT: "free disk space or choose another output folder",
@@ -50,7 +49,9 @@ def _os_error_message(exc: OSError) -> str:
               errno.ENOTDIR: "a part of the path is a file, not a folder: check the path",
               errno.EISDIR: "it is a folder: give a file",
               errno.EEXIST: "it exists already: choose another name"}.get(exc.errno, "")
-    return f"{where}: {what}" + (f"; {remedy}" if remedy else "")
+    # without a file name (a write to stdout, say) the message is the system's alone
+    where = f"{exc.filename}: " if exc.filename is not None else ""
+    return f"{where}{what}" + (f"; {remedy}" if remedy else "")
 
 
 @contextlib.contextmanager
