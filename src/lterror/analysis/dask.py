@@ -36,8 +36,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from lterror.analysis.kernel import (BIAS_GROUPS, Partial, Plan, decode_chunk, error_chunk, keep_freed_heap, open_cache,
-                                     region_luminance)
+from lterror.analysis.kernel import (BIAS_GROUPS, Partial, Plan, decode_chunk, error_chunk, keep_freed_heap,
+                                     open_cache, region_luminance, single_threaded_blas)
 
 __all__ = ["CHUNKS_PER_WORKER", "DaskPasses"]
 
@@ -89,11 +89,7 @@ def _one_blas_thread(function):
     @functools.wraps(function)
     def task(*args, **kwargs):
         keep_freed_heap()  # the nanny's MALLOC_TRIM_THRESHOLD_ would otherwise map every plane afresh
-        try:
-            from threadpoolctl import threadpool_limits
-        except ImportError:
-            return function(*args, **kwargs)
-        with threadpool_limits(limits=1, user_api="blas"):
+        with single_threaded_blas():
             return function(*args, **kwargs)
 
     return task

@@ -20,6 +20,7 @@ themselves), or OpenBLAS's own threads spin against the driver's.
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import threading
@@ -61,7 +62,6 @@ def with_single_threaded_blas(function):
     own threads, and OpenBLAS would start its threads inside every luminance product and dot
     product of every worker, which spin waiting for each other (measured: 2x the CPU time of the
     analysis on 2 cores)."""
-    import functools
 
     @functools.wraps(function)
     def wrapper(*args, **kwargs):
@@ -242,12 +242,16 @@ def read_planes(run: Run) -> list[np.ndarray] | None:
     return None
 
 
-def decode_order(plan: Plan, indices: Sequence[int], *, with_contexts: bool) -> list[int]:
-    """The order in which :func:`decode_chunk` takes the runs ``indices``: :func:`batch_order`
-    where their errors are added (``with_contexts``), else as given."""
-    if not with_contexts:
-        return list(indices)
+def _error_order(plan: Plan, indices: Sequence[int]) -> list[int]:
+    """The order in which a chunk adds the errors of the runs ``indices``: :func:`batch_order` with
+    the plan's bias groups and the curve bins."""
     return batch_order(indices, groups=BIAS_GROUPS if plan.with_reference else 0, curves=True)
+
+
+def decode_order(plan: Plan, indices: Sequence[int], *, with_contexts: bool) -> list[int]:
+    """The order in which :func:`decode_chunk` takes the runs ``indices``: that of their errors
+    (:func:`batch_order`) where they are added (``with_contexts``), else as given."""
+    return _error_order(plan, indices) if with_contexts else list(indices)
 
 
 def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext] | None = None,
@@ -354,7 +358,7 @@ def error_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Error
     """Pass 2 over the runs ``indices`` (reference-less): their errors from the cached planes,
     each run's slot released once its errors are in (:meth:`Cache.release`)."""
     part = Partial(errors=plan.accumulators(contexts))
-    for i in batch_order(indices, groups=BIAS_GROUPS if plan.with_reference else 0, curves=True):
+    for i in _error_order(plan, indices):
         slot = cache.read(i)
         for c, ch in enumerate(plan.planes):
             part.errors[ch].add(i, slot[c], plan.runs[i].spp)
@@ -383,7 +387,6 @@ class SharedDecoding:
         self.plan = plan
         self.orders = [list(o) for o in orders]
         self.where = {i: (c, pos) for c, order in enumerate(self.orders) for pos, i in enumerate(order)}
-        self.front = [0] * len(self.orders)  # positions below are taken by the chunk's own thread
         self.ahead = [0] * len(self.orders)  # positions below are taken by its thread or a helper
         self.waiting = [0] * len(self.orders)  # runs decoded (or being decoded) for it, not yet taken
         self.decoded: dict[int, Future] = {}
@@ -394,7 +397,6 @@ class SharedDecoding:
         chunk, pos = self.where[index]
         with self.changed:
             future = self.decoded.pop(index, None)
-            self.front[chunk] = max(self.front[chunk], pos + 1)
             self.ahead[chunk] = max(self.ahead[chunk], pos + 1)
             if future is not None:
                 self.waiting[chunk] -= 1
