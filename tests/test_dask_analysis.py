@@ -4,15 +4,15 @@ both ways of the reference-less second pass; the warning for runs from hosts of 
 
 from __future__ import annotations
 
-import dataclasses
 import shutil
 import sqlite3
 
-import numpy as np
 import pytest
 
 from lterror.analysis import analyze, analyze_study
 from lterror.example import ExampleModel, write_example
+
+from descriptor_checks import assert_equal_descriptors
 
 BUDGET_SECONDS = 45.0
 
@@ -32,48 +32,6 @@ def ensemble(tmp_path_factory):
     # 40x24: not square, so "full" differs from "center"; 13 runs: chunks of unequal length
     runs = write_example(out, runs=13, spp=4, seed=3, model=ExampleModel(width=40, height=24))
     return runs, out / "reference.exr"
-
-
-def assert_equal_descriptors(a, b, rtol: float = 1e-12) -> None:
-    """Every field equal: numbers to ``rtol`` times the largest magnitude of their array (or the
-    scalar itself), everything else exactly; the colour channels' descriptors too."""
-    for f in dataclasses.fields(a):
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        if f.name == "channels":
-            assert x.keys() == y.keys()
-            for ch in x:
-                assert_equal_descriptors(x[ch], y[ch], rtol)
-            continue
-        if isinstance(x, (float, np.ndarray, tuple)) and not isinstance(x, bool) and x is not None:
-            x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
-            assert x.shape == y.shape, f.name
-            scale = np.nanmax(np.abs(x)) if np.isfinite(x).any() else 0.0
-            np.testing.assert_array_equal(np.isnan(x), np.isnan(y), err_msg=f.name)
-            assert np.nanmax(np.abs(x - y), initial=0.0) <= rtol * scale, (f.name, np.nanmax(np.abs(x - y)), scale)
-        else:
-            _assert_close(x, y, rtol, f.name)
-
-
-def _assert_close(x, y, rtol: float, where: str) -> None:
-    """Lists and dicts (the descriptor's records) item by item; floats to ``rtol`` of themselves."""
-    if isinstance(x, dict) and isinstance(y, dict):
-        assert x.keys() == y.keys(), where
-        for k in x:
-            _assert_close(x[k], y[k], rtol, f"{where}.{k}")
-    elif isinstance(x, (list, tuple)) and isinstance(y, (list, tuple)):
-        assert len(x) == len(y), where
-        for k, (a, b) in enumerate(zip(x, y)):
-            _assert_close(a, b, rtol, f"{where}[{k}]")
-    elif isinstance(x, float) and isinstance(y, float):
-        assert abs(x - y) <= rtol * abs(x) or (np.isnan(x) and np.isnan(y)), (where, x, y)
-    elif isinstance(x, np.ndarray) and x.dtype.kind == "f":
-        assert x.shape == y.shape, where
-        scale = np.nanmax(np.abs(x)) if np.isfinite(x).any() else 0.0
-        assert np.nanmax(np.abs(x - y), initial=0.0) <= rtol * scale, where
-    elif isinstance(x, np.ndarray):
-        np.testing.assert_array_equal(x, y, err_msg=where)
-    else:
-        assert x == y, where
 
 
 @pytest.mark.parametrize("with_reference", [True, False], ids=["reference", "refless"])

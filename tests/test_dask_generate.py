@@ -69,7 +69,7 @@ def test_same_seeds_and_bit_identical_images_as_local(tmp_path, client):
         assert np.array_equal(read_image(tmp_path / "local" / x["path"]), read_image(tmp_path / "dask" / y["path"]))
     # its analysis on the cluster equals its local analysis (the runs' seconds are this study's own)
     from lterror.analysis import analyze_study
-    from test_dask_analysis import assert_equal_descriptors
+    from descriptor_checks import assert_equal_descriptors
 
     pairs = list(zip(analyze_study(tmp_path / "dask"), analyze_study(tmp_path / "dask", client=client)))
     assert len(pairs) == 1

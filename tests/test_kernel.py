@@ -18,6 +18,8 @@ from lterror.analysis.kernel import Partial, decode_chunk, error_chunk
 from lterror.ensemble import ErrorAccumulator, ErrorContext, plane
 from lterror.spectrum import radial_operator
 
+from descriptor_checks import assert_equal_descriptors
+
 
 @pytest.mark.parametrize("relative", [False, True])
 def test_groups_and_curve_bins_merge_in_any_order(relative):
@@ -155,21 +157,6 @@ def test_chunks_through_pickles_give_the_threaded_numbers(tmp_path):
     assert errors.errors["G"].finalize(1 / 4).mse == pytest.approx(want.channels["G"].mse, rel=1e-12)
 
 
-def _fields_equal(a, b) -> None:
-    """Every array and number of two descriptors equal to the bit (the colour channels' too)."""
-    import dataclasses
-
-    for f in dataclasses.fields(a):
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        if f.name == "channels":
-            for ch in x:
-                _fields_equal(x[ch], y[ch])
-        elif isinstance(x, np.ndarray):
-            assert np.array_equal(x, y, equal_nan=True), f.name
-        elif isinstance(x, float):
-            assert x == y or (np.isnan(x) and np.isnan(y)), f.name
-
-
 def _slow_down_first_chunk(monkeypatch, seconds: float):
     """Make the thread of pass 1's chunk holding run 0 sleep ``seconds`` before each decode it does
     itself; returns that thread (a list, filled when the pass starts) and which thread decoded
@@ -213,7 +200,7 @@ def test_a_slow_thread_gets_help_with_decoding_and_the_numbers_do_not_change(mon
     helped = lterror.analyze(runs, **options)
     helpers = {i for i in range(0, 16, 2) if decoded_by[i] is not slow[0]}  # the slow thread's runs
     assert helpers, "the idle thread decoded none of the slow thread's runs"
-    _fields_equal(plain, helped)
+    assert_equal_descriptors(plain, helped, rtol=0.0)  # to the bit
 
 
 def test_an_error_in_a_run_another_thread_decoded_is_raised_for_that_run(monkeypatch, tmp_path):
