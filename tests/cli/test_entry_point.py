@@ -4,6 +4,7 @@ line of stdout and stderr, the atexit functions, the threads that are not daemon
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -78,3 +79,36 @@ lterror.cli.run()
 """
     res = _python(code)
     assert res.returncode == 1 and "a message for the user" in res.stderr
+
+
+def test_the_command_loads_numpy_with_one_blas_thread():
+    # lterror's package and its command line load without numpy, so that the script can set up
+    # OpenBLAS first; the user's own thread count is left alone
+    code = ("import sys, os, lterror.cli\n"
+            "assert 'numpy' not in sys.modules, 'lterror.cli loaded numpy'\n"
+            "lterror.cli.one_blas_thread()\n"
+            "import numpy\n"
+            "from threadpoolctl import threadpool_info\n"
+            "print(os.environ.get('OPENBLAS_NUM_THREADS'),"
+            " [i['num_threads'] for i in threadpool_info() if i['internal_api'] == 'openblas'])\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")}
+    ours = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert ours.returncode == 0, ours.stderr
+    assert ours.stdout.split(None, 1) == ["1", "[1]\n"]
+    theirs = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                            env={**env, "OMP_NUM_THREADS": "3"})
+    assert theirs.returncode == 0, theirs.stderr
+    assert theirs.stdout.startswith("None ")  # not set over the user's OMP_NUM_THREADS
+
+
+def test_the_package_names_load_on_first_use():
+    code = ("import sys, lterror\n"
+            "assert 'numpy' not in sys.modules\n"
+            "import lterror.convergence, lterror.report.convergence\n"  # the module of the same name
+            "assert callable(lterror.convergence) and lterror.convergence.__module__ == 'lterror.convergence'\n"
+            "from lterror import analyze, load, Descriptor, winner_map, bias_map, InputError\n"
+            "assert set(lterror.__all__) <= set(dir(lterror))\n"
+            "try:\n    lterror.no_such_name\nexcept AttributeError as exc:\n    print(exc)\n")
+    done = _python(code)
+    assert done.returncode == 0, done.stderr
+    assert "no attribute 'no_such_name'" in done.stdout

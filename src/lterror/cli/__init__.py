@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import os
 import sqlite3
 import sys
 import warnings
@@ -111,9 +112,30 @@ for _module, _attr in _PLOT_COMMANDS:
     main.commands["plot"].add_command(getattr(importlib.import_module(_module), _attr))
 
 
+#: the variables OpenBLAS takes its thread count from, in its order of precedence
+_BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def one_blas_thread() -> None:
+    """Load numpy with OpenBLAS on one thread, unless numpy is loaded already or the user set its
+    thread count (``OPENBLAS_NUM_THREADS``, ``GOTO_NUM_THREADS`` or ``OMP_NUM_THREADS``).
+
+    lterror's commands run BLAS on one thread (their own threads do the work:
+    :func:`lterror.analysis.kernel.single_threaded_blas`), but OpenBLAS starts one thread per
+    core when numpy loads, and each spins for about 0.1 s waiting for work that never comes:
+    measured, 0.1 s of the other core's CPU per ``lterror analyze`` on the 2-core VM (perf:
+    ``blas_thread_server``). The variable stays set, so the processes lterror starts (renderers,
+    Dask's local workers, which set it themselves) see it too."""
+    if "numpy" in sys.modules or any(os.environ.get(name) for name in _BLAS_THREAD_VARIABLES):
+        return
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+
+
 def run() -> None:
     """The ``lterror`` command (the installed script): :func:`main`, then the process ends
-    without the interpreter's teardown (:func:`_leave`). Call :func:`main` to stay in Python."""
+    without the interpreter's teardown (:func:`_leave`). Call :func:`main` to stay in Python.
+    numpy is loaded with BLAS on one thread (:func:`one_blas_thread`)."""
+    one_blas_thread()
     try:
         main()  # click's standalone mode ends with SystemExit, also on success
         code = 0
@@ -135,7 +157,6 @@ def _leave(code: int) -> None:
     into place) and took 40-45 ms after ``lterror analyze`` (370 modules, 32 000 objects),
     measured on the 2-core VM. Where CPython's hooks are missing, the ordinary exit."""
     import atexit
-    import os
     import threading
 
     shutdown, exit_functions = getattr(threading, "_shutdown", None), getattr(atexit, "_run_exitfuncs", None)
