@@ -347,3 +347,68 @@ def test_a_released_batch_is_made_again_with_the_same_numbers():
     assert b.variance_combined == pytest.approx(a.variance_combined, rel=1e-12)
     np.testing.assert_allclose(b.sdpp, a.sdpp, rtol=1e-13)
     np.testing.assert_allclose(b.bias_image, a.bias_image, rtol=1e-13)
+
+
+def _without_streamed_curves(monkeypatch):
+    """The threads keep their curve bins to the end and merge them (as Dask's chunks do)."""
+    from lterror.analysis import kernel
+
+    monkeypatch.setattr(kernel.ThreadDriver, "_streamed", staticmethod(lambda *a, **k: (None, None)))
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+@pytest.mark.parametrize("with_reference", [True, False], ids=["reference", "refless"])
+def test_curves_made_during_the_pass_equal_the_kept_bins(monkeypatch, workers, with_reference):
+    """The threads hand each MSE-versus-N bin to one CurveSums when they are done with it (with
+    the shifts of run 0 shared); the descriptor equals the one made from the bins kept to the end
+    and merged, to 1e-12 of each array's largest value, with non-finite runs dropped inside a bin
+    (run 5) and as the last run of one (run 7, bin 4 holds runs 6 and 7), RGB and relative."""
+    rng = np.random.default_rng(21)
+    truth = rng.uniform(0.5, 1.5, (16, 16, 3))
+    runs = list(truth + 0.3 * rng.standard_normal((40, 16, 16, 3)))
+    runs[5][2, 3, 1] = np.nan
+    runs[7][0, 0, 0] = np.inf
+    options = dict(spp=4, seconds=1, workers=workers, channels="rgb", relative=True, drop_nonfinite_runs=True,
+                   reference=truth if with_reference else None)
+    streamed = lterror.analyze(runs, **options)
+    _without_streamed_curves(monkeypatch)
+    kept = lterror.analyze(runs, **options)
+    assert [r["path"] for r in streamed.dropped_runs] == [r["path"] for r in kept.dropped_runs] and len(kept.dropped_runs) == 2
+    assert len(streamed.mse_vs_n_k) > 5
+    assert_equal_descriptors(streamed, kept)
+
+
+def test_a_thread_holds_one_curve_bin_between_batches(monkeypatch):
+    """With the curves made during the pass, a thread's accumulator keeps at most the bin it is
+    filling after each batch (not 2 log2(N) bins to the end), and every bin reaches the curves."""
+    from lterror.ensemble import ErrorAccumulator
+
+    held, flush = [], ErrorAccumulator.flush
+
+    def counted(self):
+        flush(self)
+        if self.curve_sink is not None:
+            held.append(len(self.bin_sum_d))
+
+    monkeypatch.setattr(ErrorAccumulator, "flush", counted)
+    rng = np.random.default_rng(5)
+    truth = rng.uniform(0.5, 1.5, (8, 8, 3))
+    runs = list(truth + 0.2 * rng.standard_normal((64, 8, 8, 3)))
+    d = lterror.analyze(runs, spp=4, seconds=1, workers=2, reference=truth)
+    assert held and max(held) <= 1 and held[-1] == 0
+    assert d.mse_vs_n_k[-1] == 64 and len(d.mse_vs_n_k) == 11  # 2, 3, 4, 6, 8, 11, 16, 23, 32, 45, 64
+
+
+def test_curve_sums_refuse_to_give_curves_before_every_bin_is_in():
+    from lterror.ensemble import CurveSums
+
+    # runs 0, 1 are bin 0, run 2 bin 1, run 3 bin 2, run 4 bin 3 (the grid 2, 3, 4, 6)
+    sums = CurveSums([[0, 2, 4], [1, 3]], np.zeros((2, 2)))
+    sums.hand_over(1, 0, np.ones((2, 2)), 1.0, 1)  # run 1; run 0, also of bin 0, is not in yet
+    with pytest.raises(RuntimeError, match="not handed over"):
+        sums.curves()
+    for chunk, b in ((0, 0), (0, 3), (1, 2), (0, 1)):  # bins 3 and 2 wait for bin 1
+        sums.hand_over(chunk, b, np.ones((2, 2)), 1.0, 1)
+    curves = sums.curves()
+    assert curves["mse_vs_n_k"].tolist() == [2.0, 3.0, 4.0, 5.0]
+    assert sums.count == 5 and sums.q == 5.0 and (sums.sum_d == 5.0).all()

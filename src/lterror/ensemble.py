@@ -18,7 +18,10 @@ scales by ``tau`` (``m_n``, spectra, ``V``) and ``tau**2`` (covariance), which i
 from __future__ import annotations
 
 import math
+import threading
+from collections import Counter
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 
@@ -222,6 +225,141 @@ def _curve_point(j: int) -> int:
     return max(j + 2, int(round(2.0 ** ((j + 2) / 2.0))))
 
 
+class CurveSums:
+    """The MSE-versus-N curves of one pass whose chunks of runs are accumulated at once (the
+    analysis's threads), made while the pass runs.
+
+    :class:`ErrorAccumulator` keeps one shifted sum per curve bin (``sum_n w (d_n - D)`` over the
+    bin's runs), 2 log2(N) planes per chunk until the chunks merge. Here each chunk hands a bin
+    over (:meth:`ErrorAccumulator.add` with ``curve_sink``) as soon as it has taken all its runs
+    of that bin, which it does early when it takes its runs bin by bin (:func:`batch_order` does),
+    and the bins are added to one running sum in bin order, chunk by chunk, as they become
+    complete; each point of the curves (:meth:`ErrorAccumulator._curves`'s formulas) is made then.
+    A chunk therefore holds one or two bins at a time, and nothing is left to merge or to sum at
+    the end: measured at 400 x 512^2 on 2 threads, peak RSS 219 against 265 MB (and flat in N) and
+    the command 1.5 % faster with a reference (2.437 against 2.473 s, means of 12 in alternated
+    order). The order of the additions is fixed, so the numbers do not depend on which chunk was
+    faster. All chunks' accumulators must share their shift ``D``
+    (:func:`lterror.analysis.kernel.common_shift`): their shifted sums then add as they are.
+
+    ``chunks`` are the chunks' run indices; ``shift_w`` is ``w D``, the weighted shift.
+    """
+
+    def __init__(self, chunks: Sequence[Sequence[int]], shift_w: np.ndarray):
+        self.expected = [Counter(curve_bin(i) for i in chunk) for chunk in chunks]
+        self._chunk_of = {min(chunk): c for c, chunk in enumerate(chunks) if len(chunk)}  # chunks are disjoint
+        #: bin -> the chunks that have runs in it
+        self._owners: dict[int, list[int]] = {}
+        for c, expected in enumerate(self.expected):
+            for b in expected:
+                self._owners.setdefault(b, []).append(c)
+        self._bins = sorted(self._owners)
+        self._next = 0  # position in _bins of the next bin to add
+        self._handed: dict[int, dict[int, tuple]] = {}
+        self._lock = threading.Lock()
+        self._adding = False
+        self.shift_w = shift_w
+        #: the running sums: of w (d - D), of q and of the runs, over the bins added so far
+        self.sum_d: np.ndarray | None = None
+        self.q = 0.0
+        self.count = 0
+        self.last_bin: int | None = None
+        self.points: tuple[list, list, list] = ([], [], [])  # k, proxy, naive
+
+    def chunk(self, indices: Sequence[int]) -> "ChunkCurves":
+        """The handle of the chunk whose runs are ``indices`` (one of the ``chunks`` given, in any order)."""
+        return ChunkCurves(self, self._chunk_of[min(indices)])
+
+    def hand_over(self, chunk: int, b: int, sum_d: np.ndarray | None, q: float, count: int) -> None:
+        """Chunk ``chunk`` has taken all its runs of bin ``b`` (``count`` added, whose shifted sum and
+        q are ``sum_d`` (None for none) and ``q``); add every bin that is complete now."""
+        with self._lock:
+            self._handed.setdefault(b, {})[chunk] = (sum_d, q, count)
+            if self._adding:
+                return  # the thread adding bins now takes this one too when its turn comes
+            self._adding = True
+        while True:
+            with self._lock:
+                ready = self._ready()
+                if ready is None:
+                    self._adding = False
+                    return
+            self._add_bin(*ready)
+
+    def _ready(self):
+        """The next bin and its chunks' parts, where all its chunks have handed it over (under the lock)."""
+        if self._next >= len(self._bins):
+            return None
+        b = self._bins[self._next]
+        handed = self._handed.get(b, {})
+        if len(handed) < len(self._owners[b]):
+            return None
+        self._next += 1
+        del self._handed[b]
+        return b, [handed[c] for c in sorted(handed)]
+
+    def _add_bin(self, b: int, parts: list[tuple]) -> None:
+        added = 0
+        for sum_d, q, count in parts:
+            if sum_d is not None:
+                if self.sum_d is None:
+                    self.sum_d = sum_d  # its own plane, handed over: 0 + x is x
+                else:
+                    self.sum_d += sum_d
+            self.q += q
+            self.count += count
+            added += count
+        if not added:
+            return  # a bin whose runs were all dropped (non-finite): no point, as without this object
+        self.last_bin = b
+        k = self.count
+        if k < 2:
+            return
+        ks, proxy, naive = self.points
+        pixels = self.sum_d.size
+        bias = self.shift_w + self.sum_d / k
+        ks.append(k)
+        proxy.append((self.q - float(np.vdot(self.sum_d, self.sum_d)) / k) / pixels / (k * (k - 1)))
+        naive.append(float(np.vdot(bias, bias)) / pixels)
+
+    def _require_complete(self) -> None:
+        if self._next < len(self._bins) or self._adding:
+            missing = self._bins[self._next:]
+            raise RuntimeError(f"CurveSums: the curve bins {missing[:5]} were not handed over by all their chunks")
+
+    def curves(self) -> dict:
+        """The curves, as :meth:`ErrorAccumulator._curves` gives them (once every bin is added)."""
+        self._require_complete()
+        if self.sum_d is None:
+            return {}
+        ks, proxy, naive = self.points
+        return {"mse_vs_n_k": np.array(ks, dtype=np.float64), "mse_vs_n_proxy": np.array(proxy),
+                "mse_vs_n_naive": np.array(naive)}
+
+
+class ChunkCurves:
+    """One chunk's side of a :class:`CurveSums`: which runs of each bin it has taken."""
+
+    def __init__(self, sums: CurveSums, chunk: int):
+        self.sums, self.chunk = sums, chunk
+        self.expected = sums.expected[chunk]
+        self.taken: Counter = Counter()
+        self.handed: set[int] = set()
+
+    def take(self, index: int) -> None:
+        """Run ``index`` has been added, or dropped (non-finite)."""
+        b = curve_bin(index)
+        if b in self.handed or self.taken[b] >= self.expected[b]:
+            raise ValueError(f"ChunkCurves: run {index} is not one of this chunk's runs still to come in bin {b}")
+        self.taken[b] += 1
+
+    def complete(self, pending: set[int] = frozenset()) -> list[int]:
+        """The bins taken in full and not handed over yet, but those in ``pending`` (bins of runs
+        still in the accumulator's batch)."""
+        return sorted(b for b, n in self.taken.items()
+                      if n == self.expected[b] and b not in self.handed and b not in pending)
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class EnsembleResult:
     """What :meth:`ErrorAccumulator.finalize` gives, with the descriptor's own field names.
@@ -358,6 +496,9 @@ class ErrorAccumulator:
     sum_power: np.ndarray | None = None
     sum_tiles: np.ndarray | None = None
     sum_dd: np.ndarray | None = None
+    #: with ``curves``: this chunk's side of a :class:`CurveSums`, to which each curve bin goes
+    #: once all the chunk's runs of it are in (None: the bins are kept until the end)
+    curve_sink: "ChunkCurves | None" = None
 
     def _allocate(self):
         shape = self.context.reference.shape
@@ -387,6 +528,8 @@ class ErrorAccumulator:
         return batch
 
     def __getstate__(self):
+        if self.curve_sink is not None:
+            raise TypeError("ErrorAccumulator: one with a curve_sink (the threads of one pass) cannot be pickled")
         self.flush()
         state = dict(self.__dict__)
         state.pop("_pending", None)
@@ -422,11 +565,15 @@ class ErrorAccumulator:
             self._allocate()
         if index in self.run_mse:
             raise ValueError(f"ErrorAccumulator.add: run {index} counted twice")
+        if self.curve_sink is not None:
+            self.curve_sink.take(index)  # added or dropped, it is one of the bin's runs done
         batch = self._batch()
         if not batch.native:
             plane, total = _weighted_plane(planes, weights, origin, self.context.reference.shape, frame_sum)
             if math.isfinite(total):
                 self._add_numpy(index, plane, spp)
+            else:
+                self._hand_over_bins()
             return total
         ctx = self.context
         row = len(batch.runs)
@@ -443,6 +590,7 @@ class ErrorAccumulator:
             planes, weights, height, width, origin[0], origin[1], ctx.reference, ctx.inverse, shift, first, x, s,
             frame_sum)
         if not math.isfinite(total):
+            self._hand_over_bins()  # a dropped run may complete a bin
             return total
         if first:
             self.shift_d = shift
@@ -498,12 +646,31 @@ class ErrorAccumulator:
         return cells
 
     def flush(self) -> None:
-        """Fold the pending batch into the sums (see the class docstring)."""
+        """Fold the pending batch into the sums (see the class docstring); with a ``curve_sink``,
+        hand over the curve bins that are complete then."""
         batch = self.__dict__.get("_pending")
-        if batch is None or not batch.runs:
+        if batch is not None and batch.runs:
+            if batch.native:
+                self._flush_native(batch)
+            else:
+                self._flush_numpy(batch)
+        self._hand_over_bins()
+
+    def _hand_over_bins(self) -> None:
+        """Give the curve bins whose runs are all done (and none still in the batch) to the
+        :class:`CurveSums` (with a ``curve_sink``; else nothing)."""
+        sink = self.curve_sink
+        if sink is None:
             return
-        if not batch.native:
-            return self._flush_numpy(batch)
+        batch = self.__dict__.get("_pending")
+        pending = {curve_bin(index) for index, *_ in batch.runs} if batch is not None else set()
+        for b in sink.complete(pending):
+            sink.handed.add(b)
+            sink.sums.hand_over(sink.chunk, b, self.bin_sum_d.pop(b, None), self.bin_q.pop(b, 0.0),
+                                self.bin_count.pop(b, 0))
+
+    def _flush_native(self, batch: "_Batch") -> None:
+        """:meth:`flush` with :mod:`lterror.native`'s kernel."""
         k = len(batch.runs)
         spp = [spp for _, spp, _, _ in batch.runs]
         coef = [spp * (mu - self.shift) for _, spp, mu, _ in batch.runs]
@@ -611,6 +778,15 @@ class ErrorAccumulator:
         overlap = self.run_mse.keys() & other.run_mse.keys()
         if overlap:
             raise ValueError(f"ErrorAccumulator.merge: runs {sorted(overlap)[:5]} counted twice")
+        if self.curve_sink is None:
+            self.curve_sink = other.curve_sink
+        elif other.curve_sink is not None and other.curve_sink.sums is not self.curve_sink.sums:
+            raise ValueError("ErrorAccumulator.merge: the accumulators hand their curve bins to different CurveSums")
+        if other.shift == self.shift and (other.shift_d is self.shift_d or np.array_equal(other.shift_d, self.shift_d)):
+            self._merge_same_shift(other)  # chunks given one shift (the threads of a pass): plain sums
+            return self
+        if self.curve_sink is not None:
+            raise ValueError("ErrorAccumulator.merge: accumulators with a curve_sink must share their shift")
         # re-express the other's shifted sum with this shift: x (mu - K1) = x (mu - K2) + (K2 - K1) x
         self.sum_e2_mu += other.sum_e2_mu + (other.shift - self.shift) * other.sum_e2
         self.sum_e2 += other.sum_e2
@@ -627,7 +803,7 @@ class ErrorAccumulator:
             return sum_d + count * c, q + 2.0 * float(np.vdot(c, sum_d)) + count * cc
 
         n_other = len(other.run_mse)
-        other_d = other._total_d()
+        other_d = other.total_d()
         if self.sum_dd is not None:  # per pixel: sum (w (d - D1))^2 = sum (w (d - D2))^2 + 2 c sum w (d - D2) + n c^2
             self.sum_dd += other.sum_dd + 2.0 * c * other_d + n_other * c * c
         self.sum_q += other.sum_q + 2.0 * float(np.vdot(c, other_d)) + n_other * cc
@@ -656,6 +832,35 @@ class ErrorAccumulator:
         self.run_spectrum.update(other.run_spectrum)
         return self
 
+    def _merge_same_shift(self, other: "ErrorAccumulator") -> None:
+        """:meth:`merge` where both have the same shifts ``K`` and ``D``: every sum adds as it is."""
+        for name in ("sum_e2_mu", "sum_e2", "sum_e4", "sum_power", "sum_tiles", "sum_dd", "sum_d"):
+            mine = getattr(self, name)
+            if mine is not None:
+                mine += getattr(other, name)
+        self.sum_q += other.sum_q
+        if self.groups:
+            for g in np.flatnonzero(other.group_count):
+                if self.group_count[g]:
+                    self.group_sum_d[g] += other.group_sum_d[g]
+                else:  # a group only the other chunk has (one thread's stripe holds half the groups)
+                    self.group_sum_d[g] = other.group_sum_d[g]
+                self.group_q[g] += other.group_q[g]
+            self.group_count += other.group_count
+        for b, other_d in other.bin_sum_d.items():
+            if b in self.bin_sum_d:
+                self.bin_sum_d[b] += other_d
+                self.bin_q[b] += other.bin_q[b]
+                self.bin_count[b] += other.bin_count[b]
+            else:
+                self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = other_d, other.bin_q[b], other.bin_count[b]
+        if other.curve_prefix is not None:
+            if self.curve_prefix is not None:
+                raise ValueError("ErrorAccumulator.merge: both accumulators hold a grown ensemble's curve prefix")
+            self.curve_prefix = other.curve_prefix
+        self.run_mse.update(other.run_mse)
+        self.run_spectrum.update(other.run_spectrum)
+
     def finalize(self, tau: float) -> "EnsembleResult":
         """The descriptor's arrays and scalars for the accumulated runs (:class:`EnsembleResult`)."""
         self.flush()
@@ -675,7 +880,7 @@ class ErrorAccumulator:
             if hi > lo:
                 bands[g] = spectra[ranks[lo:hi]].mean(axis=0)
         # proxy E(MSE) of the combined render (METHOD.md 4), in image units
-        sum_d = self._total_d()  # a sum over the groups or bins: made once for all that need it
+        sum_d = self.total_d()  # a sum over the groups or bins: made once for all that need it
         var_combined, bias2 = self._combined(sum_d, self.sum_q, n)
         return EnsembleResult(
             n=n, mse=mse, mse_variance=float(m.var(ddof=1)), rmse=math.sqrt(mse),
@@ -687,7 +892,7 @@ class ErrorAccumulator:
         """The where-in-the-image results of :class:`EnsembleResult` (issue 15), ``tau`` applied:
         ``w (Ybar - Y_ref) = w D + sum_n w (d_n - D) / n`` and its standard error
         ``sqrt((sum_n (w (d_n - D))^2 - (sum_n w (d_n - D))^2 / n) / (n (n - 1)))`` per pixel, with
-        ``sum_d`` the sum of :meth:`_total_d`."""
+        ``sum_d`` the sum of :meth:`total_d`."""
         from lterror.spectrum import full_plane
 
         h, w = self.sum_e2.shape
@@ -705,6 +910,10 @@ class ErrorAccumulator:
         first k runs, METHOD.md section 4) and ``mse_vs_n_naive`` (the MSE of their mean against
         the reference; meaningful only when the reference is not the mean of these runs).
         """
+        if self.curves and self.curve_sink is not None:
+            if self.bin_sum_d:
+                raise RuntimeError("ErrorAccumulator: curve bins were kept that belong to its CurveSums")
+            return self.curve_sink.sums.curves()
         if not self.curves or not self.bin_sum_d:
             return {}
         pixels = self.shift_d.size
@@ -734,6 +943,11 @@ class ErrorAccumulator:
         log2(N) planes become one. ``curves``: this accumulator's curves where they were made
         already (:meth:`finalize`'s ``mse_vs_n_*``; they do not depend on tau)."""
         self.flush()
+        if self.curve_sink is not None:
+            sums = self.curve_sink.sums
+            curves = sums.curves() if curves is None else curves
+            prefix = tuple(np.asarray(curves[key][:-1]) for key in ("mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_n_naive"))
+            return sums.last_bin, sums.sum_d, sums.q, sums.count, prefix
         bins = sorted(self.bin_sum_d)
         total = np.zeros_like(self.shift_d)
         for b in bins:
@@ -745,12 +959,28 @@ class ErrorAccumulator:
         return (bins[-1], total, math.fsum(self.bin_q[b] for b in bins), sum(self.bin_count[b] for b in bins),
                 prefix)
 
-    def _total_d(self) -> np.ndarray:
+    @property
+    def has_curve_sums(self) -> bool:
+        """Whether there are MSE-versus-N sums (bins kept here, or handed to a :class:`CurveSums`)."""
+        if self.curve_sink is not None:
+            return self.curve_sink.sums.sum_d is not None
+        return bool(self.bin_sum_d)
+
+    def total_d(self) -> np.ndarray:
         """``sum_n w (d_n - D)`` over all runs: kept as such, or (so that a run costs one array
-        addition per partition, not two) the sum over the bias groups or the curve bins."""
+        addition per partition, not two) the sum over the bias groups or the curve bins; with a
+        ``curve_sink``, the :class:`CurveSums`' running sum, once this accumulator holds all the
+        runs the curves have (the merged one). The caller must not write into it."""
         self.flush()
         if self.sum_d is not None:
             return self.sum_d
+        if self.curve_sink is not None:
+            sums = self.curve_sink.sums
+            sums.curves()  # raises unless every bin is in
+            if sums.count != len(self.run_mse):
+                raise RuntimeError(f"ErrorAccumulator.total_d: {len(self.run_mse)} runs here, {sums.count} in the "
+                                   "curves; merge the pass's chunks first")
+            return sums.sum_d
         if self.groups:
             return self.group_sum_d.sum(axis=0)
         return sum(self.bin_sum_d.values())
@@ -767,7 +997,7 @@ class ErrorAccumulator:
 
     def _bias2_interval(self, sum_d: np.ndarray) -> tuple[float, float] | None:
         """95 % interval of bias2: delete-a-group jackknife over the non-empty groups (Student t
-        with groups - 1 degrees of freedom) given :meth:`_total_d`'s ``sum_d``; None without groups
+        with groups - 1 degrees of freedom) given :meth:`total_d`'s ``sum_d``; None without groups
         or when a group's removal would leave fewer than two runs."""
         if not self.groups or self.group_count is None:
             return None

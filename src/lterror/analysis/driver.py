@@ -21,7 +21,7 @@ import numpy as np
 
 from lterror.analysis.inputs import (as_runs, check_folder, reference_name, reference_pixels,
                                      refuse_identical_runs, refuse_repeated_runs)
-from lterror.analysis.kernel import (Plan, ThreadDriver, error_chunk, open_cache, region_luminance,
+from lterror.analysis.kernel import (Plan, ThreadDriver, open_cache, region_luminance,
                                      release_freed_heap, with_single_threaded_blas)
 from lterror.analysis.statistics import (extreme_runs, mean_error_spectra, noise_share, reference_noise, run_errors,
                                          statistics)
@@ -266,7 +266,8 @@ def analyze(
             if passes is not None:
                 total = passes.decode(contexts, progress=advance)
             else:
-                parts = driver.decode(plan, range(n), contexts=contexts, cache=cache, progress=advance)
+                parts = driver.decode(plan, range(n), contexts=contexts, cache=cache, progress=advance,
+                                      stream_curves=True)
                 total = _merge_into(parts.pop(0), parts)
             refuse_identical_runs(run_list, total.sums)
 
@@ -288,8 +289,7 @@ def analyze(
                 if passes is not None:
                     total.merge(passes.errors(contexts, kept, progress=advance))
                 else:
-                    _merge_into(total, driver.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts,
-                                                                            cache=cache, progress=advance), kept))
+                    _merge_into(total, driver.errors(plan, kept, contexts=contexts, cache=cache, progress=advance))
             # the single runs the descriptor shows: from a cache that still holds them (a file),
             # else decoded once more, on the threads (workers); pass 2 released the memory cache's
             # slots as it went

@@ -69,7 +69,7 @@ def state_arrays(total, channel: str, *, copy: bool = True, result=None) -> dict
         value = getattr(acc, key)
         if value is not None:
             st[key] = value
-    if acc.bin_sum_d:
+    if acc.has_curve_sums:
         # the curves compactly: the runs' sums up to the last bin's end and the points before it
         curves = None if result is None else {key: getattr(result, key) for key in
                                               ("mse_vs_n_k", "mse_vs_n_proxy", "mse_vs_n_naive")}

@@ -31,7 +31,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from lterror.analysis.cache import Cache, FileCache, MemoryCache, open_cache
-from lterror.ensemble import (BATCH, LUMINANCE_WEIGHTS, ErrorAccumulator, ErrorContext, MeanAccumulator,
+from lterror.ensemble import (BATCH, LUMINANCE_WEIGHTS, CurveSums, ErrorAccumulator, ErrorContext, MeanAccumulator,
                               curve_bin, plane, weighted_plane_into)
 from lterror.errors import InputError
 from lterror.io.images import EXR_SUFFIXES
@@ -40,7 +40,7 @@ from lterror.region import Region
 from lterror.spectrum import SpectrumOperator
 
 __all__ = ["BIAS_GROUPS", "Cache", "FileCache", "MemoryCache", "Partial", "Plan", "SharedDecoding", "ThreadDriver",
-           "batch_order", "decode_chunk", "decode_order", "keep_freed_heap", "read_planes", "region_luminance", "release_freed_heap", "single_threaded_blas", "with_single_threaded_blas", "error_chunk", "merge_errors", "open_cache"]
+           "batch_order", "common_shift", "decode_chunk", "decode_order", "keep_freed_heap", "read_planes", "region_luminance", "release_freed_heap", "single_threaded_blas", "with_single_threaded_blas", "error_chunk", "merge_errors", "open_cache"]
 
 #: groups of runs for the jackknife interval of bias2 (run index mod 10)
 BIAS_GROUPS = 10
@@ -97,12 +97,19 @@ class Plan:
         """The error contexts of the planes given the reference's region planes."""
         return {ch: ErrorContext(reference_planes[ch], self.relative, self.operator) for ch in self.planes}
 
-    def accumulators(self, contexts: dict[str, ErrorContext]) -> dict[str, ErrorAccumulator]:
+    def accumulators(self, contexts: dict[str, ErrorContext], *, shifts: dict | None = None,
+                     curve_sink=None) -> dict[str, ErrorAccumulator]:
         """Fresh error accumulators: with a reference, with the bias groups; the Y plane keeps
-        the MSE-versus-N curves."""
+        the MSE-versus-N curves (handing its bins to ``curve_sink`` where given). ``shifts``
+        (:func:`common_shift`) gives every plane's shifts ``K`` and ``D``; else each accumulator
+        takes its first run's."""
         groups = BIAS_GROUPS if self.with_reference else 0
+        shifts = shifts or {}
         return {ch: ErrorAccumulator(contexts[ch], groups=groups, curves=ch == "Y",
-                                     tiles=self.tiles if ch == "Y" else None) for ch in self.planes}
+                                     tiles=self.tiles if ch == "Y" else None,
+                                     shift=shifts[ch][0] if ch in shifts else None,
+                                     shift_d=shifts[ch][1] if ch in shifts else None,
+                                     curve_sink=curve_sink if ch == "Y" else None) for ch in self.planes}
 
 
 @dataclass
@@ -145,10 +152,12 @@ def merge_errors(into: dict[str, ErrorAccumulator], other: dict[str, ErrorAccumu
 
 def batch_order(indices: Sequence[int], *, groups: int, curves: bool) -> list[int]:
     """``indices`` in the order that fills the error accumulators' batches with runs of one bias
-    group and curve bin (so that a batch's shifted sums go to one cell, with one product):
-    by ``index mod groups``, then curve bin, then index. The order changes float rounding only."""
+    group and curve bin (so that a batch's shifted sums go to one cell, with one product): by
+    curve bin, then ``index mod groups``, then index. Bin by bin, a chunk is done with a bin early
+    (its sum can go to a :class:`~lterror.ensemble.CurveSums` then). The order changes float
+    rounding only."""
     def key(i):
-        return (i % groups if groups else 0, curve_bin(i) if curves else 0, i)
+        return (curve_bin(i) if curves else 0, i % groups if groups else 0, i)
 
     return sorted(indices, key=key)
 
@@ -248,6 +257,37 @@ def _error_order(plan: Plan, indices: Sequence[int]) -> list[int]:
     return batch_order(indices, groups=BIAS_GROUPS if plan.with_reference else 0, curves=True)
 
 
+def common_shift(plan: Plan, contexts: dict[str, ErrorContext], planes: Sequence[np.ndarray], spp: float, *,
+                 cached: bool = False) -> dict[str, tuple[float, np.ndarray]] | None:
+    """The shifts that every chunk of one pass shares: one run's ``d = Y - Y_ref`` (region plane,
+    per analysed plane) as ``D`` and its ``mu = spp mean((w d)^2)`` as ``K``, what an accumulator
+    takes from its first run otherwise. ``planes``: the run's channel planes (the frame's), or with
+    ``cached`` its analysed planes in the region (a cache slot). Chunks with one shift merge by
+    plain sums (:meth:`ErrorAccumulator.merge`) and can hand their curve bins to one
+    :class:`~lterror.ensemble.CurveSums`. None where the run has a non-finite pixel there."""
+    region = plan.region
+    shifts = {}
+    for c, ch in enumerate(plan.planes):
+        ctx = contexts[ch]
+        if cached:
+            d = np.subtract(planes[c], ctx.reference)
+        elif ch == "Y":
+            y = np.empty(ctx.reference.shape)
+            lum = planes[:1] if len(planes) == 1 else planes[:3]
+            weighted_plane_into(lum, (1.0,) if len(planes) == 1 else LUMINANCE_WEIGHTS, y,
+                                origin=(region.top, region.left))
+            d = np.subtract(y, ctx.reference, out=y)
+        else:
+            d = np.subtract(planes["RGB".index(ch)][region.rows, region.cols], ctx.reference, dtype=np.float64)
+        x = d if ctx.inverse is None else d * ctx.inverse
+        flat = x.reshape(-1)
+        mu = spp * float(np.dot(flat, flat)) / flat.size
+        if not (math.isfinite(mu) and np.isfinite(d).all()):
+            return None
+        shifts[ch] = (mu, d)
+    return shifts
+
+
 def decode_order(plan: Plan, indices: Sequence[int], *, with_contexts: bool) -> list[int]:
     """The order in which :func:`decode_chunk` takes the runs ``indices``: that of their errors
     (:func:`batch_order`) where they are added (``with_contexts``), else as given."""
@@ -256,7 +296,8 @@ def decode_order(plan: Plan, indices: Sequence[int], *, with_contexts: bool) -> 
 
 def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext] | None = None,
                  cache: Cache | None = None, progress: Callable[[], None] = _nothing,
-                 shared: "SharedDecoding | None" = None) -> Partial:
+                 shared: "SharedDecoding | None" = None, shifts: dict | None = None,
+                 curves: CurveSums | None = None) -> Partial:
     """Pass 1 over the runs ``indices``: decode each once; with ``contexts`` (a reference) add its
     errors (in :func:`batch_order`), else write its region planes to ``cache``. With ``shared``
     (:meth:`ThreadDriver.decode`) a run's planes may come from another thread, and this one
@@ -268,13 +309,18 @@ def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Erro
     numpy) makes the luminance, its sum over the frame (the finite check, before the run counts)
     and, with a reference, the error and everything the accumulator needs per pixel; without one
     the luminance goes straight into the run's cache slot where the cache is memory. The mean
-    image adds the planes in float64, :data:`~lterror.ensemble.BATCH` runs at a time."""
+    image adds the planes in float64, :data:`~lterror.ensemble.BATCH` runs at a time.
+
+    ``shifts`` and ``curves``: the shifts every chunk shares (:func:`common_shift`) and the
+    :class:`~lterror.ensemble.CurveSums` the Y accumulator hands its curve bins to (the threads of
+    :meth:`ThreadDriver.decode`)."""
     keep_freed_heap()
     height, width, n_channels = plan.shape
     region = plan.region
     origin = (region.top, region.left)
     part = Partial(MeanAccumulator(plan.shape, planar=True),
-                   errors={} if contexts is None else plan.accumulators(contexts))
+                   errors={} if contexts is None else plan.accumulators(
+                       contexts, shifts=shifts, curve_sink=None if curves is None else curves.chunk(indices)))
     buffer = None if isinstance(cache, MemoryCache) else np.empty(region.size)
     indices = decode_order(plan, indices, with_contexts=contexts is not None)
     try:
@@ -283,6 +329,8 @@ def decode_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Erro
         if shared is not None:
             shared.abandon()
         raise
+    if curves is not None:
+        part.errors["Y"].flush()  # its last bins go to the CurveSums from this thread, not at the merge
     if shared is not None:
         shared.help()
     return part
@@ -354,10 +402,13 @@ def _check_shape(plan: Plan, run: Run, shape: tuple[int, ...], planes: Sequence[
 
 
 def error_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, ErrorContext], cache: Cache,
-                progress: Callable[[], None] = _nothing) -> Partial:
+                progress: Callable[[], None] = _nothing, shifts: dict | None = None,
+                curves: CurveSums | None = None) -> Partial:
     """Pass 2 over the runs ``indices`` (reference-less): their errors from the cached planes,
-    each run's slot released once its errors are in (:meth:`Cache.release`)."""
-    part = Partial(errors=plan.accumulators(contexts))
+    each run's slot released once its errors are in (:meth:`Cache.release`). ``shifts`` and
+    ``curves`` as for :func:`decode_chunk`."""
+    part = Partial(errors=plan.accumulators(contexts, shifts=shifts,
+                                            curve_sink=None if curves is None else curves.chunk(indices)))
     for i in _error_order(plan, indices):
         slot = cache.read(i)
         for c, ch in enumerate(plan.planes):
@@ -365,6 +416,8 @@ def error_chunk(plan: Plan, indices: Sequence[int], *, contexts: dict[str, Error
         del slot  # the accumulators copy what they keep (their batch buffers)
         cache.release(i)
         progress()
+    if curves is not None:
+        part.errors["Y"].flush()
     return part
 
 
@@ -453,13 +506,47 @@ class ThreadDriver:
             return [f.result() for f in [pool.submit(chunk, s) for s in stripes]]
 
     def decode(self, plan: Plan, items: Sequence[int], *, contexts: dict[str, ErrorContext] | None = None,
-               cache: Cache | None = None, progress: Callable[[], None] = _nothing) -> list[Partial]:
+               cache: Cache | None = None, progress: Callable[[], None] = _nothing,
+               stream_curves: bool = False) -> list[Partial]:
         """Pass 1 (:func:`decode_chunk`) over ``items``, one chunk per thread, with the decoding
-        shared at the chunks' ends (:class:`SharedDecoding`); the partial states in thread order."""
+        shared at the chunks' ends (:class:`SharedDecoding`); the partial states in thread order.
+
+        ``stream_curves`` (with ``contexts``, fresh accumulators): the chunks share the shifts of
+        run 0 (``plan.first``; :func:`common_shift`) and make the MSE-versus-N curves as they go
+        (:class:`~lterror.ensemble.CurveSums`), where run 0 is one of ``items`` and finite."""
         stripes = self.stripes(items)
         shared = None
         if len(stripes) > 1:
             shared = SharedDecoding(plan, [decode_order(plan, s, with_contexts=contexts is not None)
                                            for s in stripes])
+        shifts = curves = None
+        if stream_curves and contexts is not None and plan.first is not None and 0 in items:
+            shifts, curves = self._streamed(plan, contexts, stripes, _planes(plan, plan.runs[0], 0), plan.runs[0].spp,
+                                            cached=False)
         return self.map(lambda chunk: decode_chunk(plan, chunk, contexts=contexts, cache=cache, progress=progress,
-                                                   shared=shared), items)
+                                                   shared=shared, shifts=shifts, curves=curves), items)
+
+    def errors(self, plan: Plan, items: Sequence[int], *, contexts: dict[str, ErrorContext], cache: Cache,
+               progress: Callable[[], None] = _nothing) -> list[Partial]:
+        """Pass 2 (:func:`error_chunk`) over ``items``, one chunk per thread, sharing the shifts of
+        the first item's cached planes and making the curves as they go (as :meth:`decode` with
+        ``stream_curves``); the partial states in thread order."""
+        shifts = curves = None
+        if items:
+            first = items[0]
+            shifts, curves = self._streamed(plan, contexts, self.stripes(items), cache.read(first),
+                                            plan.runs[first].spp, cached=True)
+        return self.map(lambda chunk: error_chunk(plan, chunk, contexts=contexts, cache=cache, progress=progress,
+                                                  shifts=shifts, curves=curves), items)
+
+    @staticmethod
+    def _streamed(plan: Plan, contexts, stripes, planes, spp: float, *, cached: bool):
+        """The shared shifts and the :class:`~lterror.ensemble.CurveSums` of a pass (None, None
+        where the run giving the shifts is not finite)."""
+        shifts = common_shift(plan, contexts, planes, spp, cached=cached)
+        if shifts is None:
+            return None, None
+        y = contexts["Y"]
+        d = shifts["Y"][1]
+        shift_w = d if y.inverse is None else d * y.inverse
+        return shifts, CurveSums([_error_order(plan, s) for s in stripes], shift_w)

@@ -81,7 +81,7 @@ def mean_error_spectra(plan, context: ErrorContext, acc, kept: Sequence[int], me
     if not getattr(acc, "groups", 0) or acc.group_count is None:
         return out
     n = int(acc.group_count.sum())
-    total = acc.group_sum_d.sum(axis=0)
+    total = acc.total_d()  # all runs' (the curves' running sum where the threads made them)
     used = [g for g in range(acc.groups) if acc.group_count[g] > 0 and n - acc.group_count[g] >= 2]
     if len(used) < 2:
         return out
