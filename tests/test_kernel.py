@@ -358,16 +358,19 @@ def _without_streamed_curves(monkeypatch):
 
 @pytest.mark.parametrize("workers", [1, 2, 3])
 @pytest.mark.parametrize("with_reference", [True, False], ids=["reference", "refless"])
-def test_curves_made_during_the_pass_equal_the_kept_bins(monkeypatch, workers, with_reference):
+@pytest.mark.parametrize("bad", [(5, 7), (0, 7)], ids=["inside", "run0"])
+def test_curves_made_during_the_pass_equal_the_kept_bins(monkeypatch, workers, with_reference, bad):
     """The threads hand each MSE-versus-N bin to one CurveSums when they are done with it (with
     the shifts of run 0 shared); the descriptor equals the one made from the bins kept to the end
     and merged, to 1e-12 of each array's largest value, with non-finite runs dropped inside a bin
-    (run 5) and as the last run of one (run 7, bin 4 holds runs 6 and 7), RGB and relative."""
+    (run 5) and as the last run of one (run 7, bin 4 holds runs 6 and 7), RGB and relative. With
+    run 0 non-finite, a reference's pass keeps its bins (no shared shift) and pass 2 shares the
+    first kept run's."""
     rng = np.random.default_rng(21)
     truth = rng.uniform(0.5, 1.5, (16, 16, 3))
     runs = list(truth + 0.3 * rng.standard_normal((40, 16, 16, 3)))
-    runs[5][2, 3, 1] = np.nan
-    runs[7][0, 0, 0] = np.inf
+    runs[bad[0]][2, 3, 1] = np.nan
+    runs[bad[1]][0, 0, 0] = np.inf
     options = dict(spp=4, seconds=1, workers=workers, channels="rgb", relative=True, drop_nonfinite_runs=True,
                    reference=truth if with_reference else None)
     streamed = lterror.analyze(runs, **options)
