@@ -816,20 +816,7 @@ class ErrorAccumulator:
                 self.group_sum_d[g] += moved_d
                 self.group_q[g] += moved_q
             self.group_count += other.group_count
-        for b, other_d in other.bin_sum_d.items():
-            moved_d, moved_q = moved(other_d, other.bin_q[b], other.bin_count[b])
-            if b in self.bin_sum_d:
-                self.bin_sum_d[b] += moved_d
-                self.bin_q[b] += moved_q
-                self.bin_count[b] += other.bin_count[b]
-            else:
-                self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = moved_d, moved_q, other.bin_count[b]
-        if other.curve_prefix is not None:
-            if self.curve_prefix is not None:
-                raise ValueError("ErrorAccumulator.merge: both accumulators hold a grown ensemble's curve prefix")
-            self.curve_prefix = other.curve_prefix
-        self.run_mse.update(other.run_mse)
-        self.run_spectrum.update(other.run_spectrum)
+        self._merge_bins_and_runs(other, moved)
         return self
 
     def _merge_same_shift(self, other: "ErrorAccumulator") -> None:
@@ -847,13 +834,20 @@ class ErrorAccumulator:
                     self.group_sum_d[g] = other.group_sum_d[g]
                 self.group_q[g] += other.group_q[g]
             self.group_count += other.group_count
+        self._merge_bins_and_runs(other)
+
+    def _merge_bins_and_runs(self, other: "ErrorAccumulator", moved=None) -> None:
+        """The end of :meth:`merge`: the other's curve bins (through ``moved``, the shift's
+        correction, where the shifts differ), its curve prefix and its runs' MSEs and spectra."""
         for b, other_d in other.bin_sum_d.items():
+            count = other.bin_count[b]
+            d, q = (other_d, other.bin_q[b]) if moved is None else moved(other_d, other.bin_q[b], count)
             if b in self.bin_sum_d:
-                self.bin_sum_d[b] += other_d
-                self.bin_q[b] += other.bin_q[b]
-                self.bin_count[b] += other.bin_count[b]
+                self.bin_sum_d[b] += d
+                self.bin_q[b] += q
+                self.bin_count[b] += count
             else:
-                self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = other_d, other.bin_q[b], other.bin_count[b]
+                self.bin_sum_d[b], self.bin_q[b], self.bin_count[b] = d, q, count
         if other.curve_prefix is not None:
             if self.curve_prefix is not None:
                 raise ValueError("ErrorAccumulator.merge: both accumulators hold a grown ensemble's curve prefix")
