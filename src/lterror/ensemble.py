@@ -190,6 +190,10 @@ class ErrorContext:
         if self.relative:
             self.inverse = 1.0 / (self.reference + RELATIVE_EPSILON)
 
+    def weighted(self, c: np.ndarray) -> np.ndarray:
+        """``w c``: ``c / (Y_ref + 0.001)`` for relative errors, else ``c`` itself."""
+        return c if self.inverse is None else c * self.inverse
+
     def error(self, region: np.ndarray, spp: float, *, out: np.ndarray | None = None,
               difference: np.ndarray | None = None) -> np.ndarray:
         """``E_n / sqrt(tau)`` of METHOD.md 3.4 for one run's float64 region plane.
@@ -223,6 +227,21 @@ def curve_bin(index: int) -> int:
 def _curve_point(j: int) -> int:
     """The j-th point of the grid of :func:`curve_bin` (j = 0: 2), strictly increasing."""
     return max(j + 2, int(round(2.0 ** ((j + 2) / 2.0))))
+
+
+def _curve_values(sum_d: np.ndarray, q: float, k: int, shift_w: np.ndarray) -> tuple[float, float]:
+    """The MSE-versus-N curves at ``k >= 2`` runs from their sums: ``sum_d = sum_n w (d_n - D)``,
+    ``q = sum_n q_n`` and ``shift_w = w D``; (the proxy V_hat_k of METHOD.md section 4, the naive
+    MSE of their mean against the reference)."""
+    pixels = sum_d.size
+    bias = shift_w + sum_d / k
+    return ((q - float(np.vdot(sum_d, sum_d)) / k) / pixels / (k * (k - 1)), float(np.vdot(bias, bias)) / pixels)
+
+
+def _curve_arrays(ks: Sequence[int], proxy: Sequence[float], naive: Sequence[float]) -> dict:
+    """The curves' points as the descriptor's arrays."""
+    return {"mse_vs_n_k": np.array(ks, dtype=np.float64), "mse_vs_n_proxy": np.array(proxy),
+            "mse_vs_n_naive": np.array(naive)}
 
 
 class CurveSums:
@@ -316,11 +335,10 @@ class CurveSums:
         if k < 2:
             return
         ks, proxy, naive = self.points
-        pixels = self.sum_d.size
-        bias = self.shift_w + self.sum_d / k
+        p, m = _curve_values(self.sum_d, self.q, k, self.shift_w)
         ks.append(k)
-        proxy.append((self.q - float(np.vdot(self.sum_d, self.sum_d)) / k) / pixels / (k * (k - 1)))
-        naive.append(float(np.vdot(bias, bias)) / pixels)
+        proxy.append(p)
+        naive.append(m)
 
     def _require_complete(self) -> None:
         if self._next < len(self._bins) or self._adding:
@@ -332,9 +350,7 @@ class CurveSums:
         self._require_complete()
         if self.sum_d is None:
             return {}
-        ks, proxy, naive = self.points
-        return {"mse_vs_n_k": np.array(ks, dtype=np.float64), "mse_vs_n_proxy": np.array(proxy),
-                "mse_vs_n_naive": np.array(naive)}
+        return _curve_arrays(*self.points)
 
 
 class ChunkCurves:
@@ -762,10 +778,6 @@ class ErrorAccumulator:
             np.matmul(np.ones(len(spp)), squares, out=row)
             self.sum_dd += row.reshape(self.sum_dd.shape)
 
-    def _shift_w(self, c: np.ndarray) -> np.ndarray:
-        """``w c`` for a difference of shifts ``c``."""
-        return c if self.context.inverse is None else c * self.context.inverse
-
     def merge(self, other: "ErrorAccumulator") -> "ErrorAccumulator":
         self.flush()
         other.flush()
@@ -796,7 +808,7 @@ class ErrorAccumulator:
             self.sum_tiles += other.sum_tiles
         # the same for the shifted d: with c = w (D2 - D1), sum w (d - D1) = sum w (d - D2) + n c
         # and sum (w (d - D1))^2 = sum (w (d - D2))^2 + 2 <c, sum w (d - D2)> + n <c, c>
-        c = self._shift_w(other.shift_d - self.shift_d)
+        c = self.context.weighted(other.shift_d - self.shift_d)
         cc = float(np.vdot(c, c))
 
         def moved(sum_d, q, count):
@@ -895,7 +907,7 @@ class ErrorAccumulator:
             se = np.sqrt(np.maximum(self.sum_dd - sum_d * sum_d / n, 0.0) / (n * (n - 1)))
         return {"moment4": self.sum_e4 * (tau * tau / n), "spectrum_2d": full_plane(self.sum_power * (tau / n), h, w),
                 "tile_ese": None if self.sum_tiles is None else self.sum_tiles * (tau / n),
-                "bias_image": self._shift_w(self.shift_d) + sum_d / n, "bias_se": se}
+                "bias_image": self.context.weighted(self.shift_d) + sum_d / n, "bias_se": se}
 
     def _curves(self) -> dict:
         """The MSE-versus-N curves in input order, at the ends of the curve bins (and at N).
@@ -910,8 +922,7 @@ class ErrorAccumulator:
             return self.curve_sink.sums.curves()
         if not self.curves or not self.bin_sum_d:
             return {}
-        pixels = self.shift_d.size
-        shift = self._shift_w(self.shift_d)
+        shift = self.context.weighted(self.shift_d)
         s1 = np.zeros_like(self.shift_d)
         q, k = 0.0, 0
         ks, proxy, naive = ([list(a) for a in self.curve_prefix] if self.curve_prefix is not None
@@ -922,12 +933,11 @@ class ErrorAccumulator:
             k += self.bin_count[b]
             if k < 2:
                 continue
-            bias = shift + s1 / k
+            p, m = _curve_values(s1, q, k, shift)
             ks.append(k)
-            proxy.append((q - float(np.vdot(s1, s1)) / k) / pixels / (k * (k - 1)))
-            naive.append(float(np.vdot(bias, bias)) / pixels)
-        return {"mse_vs_n_k": np.array(ks, dtype=np.float64), "mse_vs_n_proxy": np.array(proxy),
-                "mse_vs_n_naive": np.array(naive)}
+            proxy.append(p)
+            naive.append(m)
+        return _curve_arrays(ks, proxy, naive)
 
     def compact_curves(self, curves: dict | None = None) -> tuple[int, np.ndarray, float, int,
                                                                    tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -985,7 +995,7 @@ class ErrorAccumulator:
         and ``w (Ybar - Y_ref) = w D + sum_n w (d_n - D) / n``."""
         pixels = sum_d.size
         spread = (sum_q - float(np.vdot(sum_d, sum_d)) / n) / pixels
-        bias = self._shift_w(self.shift_d) + sum_d / n
+        bias = self.context.weighted(self.shift_d) + sum_d / n
         var_combined = spread / (n * (n - 1))
         return var_combined, float(np.vdot(bias, bias)) / pixels - var_combined
 

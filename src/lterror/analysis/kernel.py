@@ -279,8 +279,7 @@ def common_shift(plan: Plan, contexts: dict[str, ErrorContext], planes: Sequence
             d = np.subtract(y, ctx.reference, out=y)
         else:
             d = np.subtract(planes["RGB".index(ch)][region.rows, region.cols], ctx.reference, dtype=np.float64)
-        x = d if ctx.inverse is None else d * ctx.inverse
-        flat = x.reshape(-1)
+        flat = ctx.weighted(d).reshape(-1)
         mu = spp * float(np.dot(flat, flat)) / flat.size
         if not (math.isfinite(mu) and np.isfinite(d).all()):
             return None
@@ -546,7 +545,4 @@ class ThreadDriver:
         shifts = common_shift(plan, contexts, planes, spp, cached=cached)
         if shifts is None:
             return None, None
-        y = contexts["Y"]
-        d = shifts["Y"][1]
-        shift_w = d if y.inverse is None else d * y.inverse
-        return shifts, CurveSums([_error_order(plan, s) for s in stripes], shift_w)
+        return shifts, CurveSums([_error_order(plan, s) for s in stripes], contexts["Y"].weighted(shifts["Y"][1]))
