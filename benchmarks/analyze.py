@@ -8,7 +8,15 @@ the outside, imports included:
   and takes one rfft2 of its luminance on ``--workers`` threads (what any exact analysis must at
   least do; BLAS on one thread, so that OpenBLAS's idle threads do not slow it down);
 - ``lterror analyze RUNS --reference REF --workers W --out TMP`` (one pass) and the same without
-  ``--reference`` (two passes through the reference-less cache), as a user runs them.
+  ``--reference`` (two passes through the reference-less cache), as a user runs them;
+- where the reference-less cache lives in memory, the cache's fresh memory alone: a Python process
+  that opens the same :class:`lterror.analysis.cache.MemoryCache` (N slots of the region's float64
+  luminance) and makes every slot resident on ``--workers`` threads, as pass 1 does (huge or 4 KB
+  pages, whichever is faster to touch), and nothing else. Its own time for that (imports left
+  out) added to the bound's is what an exact reference-less analysis costs at least with its runs
+  held in memory: on a virtual machine whose host takes freed memory back (free page reporting),
+  fresh memory costs from 0.04 to 3 ms per MB, and at 4000 x 256 x 256 that is 0.1 s to 6 s of CPU
+  that neither lterror's code nor the bound's pays otherwise.
 
 The contenders alternate ``--repeat`` times; each one's minimum wall time counts (the machine is
 shared), and the CPU time (user + system) of the same runs is printed beside it, with the median
@@ -54,6 +62,25 @@ def chunk(part):
         scipy.fft.rfft2(OpenEXR.File(p).channels()["RGB"].pixels @ w, workers=1)
 with ThreadPoolExecutor(workers) as pool:
     list(pool.map(chunk, [paths[k::workers] for k in range(workers)]))
+"""
+
+#: the cache's fresh memory alone: argv = n, size, workers, file for the seconds spent touching
+FRESH = """
+import sys, time
+from concurrent.futures import ThreadPoolExecutor
+from lterror.analysis.cache import MemoryCache
+n, size, workers = (int(a) for a in sys.argv[1:4])
+cache = MemoryCache(n, (1, size, size))
+def chunk(part):
+    for i in part:
+        cache.slot(i)[0, 0, 0] = 1.0
+t = time.perf_counter()
+with ThreadPoolExecutor(workers) as pool:
+    list(pool.map(chunk, [range(k, n, workers) for k in range(workers)]))
+elapsed = time.perf_counter() - t
+huge = cache.huge_pages
+cache.close()
+open(sys.argv[4], "w").write(f"{elapsed} {int(huge)}")
 """
 
 
@@ -124,15 +151,23 @@ def run(cmd: list[str], env: dict | None = None) -> dict:
     return {"wall": wall, "cpu": usage.ru_utime + usage.ru_stime, "rss": usage.ru_maxrss / 1024}
 
 
-def contenders(folder: Path, ref: Path, workers: int, out: Path) -> dict[str, list[str]]:
+def contenders(folder: Path, ref: Path, workers: int, out: Path, *, fresh: tuple[int, int] | None = None
+               ) -> dict[str, list[str]]:
+    """The commands, in the order they alternate. ``fresh`` = (N, region side): also the cache's
+    fresh memory alone, right after the bound, so that it meets the host as the reference-less
+    run does (the reference's run between them gives the host time to take the memory back)."""
     lterror = str(Path(sys.executable).with_name("lterror"))
     paths = sorted(str(p) for p in folder.glob("*.exr"))
     listing = out / "paths.txt"
     listing.write_text("\n".join(paths) + "\n")
     common = ["analyze", str(folder), "--workers", str(workers), "--name", "bench", "--out", str(out)]
-    return {"bound": [sys.executable, "-c", BOUND, str(listing), str(workers)],
-            "reference": [lterror, *common, "--reference", str(ref)],
-            "refless": [lterror, *common]}
+    cmds = {"bound": [sys.executable, "-c", BOUND, str(listing), str(workers)]}
+    if fresh is not None:
+        cmds["fresh"] = [sys.executable, "-c", FRESH, str(fresh[0]), str(fresh[1]), str(workers),
+                         str(out / "fresh.txt")]
+    cmds["reference"] = [lterror, *common, "--reference", str(ref)]
+    cmds["refless"] = [lterror, *common]
+    return cmds
 
 
 def cache_facts(n: int, size: int) -> tuple[int, str]:
@@ -159,8 +194,10 @@ def compare(folder: Path, ref: Path, args, n: int) -> None:
 
     env_bound = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     env_numpy = dict(os.environ, LTERROR_NO_KERNEL="1")
+    nbytes, place = cache_facts(n, args.size)
+    in_memory = place.startswith("in memory")
     with tempfile.TemporaryDirectory(prefix="lterror-bench-out-") as tmp:
-        cmds = contenders(folder, ref, args.workers, Path(tmp))
+        cmds = contenders(folder, ref, args.workers, Path(tmp), fresh=(n, args.size) if in_memory else None)
         if args.numpy:  # the same commands on the numpy passes, for the kernel's share
             cmds["reference-numpy"] = cmds["reference"]
             cmds["refless-numpy"] = cmds["refless"]
@@ -169,10 +206,12 @@ def compare(folder: Path, ref: Path, args, n: int) -> None:
         for _ in range(args.repeat):
             for key, cmd in cmds.items():
                 results[key].append(run(cmd, envs.get(key)))
+                if key == "fresh":
+                    touch, huge = (Path(tmp) / "fresh.txt").read_text().split()
+                    results[key][-1].update(touch=float(touch), huge=huge == "1", workers=args.workers)
     best = {k: min(v, key=lambda r: r["wall"]) for k, v in results.items()}
     cpu = {k: min(r["cpu"] for r in v) for k, v in results.items()}
     b = best["bound"]
-    nbytes, place = cache_facts(n, args.size)
     print(f"workers {args.workers}; {args.repeat} alternating repeats, each contender a fresh process timed "
           f"from outside (imports included); minimum wall time, minimum CPU time (user + system); "
           f"lterror runs its {native.describe()}")
@@ -187,17 +226,38 @@ def compare(folder: Path, ref: Path, args, n: int) -> None:
         line = (f"  {what + ':':39s} {r['wall']:6.2f} s  ratio {ratio:.2f} (goal <= {goal})  cpu {cpu[key]:6.2f} s "
                 f"(ratio {cpu_ratio:.2f})  peak RSS {rss:.0f} MB")
         if key == "refless":
-            in_memory = place.startswith("in memory")
             line += (f", {rss - nbytes / 2**20 * in_memory:.0f} MB without the cache "
                      f"(cache {nbytes / 1e9:.2f} GB, {place})")
         print(line + f"  (all: {_walls(results[key])}; {_paired(results[key], results['bound'])})")
         verdicts.append(ratio <= goal)
+    if "fresh" in results:
+        print(_fresh_lines(results, nbytes))
     for key, what in (("reference-numpy", "with a reference, numpy passes"), ("refless-numpy", "reference-less, numpy passes")):
         if key in best:
             r = best[key]
             print(f"  {what + ':':39s} {r['wall']:6.2f} s  ratio {r['wall'] / b['wall']:.2f}  cpu {cpu[key]:6.2f} s "
                   f"(ratio {cpu[key] / cpu['bound']:.2f})  (all: {_walls(results[key])})")
     print(f"  targets met: {'yes' if all(verdicts) else 'NO'}")
+
+
+def _fresh_lines(results: dict[str, list[dict]], nbytes: int) -> str:
+    """The cache's fresh memory alone, and the reference-less run against the bound plus it (each
+    repeat against the bound's and the fresh memory's runs of the same repeat)."""
+    fresh = results["fresh"]
+    touches = [r["touch"] for r in fresh]
+    mb = nbytes / 2**20
+    label, workers = "the cache's fresh memory alone:", results["fresh"][0].get("workers", 2)
+    lines = [f"  {label:39s} {min(touches):6.2f} s to make {nbytes / 1e9:.2f} GB resident "
+             f"({1e3 * min(touches) / mb:.2f}-{1e3 * max(touches) / mb:.2f} ms of wall time per MB on {workers} "
+             f"threads; {'huge pages in some' if any(r['huge'] for r in fresh) else '4 KB pages'}; "
+             f"all: {', '.join(f'{t:.2f}' for t in touches)})"]
+    floors = [b["wall"] + f["touch"] for b, f in zip(results["bound"], fresh)]
+    ratios = sorted(r["wall"] / f for r, f in zip(results["refless"], floors))
+    best = min(r["wall"] for r in results["refless"]) / min(floors)
+    lines.append(f"  {'reference-less against bound + that:':39s}        ratio {best:.2f} (minima), paired "
+                 f"{statistics.median(ratios):.2f} median, {ratios[0]:.2f}-{ratios[-1]:.2f}  (bound + fresh memory: "
+                 f"{', '.join(f'{f:.2f}' for f in floors)} s)")
+    return "\n".join(lines)
 
 
 def memory_series(root: Path, ref: Path, args, sizes: list[int]) -> None:
