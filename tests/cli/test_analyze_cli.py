@@ -72,6 +72,18 @@ def test_truncated_exr(tmp_path):
     _fails(["analyze", d], victim.name, "truncated or corrupt")
 
 
+def test_exr_cut_short_in_its_pixel_data(tmp_path):
+    # the bindings read the header, print a warning of their own and return a file of no parts;
+    # the message says so, and the file is not decoded a second time (one warning, not two)
+    d = _runs(tmp_path / "r", n=3, size=(64, 64))
+    victim = sorted(d.glob("*.exr"))[1]
+    data = victim.read_bytes()
+    victim.write_bytes(data[:len(data) * 7 // 10])
+    out = _fails(["analyze", d], victim.name, "read the header but not the pixel data", "truncated or corrupt",
+                 "render it again")
+    assert out.count("Warning:") <= 1, out
+
+
 def test_png(tmp_path):
     import cv2
 

@@ -34,7 +34,7 @@ from lterror.analysis.cache import Cache, FileCache, MemoryCache, open_cache
 from lterror.ensemble import (BATCH, LUMINANCE_WEIGHTS, CurveSums, ErrorAccumulator, ErrorContext, MeanAccumulator,
                               curve_bin, plane, weighted_plane_into)
 from lterror.errors import InputError
-from lterror.io.images import EXR_SUFFIXES
+from lterror.io.images import EXR_SUFFIXES, open_exr
 from lterror.io.runsets import Run
 from lterror.region import Region
 from lterror.spectrum import SpectrumOperator
@@ -239,11 +239,11 @@ def read_planes(run: Run) -> list[np.ndarray] | None:
     if run.array is not None or run.path.suffix.lower() not in EXR_SUFFIXES:
         return None
     try:
-        import OpenEXR
-
-        channels = OpenEXR.File(str(run.path), separate_channels=True).channels()
+        channels = open_exr(run.path, separate_channels=True).channels()
         names = "RGB" if all(c in channels for c in "RGB") else "Y"
         planes = [channels[c].pixels for c in names]
+    except InputError:
+        raise  # Run.read would say the same, after OpenEXR printed its warning a second time
     except Exception:  # noqa: BLE001 - Run.read says what is wrong with the file
         return None
     if all(p.dtype in (np.float16, np.float32) and p.ndim == 2 for p in planes):

@@ -89,12 +89,25 @@ def _eight_bit_message(p: Path, kind: str) -> str:
     )
 
 
-def _read_exr(p: Path) -> np.ndarray:
+def open_exr(p: Path, *, separate_channels: bool):
+    """``OpenEXR.File(p)``, or :class:`InputError` naming the file where the bindings read its
+    header but none of its pixel data: for a file cut short there they raise nothing, print a
+    warning of their own and return a file of no parts, whose ``channels()`` then fails with
+    "Invalid part index". Other failures raise as the bindings raise them."""
     import OpenEXR
 
+    f = OpenEXR.File(str(p), separate_channels=separate_channels)
+    if not f.parts:
+        raise InputError(f"{p}: OpenEXR read the header but not the pixel data ({p.stat().st_size} bytes); "
+                         "the file is truncated or corrupt, render it again")
+    return f
+
+
+def _read_exr(p: Path) -> np.ndarray:
     try:
-        f = OpenEXR.File(str(p), separate_channels=False)
-        channels = f.channels()
+        channels = open_exr(p, separate_channels=False).channels()
+    except InputError:
+        raise
     except Exception as exc:  # the bindings raise RuntimeError for truncated or corrupt files
         raise InputError(f"{p}: cannot decode OpenEXR file ({exc}); the file is truncated or corrupt, "
                          "render it again") from None
