@@ -28,7 +28,8 @@ in memory (its size and place are printed).
     python benchmarks/analyze.py [--runs 400] [--size 512] [--workers 2] [--repeat 3] [--numpy]
     python benchmarks/analyze.py --memory 100,400,1600        # peak RSS against N
     python benchmarks/analyze.py --runs 4000 --size 256 --data /tmp/lterror-bench --remove-data
-    python benchmarks/analyze.py --report --runs 400 --size 128        # lterror report, 4 x 400 runs
+    python benchmarks/analyze.py --report --runs 400 --size 128        # lterror report, 4 x 400 runs,
+                                                                       # against --workers 1
 
 Targets (issue 13): with a reference <= 1.15 x the bound, reference-less <= 1.3 x; peak RSS
 without the cache < 1.5 GB and flat in N; the report of 4 algorithms x 400 runs at 128^2 < 10 s.
@@ -298,14 +299,23 @@ def report_benchmark(root: Path, runs: int, size: int, repeat: int) -> None:
                  "--name", name, "--out", str(descriptors)])
     print(f"report data: {len(REPORT_MODELS)} algorithms x {runs} runs of {size}x{size} under {base} "
           f"(ready in {time.perf_counter() - t:.0f} s)")
-    results = []
+    # the default (figures saved on every core) against --workers 1 (all in the one process),
+    # alternating; the CPU time is the command's own, its worker processes' included
+    results: dict[str, list[dict]] = {"default": [], "one": []}
     with tempfile.TemporaryDirectory(prefix="lterror-bench-report-") as tmp:
-        for _ in range(repeat):
-            shutil.rmtree(Path(tmp) / "report", ignore_errors=True)
-            results.append(run([lterror, "report", str(descriptors), "--out", str(Path(tmp) / "report")]))
-    best = min(results, key=lambda r: r["wall"])
-    print(f"  lterror report: {best['wall']:.2f} s (goal < 10 s), cpu {best['cpu']:.2f} s, "
-          f"peak RSS {best['rss']:.0f} MB  (all: {_walls(results)})")
+        for i in range(repeat):
+            for key in (("default", "one") if i % 2 == 0 else ("one", "default")):
+                shutil.rmtree(Path(tmp) / "report", ignore_errors=True)
+                extra = ["--workers", "1"] if key == "one" else []
+                results[key].append(run([lterror, "report", str(descriptors), "--out", str(Path(tmp) / "report"),
+                                         *extra]))
+    for key, what in (("default", "lterror report:"), ("one", "lterror report --workers 1:")):
+        best = min(results[key], key=lambda r: r["wall"])
+        print(f"  {what:28s} {best['wall']:.2f} s{' (goal < 10 s)' if key == 'default' else ''}, "
+              f"cpu {best['cpu']:.2f} s, peak RSS {best['rss']:.0f} MB  (all: {_walls(results[key])})")
+    ratios = sorted(a["wall"] / b["wall"] for a, b in zip(results["default"], results["one"]))
+    print(f"  on every core against one: {min(r['wall'] for r in results['default']) / min(r['wall'] for r in results['one']):.2f}"
+          f" (minima), paired {statistics.median(ratios):.2f} median, {ratios[0]:.2f}-{ratios[-1]:.2f}")
 
 
 def main() -> None:

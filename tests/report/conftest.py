@@ -121,14 +121,13 @@ def quick_figures(monkeypatch):
     """The report's figures saved as a few placeholder bytes (drawing them takes most of a report's
     time): for tests of where the report writes, not of what it draws."""
     from lterror.io.atomic import atomic_write_bytes
-    from lterror.report import html
-    from lterror.report._style import plt
+    from lterror.report._style import FigureSaver, plt
 
-    def save_formats(fig, base, suffixes):
+    def save(self, fig, base, suffixes):
         plt.close(fig)
         paths = [Path(f"{base}{s}") for s in suffixes]
         for p in paths:
             atomic_write_bytes(p, f"placeholder {p.suffix}".encode())
         return paths
 
-    monkeypatch.setattr(html, "save_formats", save_formats)
+    monkeypatch.setattr(FigureSaver, "save", save)

@@ -102,7 +102,9 @@ def plot_mse_vs_n_cmd(descriptor, out, reference, proxy_only, integrand, n_runs,
               help="Write the report into an --out folder that holds files lterror did not write: files "
                    "at the report's own names (index.html, figures/...) are overwritten; nothing else is "
                    "touched and nothing lterror did not write is deleted.")
-def report(source, out, title, force):
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Processes that draw and save the figures at once (default: all cores).")
+def report(source, out, title, force, workers):
     """Write one self-contained HTML report for a study directory or a folder of descriptors.
 
     Per scene: the equal-time comparison table with intervals and verdicts, the ESE plot, SDpp side by
@@ -113,5 +115,5 @@ def report(source, out, title, force):
     """
     from lterror.report.html import report as write_report
 
-    path = write_report(source, out=out, title=title, force=force)
+    path = write_report(source, out=out, title=title, force=force, workers=workers)
     click.echo(f"report written to {path}")

@@ -51,7 +51,7 @@ from lterror.report import images as _images
 from lterror.report import maps as _maps
 from lterror.report._descriptors import load_for_figures
 from lterror.report._output import ReportFolder
-from lterror.report._style import palette, save_formats
+from lterror.report._style import FigureSaver, palette
 from lterror.report.compare import PER_SECOND_CAVEAT, Row, agreement_notes, compare
 from lterror.report.mse_vs_n import descriptor_curves, mse_vs_n_figure
 from lterror.report.plots import ese_figure, region_size
@@ -348,12 +348,20 @@ def _display_width(path: Path) -> int | None:
     return int.from_bytes(head[16:20], "big") // 2 if head[12:16] == b"IHDR" else None
 
 
-def _figure(path: Path, out: Path, alt: str, extra: Sequence[Path] = ()) -> dict[str, Any]:
-    """A figure's context: the image inline (its data: URI, base64 only, no user text), its display
-    width, alt text and links to its files beside the page. The caption is the template's."""
-    return {"src": _data_uri(path), "width": _display_width(path), "alt": alt,
+def _figure_context(path: Path, out: Path, alt: str, extra: Sequence[Path] = ()) -> dict[str, Any]:
+    """A figure's context: alt text and links to its files beside the page; the image inline (its
+    data: URI, base64 only, no user text) and its display width come from the file once it is
+    written (:func:`_inline`). The caption is the template's."""
+    return {"src": None, "width": None, "alt": alt, "path": path,
             "links": [{"href": p.relative_to(out).as_posix(), "label": p.suffix[1:].upper()}
                       for p in (path, *extra)]}
+
+
+def _inline(figures: Sequence[dict[str, Any]]) -> None:
+    """Fill in the image of each figure context of :func:`_figure_context`, from its written file."""
+    for fig in figures:
+        path = fig.pop("path")
+        fig["src"], fig["width"] = _data_uri(path), _display_width(path)
 
 
 def _fmt(x) -> str | None:
@@ -547,17 +555,24 @@ def _planned_files(sections: Sequence[_Section]) -> list[str]:
                              for base, suffixes in _section_figures(sec, i).values() for sfx in suffixes]
 
 
-def _section_context(sec: _Section, folder: ReportFolder, colors: dict, idx: int) -> dict[str, Any]:
-    """One section's data for section.html; writes its figures (and records them in the folder)."""
+def _section_context(sec: _Section, folder: ReportFolder, colors: dict, idx: int, saver: FigureSaver,
+                     shown: list[dict[str, Any]]) -> dict[str, Any]:
+    """One section's data for section.html; has ``saver`` write its figures (and records them in
+    the folder), and adds the context of each figure the page shows to ``shown``, whose images
+    :func:`_inline` fills in once the figures are written."""
     ds = sec.descriptors
     out = folder.path
     figures = _section_figures(sec, idx)
 
     def save(fig, key: str) -> list[Path]:
         base, suffixes = figures[key]
-        paths = save_formats(fig, out / base, suffixes)
+        paths = saver.save(fig, out / base, suffixes)
         folder.wrote(paths)
         return paths
+
+    def _figure(path: Path, out: Path, alt: str, extra: Sequence[Path] = ()) -> dict[str, Any]:
+        shown.append(_figure_context(path, out, alt, extra))
+        return shown[-1]
 
     refs = sorted({"mean of the runs (reference-less)" if str(d.reference) == "mean" else Path(d.reference).name
                    for d in ds})
@@ -633,7 +648,7 @@ def _settings_context(descriptors: Sequence) -> dict[str, Any]:
 
 
 def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
-           title: str | None = None, force: bool = False) -> Path:
+           title: str | None = None, force: bool = False, workers: int | None = None) -> Path:
     """Write the HTML report of a study directory or a folder of descriptors.
 
     Parameters
@@ -650,6 +665,9 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
     force : bool, optional
         Write into a folder that holds files lterror did not write: files at the report's own
         names are overwritten, nothing else is touched and nothing of the user's is deleted.
+    workers : int, optional
+        Processes that draw and save the figures at once (:class:`~lterror.report._style.FigureSaver`);
+        default: one per core; 1 saves them all in this process.
 
     Returns
     -------
@@ -663,12 +681,18 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
     """
     src = Path(source)
     out_dir = Path(out) if out is not None else StudyDir(src).report
-    descriptors, left_out = _load_all(src, out_dir)
-    sections = _sections(descriptors)
-    colors = palette([d.name for s in sections for d in s.descriptors])
-    study_settings = _settings_context(descriptors)
-    folder = ReportFolder(out_dir, _planned_files(sections), force=force,
-                          default=out_dir.resolve() == StudyDir(src).report.resolve())
+    shown: list[dict[str, Any]] = []
+    # the workers start first: they import the figure modules while the descriptors load
+    with FigureSaver(workers) as saver:
+        descriptors, left_out = _load_all(src, out_dir)
+        sections = _sections(descriptors)
+        colors = palette([d.name for s in sections for d in s.descriptors])
+        study_settings = _settings_context(descriptors)
+        folder = ReportFolder(out_dir, _planned_files(sections), force=force,
+                              default=out_dir.resolve() == StudyDir(src).report.resolve())
+        section_contexts = [_section_context(sec, folder, colors, i, saver, shown) for i, sec in enumerate(sections)]
+        saver.finish()
+    _inline(shown)
     page_title = title or f"lterror report: {src.resolve().name}"
     context = {
         "title": page_title, "written": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -676,7 +700,7 @@ def report(source: str | os.PathLike, *, out: str | os.PathLike | None = None,
         "source": str(src.resolve()), "per_second_caveat": PER_SECOND_CAVEAT,
         "left_out": [{"path": str(lo.path), "why": lo.why} for lo in left_out],
         "nav": [{"title": s.title, "count": len(s.descriptors)} for s in sections],
-        "sections": [_section_context(sec, folder, colors, i) for i, sec in enumerate(sections)],
+        "sections": section_contexts,
         "study_settings": study_settings}
     page = _env().get_template("page.html").render(context)
     index = out_dir / "index.html"

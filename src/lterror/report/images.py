@@ -28,7 +28,14 @@ SIGNED_CMAP = "RdBu_r"
 #: percentile of the pooled pixel values that sets the top of a shared scale (robust to fireflies)
 SCALE_PERCENTILE = 99.5
 PANEL_INCHES = 2.1
-_SIGNED_FORMAT = FuncFormatter(lambda v, _pos: "0" if v == 0 else f"{v:.2g}".replace("-", "\u2212"))
+
+
+def _signed_label(v: float, _pos) -> str:
+    return "0" if v == 0 else f"{v:.2g}".replace("-", "\u2212")
+
+
+# a module-level function, not a lambda: figures are pickled to the process that saves them
+_SIGNED_FORMAT = FuncFormatter(_signed_label)
 MAX_COLUMNS = 4
 
 

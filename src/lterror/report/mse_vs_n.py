@@ -225,6 +225,11 @@ def relative_interval(desc) -> tuple[float, float] | None:
     return lo / mse, hi / mse
 
 
+def _plain_number(v: float, _pos) -> str:
+    """A tick label (a module-level function: figures are pickled to the process that saves them)."""
+    return f"{v:g}"
+
+
 def mse_vs_n_figure(curves: MseVsN, *, width: float = 5.0, height: float = 3.4):
     """Log-log plot of the curves; returns the matplotlib Figure (lines have gids ``mse-naive`` ...)."""
     # N = 2 gives one point per curve, N = 3 two: markers, or a lone point would not be drawn at all
@@ -247,7 +252,7 @@ def mse_vs_n_figure(curves: MseVsN, *, width: float = 5.0, height: float = 3.4):
         # few points: a tick at each k; else plain numbers at 1-2-5 steps (the default labels minor
         # ticks as 3x10^0 over short ranges)
         ax.xaxis.set_major_locator(FixedLocator(curves.k) if dots else LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
-        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+        ax.xaxis.set_major_formatter(FuncFormatter(_plain_number))
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("k (runs averaged)")
         ax.set_ylabel("MSE of the combined render")
