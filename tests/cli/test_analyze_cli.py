@@ -82,6 +82,10 @@ def test_exr_cut_short_in_its_pixel_data(tmp_path):
     out = _fails(["analyze", d], victim.name, "read the header but not the pixel data", "truncated or corrupt",
                  "render it again")
     assert out.count("Warning:") <= 1, out
+    # the command's stdout carries its own output alone: the bindings' warning goes to stderr
+    res = subprocess.run([str(LTERROR), "analyze", str(d)], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and res.stdout == "", res.stdout
+    assert "read the header but not the pixel data" in res.stderr
 
 
 def test_png(tmp_path):

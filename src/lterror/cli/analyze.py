@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import sys
 import threading
@@ -141,11 +142,21 @@ def analyze(runs, reference, relative, region, channels, spp, seconds, name, out
         if client is not None:
             options.update(client=client, keep_on_workers=not dask_decode_twice)
         if study:
-            descriptors = analyze_study(runs[0], out=out, progress=progress, **options)
+            with _results_only_on_stdout():
+                descriptors = analyze_study(runs[0], out=out, progress=progress, **options)
             _print_summary(descriptors, out or StudyDir(runs[0]).descriptors)
             return
-        desc = run_analysis(list(runs), name=name, out=out, progress=progress, **options)
+        with _results_only_on_stdout():
+            desc = run_analysis(list(runs), name=name, out=out, progress=progress, **options)
     _print_summary([desc], out)
+
+
+def _results_only_on_stdout():
+    """While the runs are analysed, what libraries print to ``sys.stdout`` goes to stderr (OpenEXR's
+    bindings print "Warning: Exception raised reading pixel data ..." there for a truncated file),
+    so that the command's stdout is its summary alone. The analysis's own threads print nothing
+    to stdout meanwhile."""
+    return contextlib.redirect_stdout(sys.stderr)
 
 
 def _add_to(descriptor, runs, options, *, tiles, name, out, progress) -> None:
@@ -161,9 +172,10 @@ def _add_to(descriptor, runs, options, *, tiles, name, out, progress) -> None:
     for flag in ("relative", "drop_nonfinite_runs"):
         if flag in given and not given[flag]:
             given.pop(flag)  # a flag left off is not a setting
-    desc = add_runs(descriptor, runs, name=name, out=out, progress=progress,
-                    **{k: given.get(k) for k in ("reference", "relative", "region", "channels", "tiles", "spp",
-                                                 "seconds", "drop_nonfinite_runs", "workers", "cache_dir")})
+    with _results_only_on_stdout():
+        desc = add_runs(descriptor, runs, name=name, out=out, progress=progress,
+                        **{k: given.get(k) for k in ("reference", "relative", "region", "channels", "tiles", "spp",
+                                                     "seconds", "drop_nonfinite_runs", "workers", "cache_dir")})
     _print_summary([desc], out or Path(descriptor).parent)
 
 
