@@ -1,12 +1,11 @@
 """A process that saves figures for :class:`lterror.report._style.FigureSaver`.
 
-The worker (:func:`main`, started by :meth:`Worker.start`) imports the figure modules, says it is ready, then saves each
-figure it is sent (pickled, with the path and the suffixes :func:`~lterror.report._style.save_formats`
-takes) and answers with the job's error (or ``None``) and the warnings it gave, until its
-input ends. Messages both ways are
-pickles, each after its length (8 bytes, little-endian), on the worker's stdin and on the stdout
-it had when it started; whatever the figure code prints goes to stderr. :class:`Worker` is the
-parent's side.
+The worker (:func:`main`, started by :meth:`Worker.start`) imports the figure modules, says it is
+ready, then saves each figure it is sent (pickled, with the path and the suffixes
+:func:`~lterror.report._style.save_formats` takes) and answers with the job's error (or ``None``)
+and the warnings it gave, until its input ends. Messages both ways are pickles, each after its
+length (8 bytes, little-endian), on the worker's stdin and on the stdout it had when it started;
+whatever the figure code prints goes to stderr. :class:`Worker` is the parent's side.
 """
 
 from __future__ import annotations
@@ -14,6 +13,7 @@ from __future__ import annotations
 import os
 import pickle
 import signal
+import site
 import struct
 import subprocess
 import sys
@@ -45,14 +45,17 @@ class Worker:
         if sys.platform == "win32" or not sys.executable:
             return None
         env = dict(os.environ)
-        # the lterror this process runs, also where it is not installed (a source tree on sys.path)
-        here = str(Path(__file__).resolve().parents[2])
-        env["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [env.get("PYTHONPATH")])])
+        # the lterror this process runs, also where it is not installed (a source tree on
+        # sys.path); an installed one is found as it is (a site directory put first on the path
+        # would come before the standard library)
+        here = Path(__file__).resolve().parents[2]
+        site_dirs = {Path(p).resolve() for p in [*site.getsitepackages(), site.getusersitepackages()]}
+        if here not in site_dirs:
+            env["PYTHONPATH"] = os.pathsep.join([str(here), *filter(None, [env.get("PYTHONPATH")])])
         try:
             # -c, not -m: the package imports this module, and runpy warns when it is run again
             proc = subprocess.Popen([sys.executable, "-c", "from lterror.report._worker import main; main()"],
-                                    stdin=subprocess.PIPE,
-                                    stdout=subprocess.PIPE, env=env, close_fds=True)
+                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, close_fds=True)
         except OSError:
             return None
         return cls(proc)
@@ -122,13 +125,14 @@ def main() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # ended mid-figure (the report failed): unwind, so that the figure's temporary file is removed
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))
-    messages = os.fdopen(os.dup(1), "wb", buffering=0)
+    messages = os.fdopen(os.dup(1), "wb")  # buffered: each answer written whole, then flushed
     os.dup2(2, 1)
     jobs = sys.stdin.buffer
     import lterror.report.html  # noqa: F401 - every figure module, for the pickles' classes
     from lterror.report._style import save_formats
 
     messages.write(_frame(READY))
+    messages.flush()
     while (job := _receive(jobs)) is not None:
         blob, base, suffixes = job
         error = None
@@ -146,6 +150,7 @@ def main() -> None:
         found = [(w.category if isinstance(w.category, type) and issubclass(w.category, Warning) else UserWarning,
                   str(w.message)) for w in caught]
         messages.write(_frame((error, found)))
+        messages.flush()
     sys.stderr.flush()
     os._exit(0)  # nothing to tear down: every file is written and closed
 
