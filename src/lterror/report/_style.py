@@ -170,19 +170,17 @@ class FigureSaver:
     saves here the figures no worker has taken yet, newest first (the figures themselves: a
     figure unpickled where it was made came out, once in about ten reports, with a different
     tight bounding box in its PDF), and what a worker that died was given, and waits for the
-    rest. It raises the first error a worker had (an
-    :class:`OSError`, say) as saving here would, and gives the workers' warnings. A figure that
-    cannot be pickled, and every figure where no worker started or with ``workers=1``, is saved
-    here."""
+    rest. It raises the first error a worker had (an :class:`OSError`, say) as saving here would,
+    and gives the workers' warnings. A figure that cannot be pickled, and every figure where no
+    worker started or with ``workers=1``, is saved here."""
 
     def __init__(self, workers: int | None = None):
         self.workers = max(1, int(workers if workers is not None else os.cpu_count() or 1))
         self._lock = threading.Condition()
-        # (job, figure) no worker has taken: the figure itself (closed in pyplot) stays, so that a
-        # job taken back here saves the very figure made here rather than a copy
+        # (job, figure) no worker has taken; the figure itself (closed in pyplot) stays until its
+        # job is done, so that a job taken back here saves the very figure made here, not a copy
         self._waiting: collections.deque = collections.deque()
-        self._taken: list = []  # figures whose job a worker took: dropped on this thread
-        self._state: dict = {}  # worker -> None (starting), "idle", or the job it is saving
+        self._state: dict = {}  # worker -> None (starting), "idle", or the (job, figure) it is saving
         self._errors: list[BaseException] = []
         self._warnings: list[tuple[type, str]] = []  # the workers', given here by finish()
         for worker in (Worker.start() for _ in range(self.workers - 1)):
@@ -197,19 +195,18 @@ class FigureSaver:
         """Hand waiting jobs to idle workers (with the lock held)."""
         for worker, state in list(self._state.items()):
             if state == "idle" and self._waiting:
-                job, fig = self._waiting.popleft()
-                if worker.send(job):
-                    self._state[worker] = job
-                    self._taken.append(fig)
+                entry = self._waiting.popleft()
+                if worker.send(entry[0]):
+                    self._state[worker] = entry
                 else:
-                    self._waiting.appendleft((job, fig))
+                    self._waiting.appendleft(entry)
                     self._lost(worker)
 
     def _lost(self, worker) -> None:
         """``worker`` ended: its job goes back to the waiting ones (with the lock held)."""
-        job = self._state.pop(worker, None)
-        if isinstance(job, tuple):
-            self._waiting.appendleft((job, None))  # saved here from its pickle
+        entry = self._state.pop(worker, None)
+        if isinstance(entry, tuple):
+            self._waiting.appendleft(entry)
         self._lock.notify_all()
 
     def _dispatch(self) -> None:
@@ -248,7 +245,6 @@ class FigureSaver:
         suffixes = tuple(suffixes)
         paths = [Path(f"{base}{s}") for s in suffixes]
         with self._lock:
-            self._taken.clear()
             room = bool(self._state) and sum(len(job[0]) for job, _ in self._waiting) < WAITING_BYTES
         if room:
             try:
@@ -269,7 +265,6 @@ class FigureSaver:
         error a worker had."""
         while True:
             with self._lock:
-                self._taken.clear()
                 if self._waiting:
                     job, fig = self._waiting.pop()
                 elif any(isinstance(s, tuple) for s in self._state.values()):
@@ -279,7 +274,7 @@ class FigureSaver:
                     errors, self._errors = self._errors, []
                     found, self._warnings = self._warnings, []
                     break
-            save_formats(fig if fig is not None else pickle.loads(job[0]), job[1], job[2])
+            save_formats(fig, job[1], job[2])
         for category, message in found:
             warnings.warn(message, category, stacklevel=2)
         if errors:
@@ -290,7 +285,6 @@ class FigureSaver:
         is terminated: it removes the figure's temporary file and exits."""
         with self._lock:
             self._waiting.clear()
-            self._taken.clear()
             workers = list(self._state)
             busy = {w for w, s in self._state.items() if s != "idle"}
         for worker in workers:
