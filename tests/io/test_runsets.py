@@ -45,6 +45,39 @@ def test_runset_manifest(tmp_path, kind):
     assert [(r.spp, r.seconds, r.seed) for r in runs] == [(4, 1.25, 7), (8, 2.5, 9)]
 
 
+@pytest.mark.parametrize("text, found", [("garbage\n", "its first line is 'garbage'"),
+                                         ("file,spp,seconds\nx.exr,4,1\n", "its first line is 'file,spp,seconds'"),
+                                         ("", "it is empty")])
+def test_a_manifest_without_a_path_column_is_named(tmp_path, text, found):
+    # it used to give no rows, and the runs' missing spp was blamed on a manifest that was there
+    paths = _write(tmp_path, ["x.exr", "y.exr"])
+    (tmp_path / "manifest.csv").write_text(text)
+    with pytest.raises(InputError, match=rf"manifest.csv: not a run manifest \({found}\); its first line must "
+                                         r"name the columns path,spp,seconds"):
+        resolve_runs(paths)
+
+
+def test_a_run_the_manifest_leaves_out_is_named_with_the_manifest(tmp_path):
+    paths = _write(tmp_path, ["x.exr", "y.exr", "z.exr"])
+    write_runset_manifest(tmp_path, [Run(paths[1], 4, 1.0), Run(paths[2], 4, 1.0)])
+    with pytest.raises(InputError, match=r"x.exr: no sample budget \(spp\) for this run; .*manifest.csv has no row "
+                                         r"for it \(its rows name files such as y.exr\): add one row per run"):
+        resolve_runs(paths)
+    (tmp_path / "manifest.csv").write_text("path,spp,seconds\n")
+    with pytest.raises(InputError, match=r"and 2 others; .*manifest.csv has no row for it \(it has no rows\)"):
+        resolve_runs(paths)
+
+
+def test_a_manifest_row_without_the_value_is_named(tmp_path):
+    paths = _write(tmp_path, ["x.exr", "y.exr"])
+    (tmp_path / "manifest.csv").write_text("path,spp,seconds\nx.exr,4,1.0\ny.exr,,1.0\n")
+    with pytest.raises(InputError, match=r"y.exr: no sample budget \(spp\) for this run; its row in "
+                                         r".*manifest.csv has no spp: fill in the spp column"):
+        resolve_runs(paths)
+    (run_x, run_y) = resolve_runs(paths, spp=4)
+    assert (run_x.spp, run_y.spp) == (4, 4)
+
+
 def test_sources_that_disagree(tmp_path):
     (p,) = _write(tmp_path, ["r_sampleBudget_4_timeBudget_1.0.exr"])
     write_runset_manifest(tmp_path, [Run(p, 4, 2.0)])

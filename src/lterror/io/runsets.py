@@ -143,14 +143,23 @@ def _read_runset_manifest(folder: Path, resolve: _Resolver | None = None) -> dic
         mpath = folder / fname
         if not mpath.is_file():
             continue
+        columns = None
         try:
             if fname.endswith(".csv"):
                 with open(mpath, newline="") as fh:
-                    records = list(csv.DictReader(fh))
+                    reader = csv.DictReader(fh)
+                    records = list(reader)
+                    columns = [c.strip() for c in reader.fieldnames or [] if c is not None]
             else:
                 records = [json.loads(line) for line in mpath.read_text().splitlines() if line.strip()]
         except (OSError, ValueError, csv.Error) as exc:
             raise InputError(f"{mpath}: cannot read run manifest ({exc})") from None
+        # a header without 'path' (or none) gives no rows, and the runs' missing spp would then be
+        # blamed on a manifest that is there
+        if columns is not None and "path" not in columns:
+            found = f"its first line is {','.join(columns)!r}" if columns else "it is empty"
+            raise InputError(f"{mpath}: not a run manifest ({found}); its first line must name the columns "
+                             "path,spp,seconds[,seed], then one row per run")
         for i, rec in enumerate(records, start=1):
             if "path" not in rec:
                 raise InputError(f"{mpath}: row {i} has no 'path'; columns are path,spp,seconds,seed")
@@ -248,8 +257,25 @@ def resolve_runs(paths: Sequence[Path], *, spp: float | None = None, seconds: fl
         if missing[key]:
             bad = missing[key]
             raise InputError(f"{bad[0]}: no {what} for this run"
-                             f"{f' and {len(bad) - 1} others' if len(bad) > 1 else ''}; {HOW_TO_SUPPLY}")
+                             f"{f' and {len(bad) - 1} others' if len(bad) > 1 else ''}; "
+                             f"{_why_missing(bad[0], key, folders[resolve.folder(bad[0].parent)][1], resolve)}")
     return runs
+
+
+def _why_missing(path: Path, key: str, local: dict[Path, dict], resolve: "_Resolver") -> str:
+    """The remedy for a run without ``key``: where a run-set manifest is beside it, what that
+    manifest lacks (a row for the run, or the value in its row); else the ways to supply it."""
+    manifests = [path.parent / f for f in RUNSET_MANIFESTS if (path.parent / f).is_file()]
+    if not manifests:
+        return HOW_TO_SUPPLY
+    row = local.get(resolve(path))
+    if row is not None:
+        return (f"its row in {row['source']} has no {key}: fill in the {key} column, or pass --{key} for all "
+                "runs")
+    named = sorted(local)
+    example = f" (its rows name files such as {named[0].name})" if named else " (it has no rows)"
+    return (f"{manifests[0]} has no row for it{example}: add one row per run with its path relative to "
+            f"that folder ({path.name}), or pass --spp/--seconds for all runs")
 
 
 def write_runset_manifest(folder: str | os.PathLike, runs: Sequence[Run]) -> Path:
