@@ -150,6 +150,17 @@ def test_a_reference_with_nan_pixels_is_refused_and_nothing_is_written(example, 
     assert not out.exists() or not any(out.iterdir())
 
 
+def test_a_descriptor_asked_for_by_its_name_points_to_its_file(example, tmp_path):
+    # --name "PT <1>" is saved as pt-1.json: asking for "PT <1>" names the file it was saved as
+    path = _desc(example, "PT <1>").save(tmp_path)
+    assert path.name == "pt-1.json"
+    with pytest.raises(InputError, match=r"PT <1>.json: descriptor file missing; .*it was saved under its name's file "
+                                         r"name: use .*pt-1.json"):
+        lterror.load(tmp_path / "PT <1>.json")
+    with pytest.raises(InputError, match=r"other.json: descriptor file missing; .*write it again with `lterror analyze`"):
+        lterror.load(tmp_path / "other")
+
+
 def test_an_npz_without_its_json_is_refused_and_the_next_save_replaces_it(example, tmp_path):
     path = _desc(example, "pt").save(tmp_path)
     other = lterror.analyze(example / "runs", name="other").save(tmp_path / "other")  # reference-less

@@ -130,6 +130,28 @@ def _repeat_seed(root: Path):
     p.write_text("\n".join(lines) + "\n")
 
 
+def _manifest_header(header: str):
+    def write(root: Path):
+        p = root / "ex" / "runs" / "manifest.csv"
+        lines = p.read_text().splitlines()
+        p.write_text("\n".join([header, *lines[1:]]) + "\n")
+    return write
+
+
+def _drop_manifest_row(root: Path):
+    p = root / "ex" / "runs" / "manifest.csv"
+    lines = p.read_text().splitlines()
+    p.write_text("\n".join(lines[:1] + lines[2:]) + "\n")
+
+
+def _descriptor_twice(root: Path):
+    """The descriptor saved again under another name: one ensemble, two "algorithms"."""
+    shutil.copy(root / "desc" / "pt.npz", root / "desc" / "again.npz")
+    meta = json.loads((root / "desc" / "pt.json").read_text())
+    meta["name"] = "pt again"
+    (root / "desc" / "again.json").write_text(json.dumps(meta))
+
+
 def _study(**algorithm):
     def write(root: Path):
         text = _study_text(**algorithm)
@@ -153,6 +175,13 @@ ROWS = [
     Row("one folder twice", ["analyze", "ex/runs", "ex/runs"], ("given twice",)),
     Row("a symlink to a run", ["analyze", "ex/runs"], ("zz-link.exr", "the same file"), setup=_link_run),
     Row("a copy of a run", ["analyze", "ex/runs"], ("zz-copy.exr", "same image"), setup=_copy_run),
+    Row("manifest.csv without a path column", ["analyze", "ex/runs"],
+        ("manifest.csv", "not a run manifest", "'file,spp,seconds,seed'", "path,spp,seconds"),
+        setup=_manifest_header("file,spp,seconds,seed")),
+    Row("a run left out of manifest.csv", ["analyze", "ex/runs"],
+        ("00000_seed500000.exr", "manifest.csv has no row for it", "--spp/--seconds"), setup=_drop_manifest_row),
+    Row("one ensemble under two names", ["compare", "desc"], ("share 4 runs", "independent ensembles"),
+        setup=_descriptor_twice),
     Row("one seed twice in manifest.csv", ["analyze", "ex/runs"], ("seed 500000", "not independent"),
         setup=_repeat_seed),
     # references and output folders

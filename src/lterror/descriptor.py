@@ -429,6 +429,49 @@ def check_comparable(descriptors) -> None:
                     "analyse both the same way (the same --relative, --reference mode, channel and --region)")
 
 
+def check_independent(descriptors) -> None:
+    """Refuse descriptors made from some of the same runs: an equal-time comparison's intervals
+    and verdicts assume one independent ensemble per algorithm.
+
+    A run is known by its own error, ``spp_n mean_pixels E_n^2`` before the time normalisation
+    (``mse_per_run / time_per_sample``), which does not depend on the other runs when there is a
+    reference: two values equal to 1e-12 (relative) belong to the same image, as independent runs
+    essentially never tie. Shared runs are found where a reference was used; without one (each
+    run's error is measured against its own ensemble's mean) only ensembles of the very same
+    runs, e.g. one written twice under two names.
+
+    Raises
+    ------
+    InputError
+        Naming both descriptors and how many runs they share (two or more).
+    """
+    descriptors = list(descriptors)
+    keys = []
+    for d in descriptors:
+        m = np.asarray(d.mse_per_run, dtype=np.float64)
+        tau = float(d.time_per_sample)
+        v = m / tau if tau > 0 else m
+        keys.append(np.sort(v[np.isfinite(v) & (v > 0)]))
+    for i, a in enumerate(descriptors):
+        for j in range(i + 1, len(descriptors)):
+            shared = _shared_values(keys[i], keys[j])
+            if shared >= 2:
+                b = descriptors[j]
+                raise InputError(
+                    f"{a.name!r} ({int(a.n)} runs) and {b.name!r} ({int(b.n)} runs) share {shared} runs: their "
+                    "comparison assumes independent ensembles, one per algorithm. Analyse each algorithm's own "
+                    "runs (a descriptor saved twice under two names is one ensemble)")
+
+
+def _shared_values(a: np.ndarray, b: np.ndarray, rel: float = 1e-12) -> int:
+    """How many values of sorted ``a`` have one of sorted ``b`` within ``rel`` (relative)."""
+    if not a.size or not b.size:
+        return 0
+    at = np.searchsorted(b, a)
+    near = np.minimum(np.abs(b[np.clip(at, 0, b.size - 1)] - a), np.abs(b[np.clip(at - 1, 0, b.size - 1)] - a))
+    return int(np.count_nonzero(near <= rel * np.abs(a)))
+
+
 def _describe(identity: dict[str, Any]) -> str:
     what = repr(identity.get("name"))
     if identity.get("scene") is not None:
@@ -445,6 +488,19 @@ def _is_descriptor_npz(path: Path) -> bool:
             return all(k in z.files for k in ARRAY_KEYS)
     except Exception:  # noqa: BLE001 - whatever is unreadable is not ours to overwrite
         return False
+
+
+def _saved_as(base: Path) -> str | None:
+    """Where a descriptor asked for by its name was saved under its file name (the name's slug,
+    :attr:`Descriptor.file_stem`: ``--name 'PT 1'`` is saved as ``pt-1.json``), as a remedy; None
+    if there is no such file beside it."""
+    from lterror.naming import slugify
+
+    stem = slugify(base.name)
+    found = base.with_name(stem + ".json")
+    if stem == base.name or not (found.is_file() and found.with_suffix(".npz").is_file()):
+        return None
+    return f"it was saved under its name's file name: use {found}"
 
 
 def _json_scalar(x):
@@ -483,7 +539,7 @@ def load(path: str | os.PathLike) -> Descriptor:
     for q in (jpath, npath):
         if not q.is_file():
             raise InputError(f"{q}: descriptor file missing; a descriptor is NAME.json plus NAME.npz "
-                             f"as written by `lterror analyze --out`; {again}")
+                             f"as written by `lterror analyze --out`; {_saved_as(base) or again}")
     try:
         raw = npath.read_bytes()
         meta = json.loads(jpath.read_text(encoding="utf-8"))

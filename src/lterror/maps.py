@@ -170,9 +170,10 @@ def winner_map(a, b, *, fdr: float = 0.05) -> WinnerMap:
     WinnerMap
         ``log_ratio``, ``q_value``, the three-way ``winner`` map, ``share_a`` and ``share_b``.
     """
-    from lterror.descriptor import check_comparable
+    from lterror.descriptor import check_comparable, check_independent
 
     check_comparable([a, b])
+    check_independent([a, b])
     fa, fb = float(a.refless_factor or 1.0), float(b.refless_factor or 1.0)
     m4a, m4b = _needs(a, "error_moment4", "winner map"), _needs(b, "error_moment4", "winner map")
     m2a, m2b = np.asarray(a.sdpp, dtype=np.float64) ** 2, np.asarray(b.sdpp, dtype=np.float64) ** 2

@@ -108,19 +108,57 @@ def test_intervals_of_more_than_two_algorithms_hold_together(report_data):
     import copy
 
     pt, mlt = report_data["pt"], report_data["mlt"]
+    # a third algorithm whose every run has twice mlt's error (not the same runs, which compare
+    # refuses: the intervals assume independent ensembles)
     twin = copy.deepcopy(mlt)
-    object.__setattr__(twin, "name", "mlt twin")
+    for key in ("mse", "mse_corrected"):
+        object.__setattr__(twin, key, 2.0 * getattr(mlt, key))
+    object.__setattr__(twin, "mse_per_run", 2.0 * np.asarray(mlt.mse_per_run))
+    object.__setattr__(twin, "name", "mlt twice")
     pair = {r.name: r for r in compare([pt, mlt])}
     three = {r.name: r for r in compare([pt, mlt, twin])}
     assert pair[mlt.name].ratio_confidence == three[mlt.name].ratio_confidence == 0.95
     (lo2, hi2), (lo3, hi3) = pair[mlt.name].ratio_ci95, three[mlt.name].ratio_ci95
     assert lo3 < lo2 < pair[mlt.name].ratio < hi2 < hi3
     assert three[mlt.name].ratio == pytest.approx(pair[mlt.name].ratio)
-    # the twin has the same runs: the same interval, and the best is lowest only if below both
-    assert three["mlt twin"].ratio_ci95 == pytest.approx(three[mlt.name].ratio_ci95)
+    # the ratio is scale-free: twice the errors, twice the interval; the best is lowest only if below both
+    assert three["mlt twice"].ratio_ci95 == pytest.approx(2.0 * np.asarray(three[mlt.name].ratio_ci95), rel=1e-9)
     best = three[pt.name]
     assert best.is_best and (best.verdict.startswith("lowest error: significantly below every other")
-                             == (three[mlt.name].significant and three["mlt twin"].significant))
+                             == (three[mlt.name].significant and three["mlt twice"].significant))
+
+
+def test_ensembles_that_share_runs_are_refused(report_data, tmp_path):
+    """One ensemble under two names, or two that share runs, would be compared as if independent."""
+    import copy
+
+    import lterror
+    from lterror.errors import InputError
+    from lterror.io.images import read_image
+    from lterror.io.runsets import Run
+    from lterror.maps import winner_map
+
+    pt = report_data["pt"]
+    again = copy.deepcopy(pt)
+    object.__setattr__(again, "name", "pt again")
+    with pytest.raises(InputError, match=r"'pt' \(24 runs\) and 'pt again' \(24 runs\) share 24 runs: their "
+                                         r"comparison assumes independent ensembles"):
+        compare([report_data["mlt"], pt, again])
+    with pytest.raises(InputError, match="share 24 runs"):
+        winner_map(pt, again)
+    # with a reference a run's error does not depend on the others: runs 0-15 and 8-23 share 8
+    reference = pt.reference
+
+    def part(name, rows):
+        return lterror.analyze([Run(tmp_path / f"{name}{i}.exr", r["spp"], r["seconds"], r["seed"],
+                                    array=read_image(r["path"])) for i, r in enumerate(rows)],
+                               reference=reference, name=name)
+
+    first, last = part("first", pt.runs[:16]), part("last", pt.runs[8:])
+    with pytest.raises(InputError, match=r"'first' \(16 runs\) and 'last' \(16 runs\) share 8 runs"):
+        compare([first, last])
+    disjoint = part("rest", pt.runs[16:])
+    assert len(compare([first, disjoint])) == 2
 
 
 def test_a_best_that_is_not_below_every_other_is_tied():

@@ -10,6 +10,7 @@ import html as htmlib
 import re
 import shutil
 
+import numpy as np
 import pytest
 
 from lterror.report import compare, report
@@ -94,8 +95,9 @@ def test_verdict_cells_show_the_texts_of_compare(report_data):
     for r in rows:
         assert cells[r.name] == htmlib.escape(r.verdict, quote=True)
     assert cells["pt"].startswith("lowest error: significantly below every other algorithm")
-    # the same runs under two names: tied, and the verdict says so
-    twin = _variant(pt, name="pt <b>twin</b>")
+    # an algorithm 0.1 % worse in every run (the same runs are refused): tied, and the verdict says so
+    twin = _variant(pt, name="pt <b>twin</b>", mse=1.001 * pt.mse, mse_corrected=1.001 * pt.mse_corrected,
+                    mse_per_run=1.001 * np.asarray(pt.mse_per_run))
     cells = {n: re.search(r'<td class="verdict">(.*?)</td>', tr).group(1)
              for n, tr in _rows_html(_table_of([pt, twin])).items()}
     best = next(c for c in cells.values() if "tied for the lowest error" in c)

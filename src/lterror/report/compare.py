@@ -169,12 +169,13 @@ def compare(descriptors: Sequence, *, confidence: float = 0.95, resamples: int =
     """
     from lterror.stats import simultaneous_ratio_intervals
 
-    from lterror.descriptor import check_comparable
+    from lterror.descriptor import check_comparable, check_independent
 
     descriptors = list(descriptors)
     if not descriptors:
         raise InputError("nothing to compare: no descriptors")
     check_comparable(descriptors)
+    check_independent(descriptors)
     # reference-less ensembles of different N or budgets are compared by their corrected mse
     mses = [float(d.mse_corrected if d.mse_corrected is not None else d.mse) for d in descriptors]
     best_i = int(np.nanargmin(mses))
