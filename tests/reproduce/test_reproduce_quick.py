@@ -23,9 +23,19 @@ KEYS = {"experiment", "finding", "measured", "interval", "threshold", "verdict",
 
 @pytest.mark.slow
 def test_quick_reproduction_end_to_end_and_resumed(tmp_path):
+    import warnings
+
+    from lterror.errors import LterrorWarning
+
     out = tmp_path / "repro"
-    first = reproduce(mode="quick", out=out, workers=2, progress=False, log=lambda line: None)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LterrorWarning)
+        first = reproduce(mode="quick", out=out, workers=2, progress=False, log=lambda line: None)
     assert first.rendered > 0
+    # the quick mode's references are the mean of few runs: the analysis may say so, and nothing else
+    said = [str(w.message) for w in caught if issubclass(w.category, LterrorWarning)]
+    assert all(m.startswith("the reference's own noise is ") and "render the reference with more runs" in m
+               for m in said), said
     rows = json.loads((out / "findings.json").read_text())
     assert isinstance(rows, list) and rows and all(set(r) == KEYS for r in rows)
     verdicts = {r["verdict"] for r in rows}
