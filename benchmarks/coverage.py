@@ -17,10 +17,14 @@ Tables (docs/statistics.md holds the results of a full run):
 5. power: one algorithm at true ratio 0.75, the chance that it is found lowest;
 6. the heavy-tail flag: false alarms (lognormal) and detections (Pareto alpha 1.8);
 7. bias2_ci95 on the example model, unbiased and offset, and the 'bias significant' rate;
-8. ese_mean_ci95 per frequency on the example model.
+8. ese_mean_ci95 per frequency on the example model;
+9. the refusal of ensembles that share runs (``check_independent``): false refusals of
+   independent ensembles (also 4x4 pixels at 1 spp stored as half floats, where ties are likeliest)
+   and detections of ensembles that share 2 runs, half their runs, or all of them.
 
     .venv/bin/python benchmarks/coverage.py              # the full tables (about 20 min on 2 cores)
     .venv/bin/python benchmarks/coverage.py --quick      # 200 replicates, a subset (about 1 min)
+    .venv/bin/python benchmarks/coverage.py --table shared --replicates 2000   # one table
 """
 
 from __future__ import annotations
@@ -170,6 +174,8 @@ def run_cell(cell: Cell) -> tuple[Cell, dict]:
         out = _bias_cell(cell, rng)
     elif cell.table == "band":
         out = _band_cell(cell, rng)
+    elif cell.table == "shared":
+        out = _shared_cell(cell, rng)
     out["seconds"] = time.perf_counter() - t0
     return cell, out
 
@@ -244,6 +250,47 @@ def _band_cell(cell: Cell, rng) -> dict:
     return {"mean": float(cov.mean()), "min": float(cov.min()), "truth_rel_se": truth_rel_se, "bins": truth.size}
 
 
+#: the cases of the shared-runs refusal: (runs both ensembles share, reference?, tiny half-float runs?)
+SHARED_CASES = {"independent, reference": (0, True, False), "independent, reference-less": (0, False, False),
+                "independent, 4x4 half 1 spp, reference": (0, True, True),
+                "independent, 4x4 half 1 spp, reference-less": (0, False, True),
+                "2 shared, reference": (2, True, False), "half shared, reference": (-2, True, False),
+                "all shared (one ensemble twice), reference-less": (-1, False, False)}
+
+
+def _shared_cell(cell: Cell, rng) -> dict:
+    """Two ensembles of ``n`` example-model runs that share the case's number of runs (-2: half of
+    them, -1: all), analysed like two algorithms; counts the refusals of
+    :func:`lterror.descriptor.check_independent`."""
+    import lterror
+    from lterror.descriptor import check_independent
+    from lterror.errors import InputError
+    from lterror.example import ExampleModel
+
+    share, with_reference, tiny = SHARED_CASES[cell.kind]
+    model = ExampleModel(width=4, height=4) if tiny else ExampleModel(**_MODEL16)
+    spp = 1 if tiny else 4
+    truth = model.mean_image() if with_reference else None
+    n = cell.n
+    common = {-1: n, -2: n // 2}.get(share, share)
+    refused = 0
+    for _ in range(cell.replicates):
+        seeds = [int(s) for s in rng.choice(2**31, 2 * n - common, replace=False)]
+        a, b = seeds[:n], seeds[n - common:]  # b's first ``common`` runs are a's last
+        ds = []
+        for k, part in enumerate((a, b)):
+            runs = [model.sample(s, spp) for s in part]
+            if tiny:
+                runs = [r.astype(np.float16).astype(np.float32) for r in runs]
+            ds.append(lterror.analyze(runs, reference=truth, spp=spp, seconds=[model.run_seconds(s, spp) for s in part],
+                                      workers=1, name="AB"[k]))
+        try:
+            check_independent(ds)
+        except InputError:
+            refused += 1
+    return {"refused": refused, "shared": common}
+
+
 def cells(quick: bool, replicates: int) -> list[Cell]:
     R = replicates
     if quick:
@@ -254,7 +301,8 @@ def cells(quick: bool, replicates: int) -> list[Cell]:
                 + [Cell("tail", k, 48, R) for k in ("lognormal 0.5", "lognormal 1", "pareto 1.8")]
                 + [Cell("refless", "example model", 20, max(50, R // 4))]
                 + [Cell("bias", "example model", 20, max(50, R // 4), k=k) for k in (0, 5)]
-                + [Cell("band", "example model", 48, max(50, R // 4))])
+                + [Cell("band", "example model", 48, max(50, R // 4))]
+                + [Cell("shared", k, 20, max(50, R // 4)) for k in SHARED_CASES])
     return ([Cell("mean", k, n, R) for k in DISTRIBUTIONS for n in SIZES]
             + [Cell("mean", k, n, R) for k in ("normal", "lognormal 1") for n in (2, 3, 4)]
             + [Cell("ratio", f"{h} vs {lt}", n, R) for h in ("lognormal 1", "lognormal 1.5", "pareto 2.5")
@@ -262,6 +310,7 @@ def cells(quick: bool, replicates: int) -> list[Cell]:
             + [Cell("refless", "example model", n, R) for n in (20, 48)]
             + [Cell("bias", "example model", n, R, k=k) for n in (20, 48) for k in (0, 5)]
             + [Cell("band", "example model", n, R) for n in (20, 48)]
+            + [Cell("shared", k, n, R) for k in SHARED_CASES for n in (20, 100)]
             + [Cell("fwer", s, 48, 2 * R, k=k) for s in ("lognormal 0.5", "lognormal 1") for k in (2, 3, 5, 8)]
             + [Cell("power", "lognormal 0.5", n, R, k=k) for k in (2, 5) for n in (48, 100)]
             + [Cell("tail", k, n, 4 * R) for k in ("lognormal 0.5", "lognormal 1", "lognormal 1.5", "pareto 2.5",
@@ -306,6 +355,14 @@ def report(results: list[tuple[Cell, dict]]) -> None:
         for c, r in by["band"]:
             print(f"| {c.n} | {r['mean']:.3f} (± {math.sqrt(0.05 * 0.95 / c.replicates):.3f} per bin) | "
                   f"{r['min']:.3f} | {r['truth_rel_se']:.3f} |")
+    if "shared" in by:
+        print("\n### Ensembles that share runs: the share of pairs compare refuses\n")
+        print("| ensembles (example model) | N each | runs shared | refused |\n|---|---|---|---|")
+        for c, r in by["shared"]:
+            R = c.replicates
+            # none in R: the one-sided 95 % upper bound on the rate is 3 / R (the rule of three)
+            rate = _rate(r["refused"], R) if r["refused"] else f"0 of {R} (below {3 / R:.3g} at 95 %)"
+            print(f"| {c.kind} | {c.n} | {r['shared']} | {rate} |")
     if "fwer" in by:
         print("\n### Family-wise rate: K identical algorithms, chance of any 'lower error' verdict (stated 0.05)\n")
         print("| distribution | N | K | old (best vs others, Bonferroni) | new (simultaneous, all pairs) |")
@@ -333,9 +390,12 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="200 replicates, a subset of the cells")
     ap.add_argument("--replicates", type=int, default=None, help="replicates per cell (default 1000; quick 200)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--table", action="append", default=None,
+                    choices=("mean", "ratio", "refless", "bias", "band", "shared", "fwer", "power", "tail"),
+                    help="only this table (repeatable); default all")
     args = ap.parse_args()
     R = args.replicates or (200 if args.quick else 1000)
-    todo = cells(args.quick, R)
+    todo = [c for c in cells(args.quick, R) if args.table is None or c.table in args.table]
     t0 = time.perf_counter()
     # the slow cells first, so that the pool's two workers finish together
     order = sorted(todo, key=lambda c: -c.n * c.replicates * max(1, c.k))
