@@ -34,10 +34,20 @@ if [ "${#need[@]}" -gt 0 ]; then
     fi
 fi
 
+# Python writes no bytecode where PYTHONDONTWRITEBYTECODE is set (many containers and CI machines
+# set it), and pip compiles none for an editable install: lterror's own modules would then be
+# compiled from source at every command's start, 0.1 s of `lterror analyze`'s 3 s at 400 x 512^2
+# (measured). Compiled here, and again whenever set-up runs (up to date: no work); a module edited
+# later is compiled in memory until then, as Python always does with a stale cache.
+compile_sources() {
+    "$venv/bin/python" -m compileall -q src/lterror >/dev/null
+}
+
 stamp="$venv/.lterror-installed"
 # the fused kernel (src/lterror/_kernel.c) is compiled by the editable install: rebuilt when it changes
 if [ -f "$stamp" ] && [ "$stamp" -nt pyproject.toml ] && [ "$stamp" -nt scripts/setup.sh ] \
     && [ "$stamp" -nt src/lterror/_kernel.c ] && [ "$stamp" -nt setup.py ] && compgen -G "src/lterror/_kernel*.so" >/dev/null; then
+    compile_sources
     exit 0
 fi
 python3 -m venv "$venv"
@@ -47,3 +57,4 @@ python3 -m venv "$venv"
 # rendering never loads it: install the wheel alone.
 "$venv/bin/python" -m pip install -q --no-deps "pyluxcore==2.11.2"
 touch "$stamp"
+compile_sources
