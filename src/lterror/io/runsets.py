@@ -179,13 +179,16 @@ def _read_runset_manifest(folder: Path, resolve: _Resolver | None = None) -> dic
 
 def _study_rows(folder: Path, resolve: _Resolver | None = None) -> dict[Path, dict]:
     """Done runs of the study manifest above ``folder``, keyed by resolved path."""
+    from lterror.studydir import StudyDir
+
+    study = StudyDir.containing(folder)
+    if study is None:  # a plain folder of runs: the manifest's module (sqlite3, socket) is not needed
+        return {}
     try:
-        from lterror.manifest import Manifest, find_study_manifest
+        from lterror.manifest import Manifest
     except ImportError:  # generation not installed in this build
         return {}
-    mpath = find_study_manifest(folder)
-    if mpath is None:
-        return {}
+    mpath = study.manifest_path
     root = Path(mpath).parent
     resolve = resolve or _Resolver()
     rows = {}
