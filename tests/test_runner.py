@@ -185,6 +185,34 @@ target_seconds = 0.5
     assert generate(toml, out=tmp_path / "out", progress=False).calibrations[0]["cached"]
 
 
+def test_calibration_renders_with_seeds_spread_like_a_runs():
+    """The calibration's renders get seeds drawn like a run's, not the top of the range (LuxCore's
+    Metropolis sampler renders seed 2**31 - 2 at twice a run's time: docs/luxcore.md); each render
+    its own, the same ones every time."""
+    from lterror.executors import Outcome
+    from lterror.runner import calibration as runner
+    from lterror.runner.seeds import derive_seed
+
+    class Timed:
+        """An executor whose renders take 10 ms per spp (the search's rule is tested above)."""
+
+        def __init__(self):
+            self.seeds: list[int] = []
+
+        def broadcast(self, task):
+            self.seeds.append(task.seed)
+            return [Outcome(task, True, seconds=0.01 * task.spp, spp=task.spp, version="timed")] * 2
+
+    first, second = Timed(), Timed()
+    cal = runner.calibrate(first, "job", 0.37)
+    runner.calibrate(second, "job", 0.37)
+    assert 37 * 0.9 <= cal["spp"] <= 37 * 1.1 and len(first.seeds) >= 4
+    assert first.seeds == second.seeds == [runner.calibration_seed(k) for k in range(len(first.seeds))]
+    assert len(set(first.seeds)) == len(first.seeds)
+    assert all(0 <= s < 2**31 - 2**24 for s in first.seeds), first.seeds
+    assert runner.calibration_seed(0) == derive_seed(runner._CALIBRATION_KEY, 0, 0)
+
+
 def _assert_calibration_followed_its_rule(cal: dict, *, target: float) -> None:
     """What :func:`lterror.runner.calibrate` guarantees whatever the clock shows (a loaded machine
     makes the times, and so the measurements, differ from run to run): each measurement's time is

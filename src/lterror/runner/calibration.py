@@ -20,10 +20,25 @@ from lterror.errors import RenderError
 from lterror.executors import Executor, Outcome, Task
 from lterror.manifest import Manifest
 
-__all__ = ["calibrate"]
+__all__ = ["calibrate", "calibration_seed"]
 
 _CALIBRATION_TOLERANCE = 0.10
 _MAX_CALIBRATION_MEASUREMENTS = 14
+#: the seed layout's key of the calibration renders (:func:`calibration_seed`)
+_CALIBRATION_KEY = 0x63616C69
+
+
+def calibration_seed(k: int) -> int:
+    """The seed of a calibration's ``k``-th render: spread over ``[0, 2**31)`` like a run's
+    (:func:`lterror.runner.seeds.derive_seed` under a key of its own), so that a measurement costs
+    what a run costs. The seeds used before, ``2**31 - 1 - k``, were not typical: LuxCore's
+    Metropolis sampler renders seed ``2**31 - 2`` (its engine seed ``2**31 - 1``) at about twice a
+    run's time, which calibrated the demo's pssmlt to 8 spp, whose runs then took 0.45 s of the
+    target 0.8 s (measured four times; with these seeds 13-16 spp and runs of 0.6-0.9 s). A
+    calibration image is discarded, so a run of some study with the same seed does no harm."""
+    from lterror.runner.seeds import derive_seed
+
+    return derive_seed(_CALIBRATION_KEY, 0, k)
 
 
 def _cached_calibration(man: Manifest, s, a) -> dict[str, Any] | None:
@@ -51,7 +66,7 @@ def calibrate(ex: Executor, job: str, target: float, *, label: str = "",
         up): the search goes on from what was rendered, not from what was asked.
         """
         nonlocal version
-        seed = (1 << 31) - 1 - len(measurements)  # not a run: its image is discarded
+        seed = calibration_seed(len(measurements))  # not a run: its image is discarded
         outs: list[Outcome] = ex.broadcast(Task(job=job, seed=seed, spp=spp, out=None))
         bad = [o for o in outs if not o.ok]
         if bad:
