@@ -104,6 +104,25 @@ def test_seed_map_keeps_distinct_seeds_distinct():
         map_seed(2**32, 1)
 
 
+def test_threads_whose_seeds_would_overflow_are_refused_with_the_study():
+    """A study's run seeds span [0, 2**31): with 1 or 2 threads per run every one maps into LuxCore's
+    32-bit engine seed, with 4 about half do not (44 of the first 100 of a study), so 3 threads and
+    more are refused when the study is read, not run by run in the workers."""
+    from lterror.runner.seeds import run_seed
+    from lterror.study import parse_study
+
+    seeds = [run_seed(1, 0, i) for i in range(100)]
+    for threads in (1, 2):
+        assert all(map_seed(s, threads) + threads - 1 <= 2**32 - 1 for s in seeds + [2**31 - 2])
+    assert sum(1 for s in seeds if 1 + s * 4 + 3 > 2**32 - 1) == 44
+    text = ('name = "t"\nseed = 1\nruns = 2\nthreads = 4\n[[scene]]\nname = "cornell"\n[[algorithm]]\n'
+            'name = "pt"\nrenderer = "luxcore"\nspp = 4\n')
+    with pytest.raises(StudyError, match=r"algorithm\[0\]: threads = 4: LuxCore seeds a run's threads .* at most 2 "
+                                         r"threads per run; set threads = 1 or 2"):
+        parse_study(text)
+    assert parse_study(text.replace("threads = 4", "threads = 2")).algorithms[0].threads == 2
+
+
 # ------------------------------------------------------------------------------------------
 # the image: framing, orientation, radiance units, the recorded budget
 

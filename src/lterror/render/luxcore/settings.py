@@ -163,7 +163,19 @@ def _luxcore_depth(max_depth: int | None, scene_depth: int) -> int:
     return UNLIMITED_DEPTH if d == -1 else int(d)
 
 
+#: the most threads per run whose streams :func:`map_seed` keeps apart for every run seed of a
+#: study (``[0, 2**31)``, lterror.runner.seeds) within LuxCore's 32-bit engine seed
+MAX_THREADS = 2
+
+
 def _check_threads(s: dict[str, Any], threads: int) -> None:
+    if threads > MAX_THREADS:
+        # checked with the study, not when a run's seed first overflows: about half of a study's
+        # seeds do at 4 threads (44 of 100 measured), so half its runs would fail mid-study
+        raise OptionError(None, f"threads = {threads}: LuxCore seeds a run's threads with seed, seed + 1, ... in a "
+                         "32-bit engine seed, which keeps the streams of a study's run seeds (up to 2**31) apart "
+                         f"for at most {MAX_THREADS} threads per run; set threads = 1 or 2 (the workers fill the "
+                         "cores)")
     if threads > 1 and s.get("cooldown_check"):
         raise OptionError(None, f"threads = {threads} with the metropolis cooldown check: the check compares the run's "
                          "chain with a same-seed twin, which only reproduces with one thread per run; set "
