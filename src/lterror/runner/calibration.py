@@ -19,6 +19,7 @@ from typing import Any
 from lterror.errors import RenderError
 from lterror.executors import Executor, Outcome, Task
 from lterror.manifest import Manifest
+from lterror.runner.seeds import derive_seed
 
 __all__ = ["calibrate", "calibration_seed"]
 
@@ -34,10 +35,8 @@ def calibration_seed(k: int) -> int:
     what a run costs. The seeds used before, ``2**31 - 1 - k``, were not typical: LuxCore's
     Metropolis sampler renders seed ``2**31 - 2`` (its engine seed ``2**31 - 1``) at about twice a
     run's time, which calibrated the demo's pssmlt to 8 spp, whose runs then took 0.45 s of the
-    target 0.8 s (measured four times; with these seeds 13-16 spp and runs of 0.6-0.9 s). A
+    target 0.8 s (measured four times; with these seeds 11-16 spp and runs of 0.6-0.8 s). A
     calibration image is discarded, so a run of some study with the same seed does no harm."""
-    from lterror.runner.seeds import derive_seed
-
     return derive_seed(_CALIBRATION_KEY, 0, k)
 
 
